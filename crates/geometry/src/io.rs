@@ -1,0 +1,332 @@
+//! Reading and writing meshes: OBJ (our own reader) and PLY (ply-rs) in; OBJ and binary PLY out, both
+//! with optional per-vertex colours. Writes are atomic (temporary file, then rename).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use crate::{GeometryError, Mesh};
+
+const READ_FORMATS: &str = ".obj, .ply";
+
+/// An sRGB colour per vertex, for contact maps and region displays.
+pub type VertexColours = [Vec<[u8; 3]>];
+
+fn ext(path: &Path) -> String {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase()
+}
+
+fn parse_err(path: &Path, reason: impl ToString) -> GeometryError {
+    GeometryError::Parse {
+        file: path.to_path_buf(),
+        reason: reason.to_string(),
+    }
+}
+
+fn io_err(path: &Path) -> impl Fn(std::io::Error) -> GeometryError + '_ {
+    move |source| GeometryError::Io {
+        file: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Reads a mesh, choosing the format by extension; the result is validated with the file named
+/// in any error.
+pub fn read_mesh(path: &Path) -> Result<Mesh, GeometryError> {
+    let mesh = match ext(path).as_str() {
+        "obj" => read_obj(path)?,
+        "ply" => read_ply(path)?,
+        _ => {
+            return Err(GeometryError::UnsupportedFormat {
+                file: path.to_path_buf(),
+                expected: READ_FORMATS,
+            })
+        }
+    };
+    mesh.validate().map_err(|reason| GeometryError::Invalid {
+        file: Some(path.to_path_buf()),
+        reason,
+    })?;
+    Ok(mesh)
+}
+
+/// OBJ reader of our own: tobj renumbers vertices in order of first use, which would scramble a
+/// hand mesh's vertex ids. This keeps file order; it reads `v` and `f` records (polygons are
+/// fan-triangulated, `v/vt/vn` and negative indices accepted) and ignores the rest.
+fn read_obj(path: &Path) -> Result<Mesh, GeometryError> {
+    let text = std::fs::read(path).map_err(io_err(path))?;
+    let text = String::from_utf8_lossy(&text);
+    let mut vertices = Vec::new();
+    let mut triangles = Vec::new();
+    for (line_no, line) in text.lines().enumerate() {
+        let mut it = line.split_whitespace();
+        let at = |what: &str| parse_err(path, format!("line {}: {what}", line_no + 1));
+        match it.next() {
+            Some("v") => {
+                let mut p = [0f32; 3];
+                for c in &mut p {
+                    *c = it
+                        .next()
+                        .and_then(|s| s.parse().ok())
+                        .ok_or_else(|| at("a vertex needs three numbers"))?;
+                }
+                vertices.push(p);
+            }
+            Some("f") => {
+                let n = vertices.len() as i64;
+                let idx = it
+                    .map(|tok| {
+                        let i: i64 = tok.split('/').next().unwrap_or("").parse().map_err(|_| at("bad face index"))?;
+                        let i = if i < 0 { n + i } else { i - 1 };
+                        u32::try_from(i).map_err(|_| at("face index out of range"))
+                    })
+                    .collect::<Result<Vec<u32>, _>>()?;
+                if idx.len() < 3 {
+                    return Err(at("a face needs at least three vertices"));
+                }
+                for k in 1..idx.len() - 1 {
+                    triangles.push([idx[0], idx[k], idx[k + 1]]);
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok(Mesh {
+        vertices,
+        triangles,
+    })
+}
+
+fn read_ply(path: &Path) -> Result<Mesh, GeometryError> {
+    use ply_rs::ply::Property;
+    let file = std::fs::File::open(path).map_err(io_err(path))?;
+    let mut reader = std::io::BufReader::new(file);
+    let parser = ply_rs::parser::Parser::<ply_rs::ply::DefaultElement>::new();
+    let ply = parser.read_ply(&mut reader).map_err(|e| parse_err(path, e))?;
+    let scalar = |p: &Property| -> Option<f64> {
+        Some(match *p {
+            Property::Float(v) => v as f64,
+            Property::Double(v) => v,
+            Property::Char(v) => v as f64,
+            Property::UChar(v) => v as f64,
+            Property::Short(v) => v as f64,
+            Property::UShort(v) => v as f64,
+            Property::Int(v) => v as f64,
+            Property::UInt(v) => v as f64,
+            _ => return None,
+        })
+    };
+    let list = |p: &Property| -> Option<Vec<i64>> {
+        Some(match p {
+            Property::ListChar(v) => v.iter().map(|&x| x as i64).collect(),
+            Property::ListUChar(v) => v.iter().map(|&x| x as i64).collect(),
+            Property::ListShort(v) => v.iter().map(|&x| x as i64).collect(),
+            Property::ListUShort(v) => v.iter().map(|&x| x as i64).collect(),
+            Property::ListInt(v) => v.iter().map(|&x| x as i64).collect(),
+            Property::ListUInt(v) => v.iter().map(|&x| x as i64).collect(),
+            _ => return None,
+        })
+    };
+    let verts = ply
+        .payload
+        .get("vertex")
+        .ok_or_else(|| parse_err(path, "no 'vertex' element"))?;
+    let mut vertices = Vec::with_capacity(verts.len());
+    for (i, v) in verts.iter().enumerate() {
+        let mut p = [0f32; 3];
+        for (k, name) in ["x", "y", "z"].iter().enumerate() {
+            p[k] = v
+                .get(*name)
+                .and_then(scalar)
+                .ok_or_else(|| parse_err(path, format!("vertex {i} has no numeric '{name}'")))?
+                as f32;
+        }
+        vertices.push(p);
+    }
+    let mut triangles = Vec::new();
+    for (i, f) in ply.payload.get("face").into_iter().flatten().enumerate() {
+        let idx = f
+            .get("vertex_indices")
+            .or_else(|| f.get("vertex_index"))
+            .and_then(list)
+            .ok_or_else(|| parse_err(path, format!("face {i} has no 'vertex_indices' list")))?;
+        if idx.len() < 3 || idx.iter().any(|&k| k < 0 || k > u32::MAX as i64) {
+            return Err(parse_err(path, format!("face {i} has bad indices {idx:?}")));
+        }
+        // Fan-triangulate polygons.
+        for k in 1..idx.len() - 1 {
+            triangles.push([idx[0] as u32, idx[k] as u32, idx[k + 1] as u32]);
+        }
+    }
+    Ok(Mesh {
+        vertices,
+        triangles,
+    })
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file beside it, then a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), GeometryError> {
+    let tmp: PathBuf = {
+        let mut name = path.file_name().unwrap_or_default().to_os_string();
+        name.push(format!(".tmp{}", std::process::id()));
+        path.with_file_name(name)
+    };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    }
+    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io_err(path))
+}
+
+/// Writes a mesh, choosing OBJ or PLY by extension. `colours`, when given, has one entry per vertex.
+pub fn write_mesh(
+    path: &Path,
+    mesh: &Mesh,
+    colours: Option<&[[u8; 3]]>,
+) -> Result<(), GeometryError> {
+    if let Some(c) = colours {
+        if c.len() != mesh.vertices.len() {
+            return Err(GeometryError::Invalid {
+                file: Some(path.to_path_buf()),
+                reason: format!("{} colours for {} vertices", c.len(), mesh.vertices.len()),
+            });
+        }
+    }
+    let bytes = match ext(path).as_str() {
+        "obj" => obj_bytes(mesh, colours),
+        "ply" => ply_bytes(mesh, colours),
+        _ => {
+            return Err(GeometryError::UnsupportedFormat {
+                file: path.to_path_buf(),
+                expected: ".obj, .ply",
+            })
+        }
+    };
+    write_atomic(path, &bytes)
+}
+
+fn obj_bytes(mesh: &Mesh, colours: Option<&[[u8; 3]]>) -> Vec<u8> {
+    let mut out = Vec::new();
+    writeln!(out, "# grasptta mesh: {} vertices, {} triangles, metres", mesh.vertices.len(), mesh.triangles.len()).unwrap();
+    for (i, v) in mesh.vertices.iter().enumerate() {
+        match colours {
+            // The widely read "v x y z r g b" extension, colours in [0, 1].
+            Some(c) => writeln!(
+                out,
+                "v {} {} {} {:.4} {:.4} {:.4}",
+                v[0],
+                v[1],
+                v[2],
+                c[i][0] as f32 / 255.0,
+                c[i][1] as f32 / 255.0,
+                c[i][2] as f32 / 255.0
+            ),
+            None => writeln!(out, "v {} {} {}", v[0], v[1], v[2]),
+        }
+        .unwrap();
+    }
+    for t in &mesh.triangles {
+        writeln!(out, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1).unwrap();
+    }
+    out
+}
+
+fn ply_bytes(mesh: &Mesh, colours: Option<&[[u8; 3]]>) -> Vec<u8> {
+    let mut out = Vec::new();
+    writeln!(out, "ply\nformat binary_little_endian 1.0\ncomment grasptta mesh, metres").unwrap();
+    writeln!(out, "element vertex {}", mesh.vertices.len()).unwrap();
+    writeln!(out, "property float x\nproperty float y\nproperty float z").unwrap();
+    if colours.is_some() {
+        writeln!(out, "property uchar red\nproperty uchar green\nproperty uchar blue").unwrap();
+    }
+    writeln!(out, "element face {}", mesh.triangles.len()).unwrap();
+    writeln!(out, "property list uchar uint vertex_indices\nend_header").unwrap();
+    for (i, v) in mesh.vertices.iter().enumerate() {
+        for c in v {
+            out.extend_from_slice(&c.to_le_bytes());
+        }
+        if let Some(c) = colours {
+            out.extend_from_slice(&c[i]);
+        }
+    }
+    for t in &mesh.triangles {
+        out.push(3);
+        for k in t {
+            out.extend_from_slice(&k.to_le_bytes());
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// The unit cube [0,1]³, 8 vertices, 12 outward triangles.
+    pub fn cube_mesh() -> Mesh {
+        let vertices = (0..8)
+            .map(|i| [(i & 1) as f32, ((i >> 1) & 1) as f32, ((i >> 2) & 1) as f32])
+            .collect();
+        let quads = [
+            [0, 2, 3, 1], // z = 0, normal -z
+            [4, 5, 7, 6], // z = 1
+            [0, 1, 5, 4], // y = 0
+            [2, 6, 7, 3], // y = 1
+            [0, 4, 6, 2], // x = 0
+            [1, 3, 7, 5], // x = 1
+        ];
+        let triangles = quads
+            .iter()
+            .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
+            .collect();
+        Mesh::new(vertices, triangles).unwrap()
+    }
+
+    fn tmp(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("grasptta-geometry-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir.join(name)
+    }
+
+    #[test]
+    fn obj_and_ply_round_trip() {
+        let cube = cube_mesh();
+        let colours: Vec<[u8; 3]> = (0..8).map(|i| [i * 30, 255 - i * 30, 7]).collect();
+        for name in ["c.obj", "c.ply", "plain.obj", "plain.ply"] {
+            let p = tmp(name);
+            let c = (!name.starts_with("plain")).then_some(colours.as_slice());
+            write_mesh(&p, &cube, c).unwrap();
+            let back = read_mesh(&p).unwrap();
+            assert_eq!(back, cube, "{name}");
+        }
+    }
+
+    #[test]
+    fn ply_polygons_are_fan_triangulated() {
+        let p = tmp("quad.ply");
+        std::fs::write(
+            &p,
+            "ply\nformat ascii 1.0\nelement vertex 4\nproperty double x\nproperty double y\nproperty double z\n\
+             element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n",
+        )
+        .unwrap();
+        let m = read_mesh(&p).unwrap();
+        assert_eq!(m.triangles, vec![[0, 1, 2], [0, 2, 3]]);
+    }
+
+    #[test]
+    fn bad_files_are_errors_naming_the_file() {
+        let p = tmp("bad.obj");
+        std::fs::write(&p, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n").unwrap();
+        let e = read_mesh(&p).unwrap_err().to_string();
+        assert!(e.contains("bad.obj"), "{e}");
+        let p = tmp("empty.ply");
+        std::fs::write(&p, "not a ply").unwrap();
+        assert!(read_mesh(&p).unwrap_err().to_string().contains("empty.ply"));
+        let e = read_mesh(Path::new("mesh.xyz")).unwrap_err().to_string();
+        assert!(e.contains("unsupported"), "{e}");
+        assert!(read_mesh(Path::new("/nonexistent/a.obj")).is_err());
+    }
+}

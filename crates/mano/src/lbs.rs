@@ -1,0 +1,408 @@
+//! The differentiable MANO layer: shape blend shapes, joint regression, pose correctives,
+//! forward kinematics and linear blend skinning (SPEC "Hand model"), in candle.
+//!
+//! Laid out for few, large operations: everything linear in β (template, blend shapes, joints,
+//! bone offsets) is one matrix product against tables precomputed at construction; the
+//! kinematic chain is evaluated one tree level at a time (MANO's tree has three levels below the
+//! wrist, five joints each) instead of joint by joint; skinning is one product of the weights with
+//! all joint transforms. Pose correctives are skipped when a model has none (the procedural
+//! hand), which is exact.
+
+use candle_core::{DType, Device, Tensor, D};
+
+use crate::model::{ManoModel, HAND_POSE_DIM, NUM_JOINTS, POSEDIRS_DIM};
+use crate::rodrigues::rodrigues;
+use crate::ManoError;
+
+/// How `hand_pose` is given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PoseSpace {
+    /// 45 axis-angle values (15 joints × 3), radians.
+    AxisAngle,
+    /// The first k PCA coefficients (1 ≤ k ≤ 45) on `hands_components`. k = 45 stays PCA.
+    Pca(usize),
+}
+
+impl PoseSpace {
+    /// Length of `hand_pose` in this space.
+    pub fn dim(self) -> usize {
+        match self {
+            PoseSpace::AxisAngle => HAND_POSE_DIM,
+            PoseSpace::Pca(k) => k,
+        }
+    }
+}
+
+/// Options of a [`ManoLayer`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LayerOptions {
+    /// How `hand_pose` is read.
+    pub pose_space: PoseSpace,
+    /// When true the zero pose is the flat hand; when false `hands_mean` is added to the
+    /// 45-D axis-angle pose (MANO's default).
+    pub flat_hand_mean: bool,
+    /// Reference compatibility: ignore β and always use the mean shape, as the reference's MANO
+    /// fork does (SPEC "Hand model").
+    pub ignore_betas: bool,
+    /// Output 21 joints (16 MANO joints, then the fingertip vertices thumb, index, middle, ring,
+    /// pinky) instead of 16.
+    pub with_fingertips: bool,
+}
+
+impl LayerOptions {
+    /// The layout of the reference checkpoints: PCA with all 45 components, flat hand mean,
+    /// β used, 21 joints.
+    pub fn reference() -> Self {
+        LayerOptions {
+            pose_space: PoseSpace::Pca(45),
+            flat_hand_mean: true,
+            ignore_betas: false,
+            with_fingertips: true,
+        }
+    }
+}
+
+/// MANO parameters for a batch of B hands. Angles in radians, translation in metres.
+#[derive(Debug, Clone)]
+pub struct ManoParams {
+    /// Shape coefficients, [B, S].
+    pub betas: Tensor,
+    /// Global rotation about the wrist joint, axis-angle, [B, 3].
+    pub global_orient: Tensor,
+    /// Finger pose, [B, 45] axis-angle or [B, k] PCA coefficients.
+    pub hand_pose: Tensor,
+    /// Translation added to every vertex and joint, [B, 3], metres.
+    pub transl: Tensor,
+    /// The space `hand_pose` is in.
+    pub pose_space: PoseSpace,
+}
+
+impl ManoParams {
+    /// Builds parameters, checking that all tensors share batch size, dtype and device and
+    /// have the widths their names promise.
+    pub fn new(
+        betas: Tensor,
+        global_orient: Tensor,
+        hand_pose: Tensor,
+        transl: Tensor,
+        pose_space: PoseSpace,
+    ) -> Result<Self, ManoError> {
+        let b = global_orient.dims2().map_err(|_| bad(format!("global_orient must be [B, 3], got {:?}", global_orient.dims())))?.0;
+        for (name, t, width) in [
+            ("global_orient", &global_orient, Some(3)),
+            ("transl", &transl, Some(3)),
+            ("hand_pose", &hand_pose, Some(pose_space.dim())),
+            ("betas", &betas, None),
+        ] {
+            let ok = t.rank() == 2 && t.dims()[0] == b && width.is_none_or(|w| t.dims()[1] == w);
+            if !ok {
+                return Err(bad(format!(
+                    "{name} has shape {:?}, expected [{b}, {}]",
+                    t.dims(),
+                    width.map(|w| w.to_string()).unwrap_or_else(|| "S".into())
+                )));
+            }
+            if t.dtype() != global_orient.dtype() || !t.device().same_device(global_orient.device()) {
+                return Err(bad(format!("{name} is on another dtype or device than global_orient")));
+            }
+        }
+        Ok(ManoParams { betas, global_orient, hand_pose, transl, pose_space })
+    }
+
+    /// Zero parameters (mean shape, zero pose, no translation) for `batch` hands.
+    pub fn zeros(batch: usize, num_betas: usize, pose_space: PoseSpace, dtype: DType, device: &Device) -> Result<Self, ManoError> {
+        let z = |w: usize| Tensor::zeros((batch, w), dtype, device);
+        Self::new(z(num_betas)?, z(3)?, z(pose_space.dim())?, z(3)?, pose_space)
+    }
+
+    /// Reads the reference's 61-D vector [β 0:10 | global_orient 10:13 | 45 PCA 13:58 | transl
+    /// 58:61], [B, 61] (SPEC "Hand model").
+    pub fn from_reference_vector(v: &Tensor) -> Result<Self, ManoError> {
+        let (_, w) = v.dims2()?;
+        if w != 61 {
+            return Err(bad(format!("reference parameter vectors are [B, 61], got {:?}", v.dims())));
+        }
+        Self::new(v.narrow(1, 0, 10)?, v.narrow(1, 10, 3)?, v.narrow(1, 13, 45)?, v.narrow(1, 58, 3)?, PoseSpace::Pca(45))
+    }
+
+    /// The reference's 61-D layout, [B, 61]; requires 10 betas and PCA-45.
+    pub fn to_reference_vector(&self) -> Result<Tensor, ManoError> {
+        if self.pose_space != PoseSpace::Pca(45) || self.betas.dims()[1] != 10 {
+            return Err(bad("the 61-D layout needs 10 betas and PCA-45 poses".into()));
+        }
+        Ok(Tensor::cat(&[&self.betas, &self.global_orient, &self.hand_pose, &self.transl], 1)?)
+    }
+
+    /// Batch size B.
+    pub fn batch(&self) -> usize {
+        self.global_orient.dims()[0]
+    }
+}
+
+fn bad(m: String) -> ManoError {
+    ManoError::Params(m)
+}
+
+/// Output of [`ManoLayer::forward`], metres, in the model's frame plus `transl`.
+#[derive(Debug, Clone)]
+pub struct HandOutput {
+    /// Posed vertices, [B, V, 3].
+    pub vertices: Tensor,
+    /// Posed joints, [B, 16, 3] in MANO's joint order, or [B, 21, 3] with the five fingertips
+    /// (thumb, index, middle, ring, pinky) appended.
+    pub joints: Tensor,
+}
+
+/// One level of the kinematic tree.
+struct Level {
+    /// Joints of this level, [n] (u32 indices into joint order).
+    joints: Tensor,
+    /// Row of each joint's parent in the concatenation of the previous levels' outputs, [n].
+    parent_rows: Tensor,
+}
+
+/// The differentiable MANO layer. Build once per model, dtype and device; `forward` takes any
+/// batch size.
+pub struct ManoLayer {
+    options: LayerOptions,
+    num_betas: usize,
+    num_vertices: usize,
+    /// [1, V·3 + 16·3 + 16·3]: rest vertices, rest joints, rest bone offsets (J_j − J_parent).
+    rest: Tensor,
+    /// [S, V·3 + 96]: the same quantities' derivatives with respect to β.
+    rest_dirs: Tensor,
+    /// [135, V·3], or None when the model has no pose correctives.
+    posedirs: Option<Tensor>,
+    /// [V, 16].
+    weights: Tensor,
+    /// [45, 45] PCA rows (first k used).
+    components: Tensor,
+    /// [1, 45].
+    hands_mean: Tensor,
+    /// [1, 9] identity.
+    eye: Tensor,
+    levels: Vec<Level>,
+    /// Maps the level-ordered joint rows back to MANO's joint order, [16].
+    level_to_joint: Tensor,
+    /// Fingertip vertex ids, [5].
+    fingertips: Tensor,
+    faces: Vec<[u32; 3]>,
+}
+
+impl ManoLayer {
+    /// Builds the layer's constant tables from `model` on `device` in `dtype` (F32 or F64).
+    pub fn new(model: &ManoModel, options: LayerOptions, dtype: DType, device: &Device) -> Result<Self, ManoError> {
+        model.validate()?;
+        if let PoseSpace::Pca(k) = options.pose_space {
+            if !(1..=HAND_POSE_DIM).contains(&k) {
+                return Err(bad(format!("PCA pose space needs 1 ≤ k ≤ 45 components, got {k}")));
+            }
+        }
+        let v = model.num_vertices();
+        let s = model.num_betas;
+        let t = |data: &[f64], shape: (usize, usize)| -> Result<Tensor, ManoError> {
+            Ok(Tensor::from_slice(data, shape, device)?.to_dtype(dtype)?)
+        };
+        // Joints and bone offsets are linear in the shaped vertices, hence in β: tabulate them.
+        let regress = |verts: &dyn Fn(usize, usize) -> f64| -> Vec<f64> {
+            let mut joints = vec![0.0; NUM_JOINTS * 3];
+            for j in 0..NUM_JOINTS {
+                for i in 0..v {
+                    let w = model.j_regressor[j * v + i];
+                    if w != 0.0 {
+                        for c in 0..3 {
+                            joints[3 * j + c] += w * verts(i, c);
+                        }
+                    }
+                }
+            }
+            let mut offsets = joints.clone();
+            for j in 1..NUM_JOINTS {
+                let p = model.parents[j] as usize;
+                for c in 0..3 {
+                    offsets[3 * j + c] -= joints[3 * p + c];
+                }
+            }
+            joints.extend(offsets);
+            joints
+        };
+        let width = 3 * v + 6 * NUM_JOINTS;
+        let mut rest = model.v_template.clone();
+        rest.extend(regress(&|i, c| model.v_template[3 * i + c]));
+        let mut rest_dirs = Vec::with_capacity(s * width);
+        for b in 0..s {
+            let dir = |i: usize, c: usize| model.shapedirs[(3 * i + c) * s + b];
+            rest_dirs.extend((0..3 * v).map(|k| dir(k / 3, k % 3)));
+            rest_dirs.extend(regress(&dir));
+        }
+        let posedirs = if model.posedirs.iter().any(|&x| x != 0.0) {
+            // [V, 3, 135] -> [135, V·3]
+            let mut pd = vec![0.0; POSEDIRS_DIM * 3 * v];
+            for k in 0..3 * v {
+                for p in 0..POSEDIRS_DIM {
+                    pd[p * 3 * v + k] = model.posedirs[k * POSEDIRS_DIM + p];
+                }
+            }
+            Some(t(&pd, (POSEDIRS_DIM, 3 * v))?)
+        } else {
+            None
+        };
+        // Tree levels: depth of each joint, then per level the parents' rows in level order.
+        let mut depth = [0usize; NUM_JOINTS];
+        for j in 1..NUM_JOINTS {
+            depth[j] = depth[model.parents[j] as usize] + 1;
+        }
+        let max_depth = *depth.iter().max().unwrap();
+        let mut order: Vec<usize> = vec![0];
+        let mut levels = Vec::new();
+        for d in 1..=max_depth {
+            let joints: Vec<u32> = (0..NUM_JOINTS).filter(|&j| depth[j] == d).map(|j| j as u32).collect();
+            let parent_rows: Vec<u32> = joints
+                .iter()
+                .map(|&j| order.iter().position(|&o| o as i64 == model.parents[j as usize]).unwrap() as u32)
+                .collect();
+            order.extend(joints.iter().map(|&j| j as usize));
+            levels.push(Level {
+                parent_rows: Tensor::from_slice(&parent_rows, parent_rows.len(), device)?,
+                joints: Tensor::from_slice(&joints, joints.len(), device)?,
+            });
+        }
+        let level_to_joint: Vec<u32> = (0..NUM_JOINTS).map(|j| order.iter().position(|&o| o == j).unwrap() as u32).collect();
+        Ok(ManoLayer {
+            options,
+            num_betas: s,
+            num_vertices: v,
+            rest: t(&rest, (1, width))?,
+            rest_dirs: t(&rest_dirs, (s, width))?,
+            posedirs,
+            weights: t(&model.weights, (v, NUM_JOINTS))?,
+            components: t(&model.hands_components, (HAND_POSE_DIM, HAND_POSE_DIM))?,
+            hands_mean: t(&model.hands_mean, (1, HAND_POSE_DIM))?,
+            eye: t(&[1., 0., 0., 0., 1., 0., 0., 0., 1.], (1, 9))?,
+            levels,
+            level_to_joint: Tensor::from_slice(&level_to_joint, NUM_JOINTS, device)?,
+            fingertips: Tensor::from_slice(&model.fingertips, 5, device)?,
+            faces: model.faces.clone(),
+        })
+    }
+
+    /// The layer's options.
+    pub fn options(&self) -> LayerOptions {
+        self.options
+    }
+
+    /// Triangles shared by every output hand.
+    pub fn faces(&self) -> &[[u32; 3]] {
+        &self.faces
+    }
+
+    /// Number of shape coefficients S.
+    pub fn num_betas(&self) -> usize {
+        self.num_betas
+    }
+
+    /// The 45-D axis-angle finger pose of `params` (PCA expanded, mean added unless
+    /// `flat_hand_mean`), [B, 45], radians.
+    pub fn hand_pose_axis_angle(&self, params: &ManoParams) -> Result<Tensor, ManoError> {
+        let pose = match self.options.pose_space {
+            PoseSpace::AxisAngle => params.hand_pose.clone(),
+            PoseSpace::Pca(k) => params.hand_pose.matmul(&self.components.narrow(0, 0, k)?)?,
+        };
+        Ok(if self.options.flat_hand_mean { pose } else { pose.broadcast_add(&self.hands_mean)? })
+    }
+
+    /// Poses a batch of hands. `params.pose_space` must equal the layer's (no silent switch).
+    pub fn forward(&self, params: &ManoParams) -> Result<HandOutput, ManoError> {
+        if params.pose_space != self.options.pose_space {
+            return Err(bad(format!(
+                "parameters are in {:?} but the layer expects {:?}",
+                params.pose_space, self.options.pose_space
+            )));
+        }
+        if params.betas.dims()[1] != self.num_betas && !self.options.ignore_betas {
+            return Err(bad(format!("{} betas given, the model has {}", params.betas.dims()[1], self.num_betas)));
+        }
+        let b = params.batch();
+        let (v, nj) = (self.num_vertices, NUM_JOINTS);
+        let dtype = params.global_orient.dtype();
+        if dtype != self.rest.dtype() {
+            return Err(bad(format!("parameters are {dtype:?}, the layer was built for {:?}", self.rest.dtype())));
+        }
+
+        // 1. Shape: rest vertices, joints and bone offsets, all linear in β.
+        let rest = if self.options.ignore_betas {
+            self.rest.broadcast_as((b, self.rest.dims()[1]))?
+        } else {
+            params.betas.matmul(&self.rest_dirs)?.broadcast_add(&self.rest)?
+        };
+        let v_shaped = rest.narrow(1, 0, 3 * v)?;
+        let joints_rest = rest.narrow(1, 3 * v, 3 * nj)?.reshape((b, nj, 3))?;
+        let offsets = rest.narrow(1, 3 * v + 3 * nj, 3 * nj)?.reshape((b, nj, 3, 1))?;
+
+        // 2. Rotations of all 16 joints, [B, 16, 9].
+        let full_pose = Tensor::cat(&[&params.global_orient, &self.hand_pose_axis_angle(params)?], 1)?;
+        let rot = rodrigues(&full_pose.reshape((b * nj, 3))?)?.reshape((b, nj, 9))?;
+
+        // 3. Pose correctives on vec(R_1..15 − I).
+        let v_posed = match &self.posedirs {
+            Some(pd) => {
+                let feature = rot.narrow(1, 1, nj - 1)?.broadcast_sub(&self.eye)?.reshape((b, (nj - 1) * 9))?;
+                (v_shaped + feature.matmul(pd)?)?
+            }
+            None => v_shaped.contiguous()?,
+        };
+
+        // 4. Forward kinematics, one tree level at a time. Local transforms [R_j | t_j] with
+        //    t_j the bone offset; G_child = G_parent · [R_j | t_j; 0 0 0 1].
+        let local = Tensor::cat(&[&rot.reshape((b, nj, 3, 3))?, &offsets], 3)?; // [B, 16, 3, 4]
+        let mut global = local.narrow(1, 0, 1)?; // the root, [B, 1, 3, 4]
+        for level in &self.levels {
+            let parent = global.index_select(&level.parent_rows, 1)?;
+            let child = local.index_select(&level.joints, 1)?;
+            let p_rot = parent.narrow(3, 0, 3)?;
+            let p_t = parent.narrow(3, 3, 1)?;
+            let rotated = compose3x3(&p_rot, &child)?; // R_p · [R_j | t_j]
+            let shift = Tensor::cat(&[&Tensor::zeros((b, p_t.dims()[1], 3, 3), dtype, p_t.device())?, &p_t], 3)?;
+            global = Tensor::cat(&[&global, &(rotated + shift)?], 1)?;
+        }
+        let global = global.index_select(&self.level_to_joint, 1)?; // [B, 16, 3, 4] in joint order
+
+        // 5. Skinning transforms A_j = [G_R | G_t − G_R·J_j], blended by the weights.
+        let g_rot = global.narrow(3, 0, 3)?;
+        let g_t = global.narrow(3, 3, 1)?.squeeze(3)?; // joint positions, [B, 16, 3]
+        let moved_rest = g_rot.broadcast_mul(&joints_rest.unsqueeze(2)?)?.sum(3)?;
+        let a = Tensor::cat(&[&g_rot, &(&g_t - moved_rest)?.unsqueeze(3)?], 3)?.reshape((b, nj, 12))?;
+        let blended = self.weights.broadcast_matmul(&a)?.reshape((b, v, 3, 4))?;
+        let homog = Tensor::cat(&[&v_posed.reshape((b, v, 3))?, &Tensor::ones((b, v, 1), dtype, v_posed.device())?], 2)?;
+        let transl = params.transl.unsqueeze(1)?;
+        let vertices = blended.broadcast_mul(&homog.unsqueeze(2)?)?.sum(3)?.broadcast_add(&transl)?;
+
+        // 6. Joints: the chain's joint positions, optionally with the fingertip vertices.
+        let mut joints = g_t.broadcast_add(&transl)?;
+        if self.options.with_fingertips {
+            joints = Tensor::cat(&[&joints, &vertices.index_select(&self.fingertips, 1)?], 1)?;
+        }
+        Ok(HandOutput { vertices, joints })
+    }
+}
+
+/// Batched product of 3×3 rotations with 3×4 transforms by broadcasting (cheaper than a
+/// matrix-multiply call per tiny matrix): `r` [B, n, 3, 3], `m` [B, n, 3, 4] → [B, n, 3, 4].
+fn compose3x3(r: &Tensor, m: &Tensor) -> candle_core::Result<Tensor> {
+    // out[i, j] = Σ_k r[i, k] m[k, j]: r as [.., 3, 3, 1] times m as [.., 1, 3, 4], summed over k.
+    r.unsqueeze(D::Minus1)?.broadcast_mul(&m.unsqueeze(2)?)?.sum(3)
+}
+
+impl HandOutput {
+    /// The hands as CPU meshes (f32), one per batch element.
+    pub fn to_meshes(&self, faces: &[[u32; 3]]) -> Result<Vec<grasptta_geometry::Mesh>, ManoError> {
+        let verts: Vec<Vec<Vec<f32>>> = self.vertices.to_dtype(DType::F32)?.to_device(&Device::Cpu)?.to_vec3()?;
+        Ok(verts
+            .into_iter()
+            .map(|vs| grasptta_geometry::Mesh {
+                vertices: vs.into_iter().map(|p| [p[0], p[1], p[2]]).collect(),
+                triangles: faces.to_vec(),
+            })
+            .collect())
+    }
+}

@@ -1,0 +1,1 @@
+//! The license-free procedural right hand (work in progress).

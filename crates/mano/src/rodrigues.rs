@@ -1,0 +1,156 @@
+//! Axis-angle to rotation matrix, stable and differentiable at and near zero.
+
+use candle_core::{DType, Device, Result, Tensor};
+
+/// Below this squared angle (rad²) the Taylor forms are used; their truncation error there is
+/// below 1e-13, and the exact forms are never evaluated at θ = 0 (no 0/0 in value or gradient).
+pub const SMALL_ANGLE_SQ: f64 = 1e-6;
+
+/// The linear map r ↦ vec(skew(r)), [3, 9], so that `r.matmul(SKEW)` is the cross-product matrix.
+fn skew_map(dtype: DType, device: &Device) -> Result<Tensor> {
+    #[rustfmt::skip]
+    let m: [f64; 27] = [
+        // row x: contributes to K[1,2] = -x (index 5), K[2,1] = +x (index 7)
+        0., 0., 0., 0., 0., -1., 0., 1., 0.,
+        // row y: K[0,2] = +y (2), K[2,0] = -y (6)
+        0., 0., 1., 0., 0., 0., -1., 0., 0.,
+        // row z: K[0,1] = -z (1), K[1,0] = +z (3)
+        0., -1., 0., 1., 0., 0., 0., 0., 0.,
+    ];
+    Tensor::from_slice(&m, (3, 9), device)?.to_dtype(dtype)
+}
+
+fn identity9(dtype: DType, device: &Device) -> Result<Tensor> {
+    Tensor::from_slice(&[1f64, 0., 0., 0., 1., 0., 0., 0., 1.], (1, 9), device)?.to_dtype(dtype)
+}
+
+/// Rodrigues' formula R = I + A·K + B·K², with K = skew(r), θ = |r|, A = sin θ / θ and
+/// B = (1 − cos θ)/θ² written as 2·(sin(θ/2)/θ)² (no cancellation for small θ).
+/// K² is formed as r rᵀ − θ² I. For θ² < [`SMALL_ANGLE_SQ`]: A = 1 − θ²/6, B = 1/2 − θ²/24.
+///
+/// `r`: [N, 3] axis-angle, radians. Returns [N, 9], row-major rotation matrices.
+pub fn rodrigues(r: &Tensor) -> Result<Tensor> {
+    let (n, _) = r.dims2()?;
+    let (dtype, device) = (r.dtype(), r.device());
+    let th2 = r.sqr()?.sum_keepdim(1)?; // [N, 1]
+    let small = th2.lt(SMALL_ANGLE_SQ)?;
+    let th2_safe = small.where_cond(&th2.ones_like()?, &th2)?;
+    let th = th2_safe.sqrt()?;
+    let a_exact = (th.sin()? / &th)?;
+    let b_exact = ((th.affine(0.5, 0.0)?.sin()? / &th)?.sqr()? * 2.0)?;
+    let a_taylor = th2.affine(-1.0 / 6.0, 1.0)?;
+    let b_taylor = th2.affine(-1.0 / 24.0, 0.5)?;
+    let a = small.where_cond(&a_taylor, &a_exact)?;
+    let b = small.where_cond(&b_taylor, &b_exact)?;
+    let eye = identity9(dtype, device)?;
+    let k = r.matmul(&skew_map(dtype, device)?)?; // [N, 9]
+    let rrt = r.unsqueeze(2)?.broadcast_mul(&r.unsqueeze(1)?)?.reshape((n, 9))?;
+    let k2 = (rrt - th2.broadcast_mul(&eye)?)?;
+    (k.broadcast_mul(&a)? + k2.broadcast_mul(&b)?)?.broadcast_add(&eye)
+}
+
+/// Rotation matrix (row-major 3×3) to axis-angle, radians: the inverse of [`rodrigues`] for
+/// angles in [0, π). CPU, f64; used to build pose data, not inside the graph.
+pub fn matrix_to_axis_angle(m: &[f64; 9]) -> [f64; 3] {
+    let trace = m[0] + m[4] + m[8];
+    let cos = ((trace - 1.0) / 2.0).clamp(-1.0, 1.0);
+    let angle = cos.acos();
+    let v = [m[7] - m[5], m[2] - m[6], m[3] - m[1]];
+    let sin = angle.sin();
+    if sin.abs() < 1e-9 {
+        if angle < 1.0 {
+            return [v[0] / 2.0, v[1] / 2.0, v[2] / 2.0];
+        }
+        // θ ≈ π: axis from the diagonal.
+        let axis = [((m[0] + 1.0) / 2.0).max(0.0).sqrt(), ((m[4] + 1.0) / 2.0).max(0.0).sqrt(), ((m[8] + 1.0) / 2.0).max(0.0).sqrt()];
+        return [axis[0] * angle, axis[1].copysign(m[1] + m[3]) * angle, axis[2].copysign(m[2] + m[6]) * angle];
+    }
+    let s = angle / (2.0 * sin);
+    [v[0] * s, v[1] * s, v[2] * s]
+}
+
+/// Rotation matrix of axis-angle `r` (CPU, f64, row-major).
+pub fn axis_angle_to_matrix(r: [f64; 3]) -> [f64; 9] {
+    let th = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
+    if th < 1e-12 {
+        return [1., -r[2], r[1], r[2], 1., -r[0], -r[1], r[0], 1.];
+    }
+    let (x, y, z) = (r[0] / th, r[1] / th, r[2] / th);
+    let (s, c) = th.sin_cos();
+    let t = 1.0 - c;
+    [
+        c + x * x * t, x * y * t - z * s, x * z * t + y * s,
+        y * x * t + z * s, c + y * y * t, y * z * t - x * s,
+        z * x * t - y * s, z * y * t + x * s, c + z * z * t,
+    ]
+}
+
+/// Product of two row-major 3×3 matrices.
+pub fn mat3_mul(a: &[f64; 9], b: &[f64; 9]) -> [f64; 9] {
+    let mut c = [0.0; 9];
+    for i in 0..3 {
+        for j in 0..3 {
+            c[3 * i + j] = (0..3).map(|k| a[3 * i + k] * b[3 * k + j]).sum();
+        }
+    }
+    c
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rot(r: [f64; 3]) -> Vec<f64> {
+        let t = Tensor::new(&[r], &Device::Cpu).unwrap();
+        rodrigues(&t).unwrap().flatten_all().unwrap().to_vec1().unwrap()
+    }
+
+    #[test]
+    fn rodrigues_matches_the_closed_form_and_is_orthonormal() {
+        for r in [[0.3, -1.2, 0.7], [1e-4, 2e-4, -3e-4], [0.0, 0.0, 0.0], [3.0, 0.1, 0.0], [1e-9, 0.0, 0.0]] {
+            let m = rot(r);
+            let want = axis_angle_to_matrix(r);
+            for k in 0..9 {
+                assert!((m[k] - want[k]).abs() < 1e-12, "{r:?}: {m:?} vs {want:?}");
+            }
+            let mm: [f64; 9] = m.try_into().unwrap();
+            let mut mt = mm;
+            for i in 0..3 {
+                for j in 0..3 {
+                    mt[3 * i + j] = mm[3 * j + i];
+                }
+            }
+            let p = mat3_mul(&mm, &mt);
+            for i in 0..3 {
+                for j in 0..3 {
+                    assert!((p[3 * i + j] - if i == j { 1.0 } else { 0.0 }).abs() < 1e-12);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn gradient_at_zero_is_finite_and_equals_the_skew_map() {
+        // dR/dr at r = 0 is the skew map: d(sum(R ⊙ W))/dr = [W21 - W12, W02 - W20, W10 - W01].
+        let r = candle_core::Var::from_slice(&[0f64, 0., 0.], (1, 3), &Device::Cpu).unwrap();
+        let w: Vec<f64> = (0..9).map(|i| (i as f64 * 0.37).sin()).collect();
+        let wt = Tensor::from_slice(&w, (1, 9), &Device::Cpu).unwrap();
+        let loss = (rodrigues(r.as_tensor()).unwrap() * wt).unwrap().sum_all().unwrap();
+        let g = loss.backward().unwrap();
+        let g: Vec<f64> = g.get(r.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let want = [w[7] - w[5], w[2] - w[6], w[3] - w[1]];
+        for k in 0..3 {
+            assert!((g[k] - want[k]).abs() < 1e-12, "{g:?} vs {want:?}");
+        }
+    }
+
+    #[test]
+    fn axis_angle_round_trips() {
+        for r in [[0.3, -1.2, 0.7], [0.0, 0.0, 1e-5], [2.5, 0.3, -0.4]] {
+            let back = matrix_to_axis_angle(&axis_angle_to_matrix(r));
+            for k in 0..3 {
+                assert!((back[k] - r[k]).abs() < 1e-9, "{r:?} -> {back:?}");
+            }
+        }
+    }
+}
