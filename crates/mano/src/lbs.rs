@@ -355,7 +355,7 @@ impl ManoLayer {
         // 4. Forward kinematics, one tree level at a time. Local transforms [R_j | t_j] with
         //    t_j the bone offset; G_child = G_parent · [R_j | t_j; 0 0 0 1].
         let local = Tensor::cat(&[&rot.reshape((b, nj, 3, 3))?, &offsets], 3)?; // [B, 16, 3, 4]
-        let mut global = local.narrow(1, 0, 1)?; // the root, [B, 1, 3, 4]
+        let mut global = local.narrow(1, 0, 1)?.contiguous()?; // the root, [B, 1, 3, 4]
         for level in &self.levels {
             let parent = global.index_select(&level.parent_rows, 1)?;
             let child = local.index_select(&level.joints, 1)?;
