@@ -5,13 +5,16 @@
 //! bone offsets) is one matrix product against tables precomputed at construction; the
 //! kinematic chain is evaluated one tree level at a time (MANO's tree has three levels below the
 //! wrist, five joints each) instead of joint by joint; skinning is one product of the weights with
-//! all joint transforms. Pose correctives are skipped when a model has none (the procedural
+//! all joint transforms (on CPU a fused kernel, [`crate::skinning`]). Pose correctives are skipped when a model has none (the procedural
 //! hand), which is exact.
+
+use std::sync::Arc;
 
 use candle_core::{DType, Device, Tensor, D};
 
 use crate::model::{ManoModel, HAND_POSE_DIM, NUM_JOINTS, POSEDIRS_DIM};
 use crate::rodrigues::rodrigues;
+use crate::skinning::{vertex_stage_tensor_ops, VertexConstants, VertexStage};
 use crate::ManoError;
 
 /// How `hand_pose` is given.
@@ -166,14 +169,18 @@ struct Level {
 pub struct ManoLayer {
     options: LayerOptions,
     num_betas: usize,
-    num_vertices: usize,
-    /// [1, V·3 + 16·3 + 16·3]: rest vertices, rest joints, rest bone offsets (J_j − J_parent).
-    rest: Tensor,
-    /// [S, V·3 + 96]: the same quantities' derivatives with respect to β.
-    rest_dirs: Tensor,
-    /// [135, V·3], or None when the model has no pose correctives.
-    posedirs: Option<Tensor>,
-    /// [V, 16].
+    /// [1, 96]: rest joints (16 × 3), then rest bone offsets J_j − J_parent (16 × 3).
+    joint_rest: Tensor,
+    /// [S, 96]: their derivatives with respect to β (zero with `ignore_betas`).
+    joint_dirs: Tensor,
+    /// Whether the model has pose correctives (the procedural hand has none; skipping is exact).
+    has_posedirs: bool,
+    /// Vertex-stage constants for the fused CPU kernel.
+    vertex_constants: Arc<VertexConstants>,
+    /// The same constants as tensors for other devices: [C, V·3] blend directions (β rows,
+    /// then the 135 pose-corrective rows), [1, V·3] template, [V, 16] weights.
+    vertex_dirs: Tensor,
+    template: Tensor,
     weights: Tensor,
     /// [45, 45] PCA rows (first k used).
     components: Tensor,
@@ -226,27 +233,25 @@ impl ManoLayer {
             joints.extend(offsets);
             joints
         };
-        let width = 3 * v + 6 * NUM_JOINTS;
-        let mut rest = model.v_template.clone();
-        rest.extend(regress(&|i, c| model.v_template[3 * i + c]));
-        let mut rest_dirs = Vec::with_capacity(s * width);
+        // With `ignore_betas` the shape directions are taken as zero: β then has no effect.
+        let shape_dir = |i: usize, c: usize, b: usize| if options.ignore_betas { 0.0 } else { model.shapedirs[(3 * i + c) * s + b] };
+        let joint_rest = regress(&|i, c| model.v_template[3 * i + c]);
+        let mut joint_dirs = Vec::with_capacity(s * 6 * NUM_JOINTS);
+        let mut vertex_dirs = Vec::with_capacity((s + POSEDIRS_DIM) * 3 * v);
         for b in 0..s {
-            let dir = |i: usize, c: usize| model.shapedirs[(3 * i + c) * s + b];
-            rest_dirs.extend((0..3 * v).map(|k| dir(k / 3, k % 3)));
-            rest_dirs.extend(regress(&dir));
+            joint_dirs.extend(regress(&|i, c| shape_dir(i, c, b)));
+            vertex_dirs.extend((0..3 * v).map(|k| shape_dir(k / 3, k % 3, b)));
         }
-        let posedirs = if model.posedirs.iter().any(|&x| x != 0.0) {
-            // [V, 3, 135] -> [135, V·3]
-            let mut pd = vec![0.0; POSEDIRS_DIM * 3 * v];
-            for k in 0..3 * v {
-                for p in 0..POSEDIRS_DIM {
-                    pd[p * 3 * v + k] = model.posedirs[k * POSEDIRS_DIM + p];
-                }
+        let has_posedirs = model.posedirs.iter().any(|&x| x != 0.0);
+        if has_posedirs {
+            // [V, 3, 135] -> rows of [135, V·3]
+            for p in 0..POSEDIRS_DIM {
+                vertex_dirs.extend((0..3 * v).map(|k| model.posedirs[k * POSEDIRS_DIM + p]));
             }
-            Some(t(&pd, (POSEDIRS_DIM, 3 * v))?)
-        } else {
-            None
-        };
+        }
+        let num_coeffs = s + if has_posedirs { POSEDIRS_DIM } else { 0 };
+        let vertex_tensor = t(&vertex_dirs, (num_coeffs, 3 * v))?;
+        let vertex_constants = Arc::new(VertexConstants::new(vertex_dirs, num_coeffs, model.v_template.clone(), &model.weights));
         // Tree levels: depth of each joint, then per level the parents' rows in level order.
         let mut depth = [0usize; NUM_JOINTS];
         for j in 1..NUM_JOINTS {
@@ -271,10 +276,12 @@ impl ManoLayer {
         Ok(ManoLayer {
             options,
             num_betas: s,
-            num_vertices: v,
-            rest: t(&rest, (1, width))?,
-            rest_dirs: t(&rest_dirs, (s, width))?,
-            posedirs,
+            joint_rest: t(&joint_rest, (1, 6 * NUM_JOINTS))?,
+            joint_dirs: t(&joint_dirs, (s, 6 * NUM_JOINTS))?,
+            has_posedirs,
+            vertex_constants,
+            vertex_dirs: vertex_tensor,
+            template: t(&model.v_template, (1, 3 * v))?,
             weights: t(&model.weights, (v, NUM_JOINTS))?,
             components: t(&model.hands_components, (HAND_POSE_DIM, HAND_POSE_DIM))?,
             hands_mean: t(&model.hands_mean, (1, HAND_POSE_DIM))?,
@@ -313,6 +320,11 @@ impl ManoLayer {
 
     /// Poses a batch of hands. `params.pose_space` must equal the layer's (no silent switch).
     pub fn forward(&self, params: &ManoParams) -> Result<HandOutput, ManoError> {
+        self.forward_impl(params, params.global_orient.device().is_cpu())
+    }
+
+    /// `forward` with the vertex stage chosen: the fused CPU kernel or tensor operations.
+    fn forward_impl(&self, params: &ManoParams, fused: bool) -> Result<HandOutput, ManoError> {
         if params.pose_space != self.options.pose_space {
             return Err(bad(format!(
                 "parameters are in {:?} but the layer expects {:?}",
@@ -323,33 +335,28 @@ impl ManoLayer {
             return Err(bad(format!("{} betas given, the model has {}", params.betas.dims()[1], self.num_betas)));
         }
         let b = params.batch();
-        let (v, nj) = (self.num_vertices, NUM_JOINTS);
+        let nj = NUM_JOINTS;
         let dtype = params.global_orient.dtype();
-        if dtype != self.rest.dtype() {
-            return Err(bad(format!("parameters are {dtype:?}, the layer was built for {:?}", self.rest.dtype())));
+        if dtype != self.joint_rest.dtype() {
+            return Err(bad(format!("parameters are {dtype:?}, the layer was built for {:?}", self.joint_rest.dtype())));
         }
 
-        // 1. Shape: rest vertices, joints and bone offsets, all linear in β.
-        let rest = if self.options.ignore_betas {
-            self.rest.broadcast_as((b, self.rest.dims()[1]))?
-        } else {
-            params.betas.matmul(&self.rest_dirs)?.broadcast_add(&self.rest)?
-        };
-        let v_shaped = rest.narrow(1, 0, 3 * v)?;
-        let joints_rest = rest.narrow(1, 3 * v, 3 * nj)?.reshape((b, nj, 3))?;
-        let offsets = rest.narrow(1, 3 * v + 3 * nj, 3 * nj)?.reshape((b, nj, 3, 1))?;
+        // 1. Shape: rest joints and bone offsets, linear in β.
+        let joint_tab = params.betas.matmul(&self.joint_dirs)?.broadcast_add(&self.joint_rest)?;
+        let joints_rest = joint_tab.narrow(1, 0, 3 * nj)?.reshape((b, nj, 3))?;
+        let offsets = joint_tab.narrow(1, 3 * nj, 3 * nj)?.reshape((b, nj, 3, 1))?;
 
         // 2. Rotations of all 16 joints, [B, 16, 9].
         let full_pose = Tensor::cat(&[&params.global_orient, &self.hand_pose_axis_angle(params)?], 1)?;
         let rot = rodrigues(&full_pose.reshape((b * nj, 3))?)?.reshape((b, nj, 9))?;
 
-        // 3. Pose correctives on vec(R_1..15 − I).
-        let v_posed = match &self.posedirs {
-            Some(pd) => {
-                let feature = rot.narrow(1, 1, nj - 1)?.broadcast_sub(&self.eye)?.reshape((b, (nj - 1) * 9))?;
-                (v_shaped + feature.matmul(pd)?)?
-            }
-            None => v_shaped.contiguous()?,
+        // 3. Blend coefficients of the rest-pose vertices: β, then vec(R_1..15 − I) for the
+        //    pose correctives (SPEC "Hand model").
+        let coeffs = if self.has_posedirs {
+            let feature = rot.narrow(1, 1, nj - 1)?.broadcast_sub(&self.eye)?.reshape((b, (nj - 1) * 9))?;
+            Tensor::cat(&[&params.betas, &feature], 1)?
+        } else {
+            params.betas.contiguous()?
         };
 
         // 4. Forward kinematics, one tree level at a time. Local transforms [R_j | t_j] with
@@ -367,15 +374,18 @@ impl ManoLayer {
         }
         let global = global.index_select(&self.level_to_joint, 1)?; // [B, 16, 3, 4] in joint order
 
-        // 5. Skinning transforms A_j = [G_R | G_t − G_R·J_j], blended by the weights.
+        // 5. Skinning transforms A_j = [G_R | G_t − G_R·J_j]; then the vertex stage:
+        //    v = Σ_j w_j A_j [template + coeffs · dirs; 1] + transl.
         let g_rot = global.narrow(3, 0, 3)?;
         let g_t = global.narrow(3, 3, 1)?.squeeze(3)?; // joint positions, [B, 16, 3]
         let moved_rest = g_rot.broadcast_mul(&joints_rest.unsqueeze(2)?)?.sum(3)?;
         let a = Tensor::cat(&[&g_rot, &(&g_t - moved_rest)?.unsqueeze(3)?], 3)?.reshape((b, nj, 12))?;
-        let blended = self.weights.broadcast_matmul(&a)?.reshape((b, v, 3, 4))?;
-        let homog = Tensor::cat(&[&v_posed.reshape((b, v, 3))?, &Tensor::ones((b, v, 1), dtype, v_posed.device())?], 2)?;
+        let vertices = if fused {
+            coeffs.contiguous()?.apply_op3(&a.contiguous()?, &params.transl.contiguous()?, VertexStage(self.vertex_constants.clone()))?
+        } else {
+            vertex_stage_tensor_ops(&self.vertex_dirs, &self.template, &self.weights, &coeffs, &a, &params.transl)?
+        };
         let transl = params.transl.unsqueeze(1)?;
-        let vertices = blended.broadcast_mul(&homog.unsqueeze(2)?)?.sum(3)?.broadcast_add(&transl)?;
 
         // 6. Joints: the chain's joint positions, optionally with the fingertip vertices.
         let mut joints = g_t.broadcast_add(&transl)?;
@@ -404,5 +414,46 @@ impl HandOutput {
                 triangles: faces.to_vec(),
             })
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Var;
+
+    /// The fused CPU vertex stage and the tensor-operation form (used on other devices) agree
+    /// in value and in the gradient of every parameter group.
+    #[test]
+    fn fused_and_tensor_op_vertex_stages_agree() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/mano/fake_MANO_RIGHT.pkl");
+        let model = crate::import::import_pickle(&path, None).unwrap();
+        let dev = Device::Cpu;
+        for ignore_betas in [false, true] {
+            let opts = LayerOptions { ignore_betas, ..LayerOptions::reference() };
+            let layer = ManoLayer::new(&model, opts, DType::F64, &dev).unwrap();
+            let vars: Vec<Var> = [10, 3, 45, 3]
+                .iter()
+                .map(|&w| Var::from_tensor(&(Tensor::randn(0f64, 1.0, (3, w), &dev).unwrap() * 0.5).unwrap()).unwrap())
+                .collect();
+            let t: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+            let p = ManoParams::new(t[0].clone(), t[1].clone(), t[2].clone(), t[3].clone(), PoseSpace::Pca(45)).unwrap();
+            let w = Tensor::randn(0f64, 1.0, (3, 778, 3), &dev).unwrap();
+            let run = |fused: bool| {
+                let out = layer.forward_impl(&p, fused).unwrap();
+                let loss = (&out.vertices * &w).unwrap().sum_all().unwrap();
+                let grads = loss.backward().unwrap();
+                let g: Vec<Vec<f64>> = vars.iter().map(|v| grads.get(v.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap()).collect();
+                (out.vertices.flatten_all().unwrap().to_vec1::<f64>().unwrap(), g)
+            };
+            let (va, ga) = run(true);
+            let (vb, gb) = run(false);
+            for (a, b) in va.iter().zip(&vb) {
+                assert!((a - b).abs() < 1e-12);
+            }
+            for (x, y) in ga.iter().flatten().zip(gb.iter().flatten()) {
+                assert!((x - y).abs() < 1e-9 * (1.0 + y.abs()), "{x} vs {y}");
+            }
+        }
     }
 }

@@ -16,6 +16,7 @@ pub mod params;
 pub mod pickle;
 pub mod procedural;
 pub mod rodrigues;
+mod skinning;
 
 pub use lbs::{HandOutput, LayerOptions, ManoLayer, ManoParams, PoseSpace};
 pub use model::{ManoModel, Side};
