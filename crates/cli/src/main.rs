@@ -1,1 +1,34 @@
-fn main() {}
+//! `grasptta`: the command-line tool.
+
+mod hand;
+
+use clap::{Parser, Subcommand};
+
+/// Generate, adapt and evaluate human grasps of 3D objects (GraspTTA, ICCV 2021).
+#[derive(Parser)]
+#[command(name = "grasptta", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Hand models: import MANO, build the default hand, inspect, pose, render.
+    #[command(subcommand)]
+    Hand(hand::HandCommand),
+    /// Runs the bundled demo on the default hand and writes its outputs to `out/`.
+    Demo(hand::DemoArgs),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Hand(cmd) => hand::run(cmd),
+        Command::Demo(args) => hand::demo(args),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

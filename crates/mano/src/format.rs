@@ -84,7 +84,35 @@ pub fn to_bytes(model: &ManoModel) -> Result<Vec<u8>, ManoError> {
         ("source".to_string(), model.source.clone()),
         ("licence".to_string(), model.licence.clone()),
     ]);
-    safetensors::serialize(views, Some(metadata)).map_err(|e| ManoError::Format(e.to_string()))
+    let bytes = safetensors::serialize(views, Some(metadata)).map_err(|e| ManoError::Format(e.to_string()))?;
+    Ok(canonical_header(bytes))
+}
+
+/// Rewrites the JSON header with its keys sorted: `safetensors` writes the metadata map in
+/// hash order, which would make the same model serialise to different bytes from run to run.
+fn canonical_header(mut bytes: Vec<u8>) -> Vec<u8> {
+    use std::collections::BTreeMap;
+    let n = u64::from_le_bytes(bytes[..8].try_into().expect("8-byte length")) as usize;
+    let Ok(header) = serde_json::from_slice::<BTreeMap<String, serde_json::Value>>(&bytes[8..8 + n]) else {
+        return bytes;
+    };
+    let sorted: BTreeMap<String, serde_json::Value> = header
+        .into_iter()
+        .map(|(k, v)| match v.as_object() {
+            Some(o) if k == "__metadata__" => {
+                let meta: BTreeMap<String, serde_json::Value> = o.iter().map(|(a, b)| (a.clone(), b.clone())).collect();
+                (k, serde_json::to_value(meta).expect("string map"))
+            }
+            _ => (k, v),
+        })
+        .collect();
+    let mut text = serde_json::to_string(&sorted).expect("JSON header").into_bytes();
+    if text.len() > n {
+        return bytes;
+    }
+    text.resize(n, b' ');
+    bytes[8..8 + n].copy_from_slice(&text);
+    bytes
 }
 
 /// Writes a model file atomically.

@@ -1,1 +1,0 @@
-//! The license-free procedural right hand (work in progress).
