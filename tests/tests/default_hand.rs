@@ -6,11 +6,20 @@ use grasptta_mano::{format, procedural};
 
 #[test]
 fn committed_default_hand_is_the_builders_output() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(procedural::DEFAULT_HAND_PATH);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(procedural::DEFAULT_HAND_PATH);
     let committed = format::load(&path).expect("data/hands/procedural_right.safetensors is readable");
     let built = procedural::build();
     // Compared as models (every array, region and metadata entry), exactly: the builder is
     // deterministic; a change to it must come with `grasptta hand build` and a new file.
-    assert!(committed == built, "the committed default hand differs from the builder's output: run `cargo run --release -- hand build`");
-    assert_eq!(std::fs::read(&path).unwrap(), format::to_bytes(&built).unwrap(), "same model, different bytes");
+    assert!(
+        committed == built,
+        "the committed default hand differs from the builder's output: run `cargo run --release -- hand build`"
+    );
+    assert_eq!(
+        std::fs::read(&path).unwrap(),
+        format::to_bytes(&built).unwrap(),
+        "same model, different bytes"
+    );
 }

@@ -15,7 +15,15 @@ fn fixture(name: &str) -> PathBuf {
 fn npy_f64(name: &str) -> (Vec<usize>, Vec<f64>) {
     let t = Tensor::read_npy(fixture(&format!("arrays/{name}.npy"))).unwrap();
     let dims = t.dims().to_vec();
-    (dims, t.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap())
+    (
+        dims,
+        t.to_dtype(DType::F64)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap(),
+    )
 }
 
 #[test]
@@ -63,7 +71,11 @@ fn left_hand_flips_the_x_shape_directions() {
     assert_eq!(left.side, Side::Left);
     for i in 0..right.shapedirs.len() {
         let coord = (i / 10) % 3;
-        let want = if coord == 0 { -right.shapedirs[i] } else { right.shapedirs[i] };
+        let want = if coord == 0 {
+            -right.shapedirs[i]
+        } else {
+            right.shapedirs[i]
+        };
         assert_eq!(left.shapedirs[i], want);
     }
 }
@@ -98,5 +110,8 @@ fn wrong_inputs_get_clear_errors() {
     assert!(e.contains("missing") && e.contains("hello"), "{e}");
     // No side in the name and none given.
     let e = import_pickle(&fixture("not_a_model.pkl"), None).unwrap_err();
-    assert!(matches!(e, ManoError::Params(_)) && e.to_string().contains("--side"), "{e}");
+    assert!(
+        matches!(e, ManoError::Params(_)) && e.to_string().contains("--side"),
+        "{e}"
+    );
 }

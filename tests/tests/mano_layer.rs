@@ -8,7 +8,11 @@ use grasptta_mano::import::import_pickle;
 use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams, PoseSpace};
 
 fn fixture_model() -> ManoModel {
-    import_pickle(&Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/mano/fake_MANO_RIGHT.pkl"), None).unwrap()
+    import_pickle(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/mano/fake_MANO_RIGHT.pkl"),
+        None,
+    )
+    .unwrap()
 }
 
 fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
@@ -38,14 +42,29 @@ fn matches_the_numpy_reference_in_f32_and_f64() {
         ("pca45", PoseSpace::Pca(45), false, true),
     ] {
         for (dtype, tol) in [(DType::F32, 1e-5), (DType::F64, 1e-9)] {
-            let opts = LayerOptions { pose_space: space, flat_hand_mean: flat, ignore_betas: ignore, with_fingertips: true };
+            let opts = LayerOptions {
+                pose_space: space,
+                flat_hand_mean: flat,
+                ignore_betas: ignore,
+                with_fingertips: true,
+            };
             let layer = ManoLayer::new(&model, opts, dtype, &Device::Cpu).unwrap();
             let get = |k: &str| cases[&format!("{name}.{k}")].to_dtype(dtype).unwrap();
-            let params = ManoParams::new(get("betas"), get("global_orient"), get("hand_pose"), get("transl"), space).unwrap();
+            let params = ManoParams::new(
+                get("betas"),
+                get("global_orient"),
+                get("hand_pose"),
+                get("transl"),
+                space,
+            )
+            .unwrap();
             let out = layer.forward(&params).unwrap();
             let dv = max_abs_diff(&out.vertices, &cases[&format!("{name}.vertices")]);
             let dj = max_abs_diff(&out.joints, &cases[&format!("{name}.joints")]);
-            assert!(dv < tol && dj < tol, "{name} {dtype:?}: vertices {dv:e} m, joints {dj:e} m (tolerance {tol:e})");
+            assert!(
+                dv < tol && dj < tol,
+                "{name} {dtype:?}: vertices {dv:e} m, joints {dj:e} m (tolerance {tol:e})"
+            );
         }
     }
 }
@@ -59,7 +78,12 @@ fn loss_fn(layer: &ManoLayer, p: &ManoParams, w: &Tensor, u: &Tensor) -> Tensor 
 fn check_gradients(space: PoseSpace, zero_pose: bool) {
     let model = fixture_model();
     let dev = Device::Cpu;
-    let opts = LayerOptions { pose_space: space, flat_hand_mean: true, ignore_betas: false, with_fingertips: true };
+    let opts = LayerOptions {
+        pose_space: space,
+        flat_hand_mean: true,
+        ignore_betas: false,
+        with_fingertips: true,
+    };
     let layer = ManoLayer::new(&model, opts, DType::F64, &dev).unwrap();
     let b = 2;
     let rand = |shape: (usize, usize), scale: f64| (Tensor::randn(0f64, 1.0, shape, &dev).unwrap() * scale).unwrap();
@@ -73,12 +97,19 @@ fn check_gradients(space: PoseSpace, zero_pose: bool) {
     let w = Tensor::randn(0f64, 1.0, (b, 778, 3), &dev).unwrap();
     let u = Tensor::randn(0f64, 1.0, (b, 21, 3), &dev).unwrap();
     let vars: Vec<Var> = groups.iter().map(|(_, t)| Var::from_tensor(t).unwrap()).collect();
-    let params = |ts: &[Tensor]| ManoParams::new(ts[0].clone(), ts[1].clone(), ts[2].clone(), ts[3].clone(), space).unwrap();
+    let params =
+        |ts: &[Tensor]| ManoParams::new(ts[0].clone(), ts[1].clone(), ts[2].clone(), ts[3].clone(), space).unwrap();
     let tensors: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
     let grads = loss_fn(&layer, &params(&tensors), &w, &u).backward().unwrap();
     let eps = 1e-6;
     for (g, (name, base)) in groups.iter().enumerate() {
-        let analytic: Vec<f64> = grads.get(vars[g].as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let analytic: Vec<f64> = grads
+            .get(vars[g].as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
         let flat: Vec<f64> = base.flatten_all().unwrap().to_vec1().unwrap();
         for i in 0..flat.len() {
             let eval = |delta: f64| {
@@ -118,12 +149,20 @@ fn gradients_match_finite_differences_at_zero_pose() {
 fn zero_pose_and_shape_give_the_template_plus_translation() {
     let model = fixture_model();
     let dev = Device::Cpu;
-    let opts = LayerOptions { pose_space: PoseSpace::AxisAngle, flat_hand_mean: true, ignore_betas: false, with_fingertips: false };
+    let opts = LayerOptions {
+        pose_space: PoseSpace::AxisAngle,
+        flat_hand_mean: true,
+        ignore_betas: false,
+        with_fingertips: false,
+    };
     let layer = ManoLayer::new(&model, opts, DType::F64, &dev).unwrap();
     let mut p = ManoParams::zeros(1, 10, PoseSpace::AxisAngle, DType::F64, &dev).unwrap();
     p.transl = Tensor::new(&[[0.01f64, -0.2, 0.3]], &dev).unwrap();
     let out = layer.forward(&p).unwrap();
-    let template = Tensor::from_slice(&model.v_template, (1, 778, 3), &dev).unwrap().broadcast_add(&p.transl.unsqueeze(1).unwrap()).unwrap();
+    let template = Tensor::from_slice(&model.v_template, (1, 778, 3), &dev)
+        .unwrap()
+        .broadcast_add(&p.transl.unsqueeze(1).unwrap())
+        .unwrap();
     assert!(max_abs_diff(&out.vertices, &template) < 1e-12);
 }
 
@@ -131,7 +170,12 @@ fn zero_pose_and_shape_give_the_template_plus_translation() {
 fn global_rotation_is_rigid_about_the_wrist() {
     let model = fixture_model();
     let dev = Device::Cpu;
-    let opts = LayerOptions { pose_space: PoseSpace::AxisAngle, flat_hand_mean: false, ignore_betas: false, with_fingertips: false };
+    let opts = LayerOptions {
+        pose_space: PoseSpace::AxisAngle,
+        flat_hand_mean: false,
+        ignore_betas: false,
+        with_fingertips: false,
+    };
     let layer = ManoLayer::new(&model, opts, DType::F64, &dev).unwrap();
     let base = ManoParams::new(
         Tensor::randn(0f64, 1.0, (1, 10), &dev).unwrap(),
@@ -150,7 +194,18 @@ fn global_rotation_is_rigid_about_the_wrist() {
     let m = grasptta_mano::rodrigues::axis_angle_to_matrix(r);
     let rm = Tensor::from_slice(&m, (3, 3), &dev).unwrap();
     let wrist = a.joints.narrow(1, 0, 1).unwrap();
-    let expect = a.vertices.broadcast_sub(&wrist).unwrap().squeeze(0).unwrap().matmul(&rm.t().unwrap()).unwrap().unsqueeze(0).unwrap().broadcast_add(&wrist).unwrap();
+    let expect = a
+        .vertices
+        .broadcast_sub(&wrist)
+        .unwrap()
+        .squeeze(0)
+        .unwrap()
+        .matmul(&rm.t().unwrap())
+        .unwrap()
+        .unsqueeze(0)
+        .unwrap()
+        .broadcast_add(&wrist)
+        .unwrap();
     assert!(max_abs_diff(&b.vertices, &expect) < 1e-12);
     assert!(max_abs_diff(&b.joints.narrow(1, 0, 1).unwrap(), &wrist) < 1e-12);
 }
@@ -163,6 +218,9 @@ fn a_mismatched_pose_space_is_refused() {
     let p = ManoParams::zeros(1, 10, PoseSpace::AxisAngle, DType::F32, &dev).unwrap();
     assert!(layer.forward(&p).unwrap_err().to_string().contains("Pca(45)"));
     assert!(ManoParams::zeros(1, 10, PoseSpace::Pca(46), DType::F32, &dev).is_ok());
-    let bad = LayerOptions { pose_space: PoseSpace::Pca(46), ..LayerOptions::reference() };
+    let bad = LayerOptions {
+        pose_space: PoseSpace::Pca(46),
+        ..LayerOptions::reference()
+    };
     assert!(ManoLayer::new(&model, bad, DType::F32, &dev).is_err());
 }

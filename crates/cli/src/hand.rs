@@ -118,14 +118,23 @@ pub fn run(cmd: HandCommand) -> Result<()> {
                 model.num_vertices(),
                 model.faces.len(),
                 model.num_betas,
-                if model.regions.is_empty() { "none (not the official topology)".to_string() } else { model.regions.keys().cloned().collect::<Vec<_>>().join(", ") }
+                if model.regions.is_empty() {
+                    "none (not the official topology)".to_string()
+                } else {
+                    model.regions.keys().cloned().collect::<Vec<_>>().join(", ")
+                }
             );
             Ok(())
         }
         HandCommand::Build { out } => {
             let model = procedural::build();
             format::save(&model, &out)?;
-            println!("wrote {} ({} vertices, {} faces)", out.display(), model.num_vertices(), model.faces.len());
+            println!(
+                "wrote {} ({} vertices, {} faces)",
+                out.display(),
+                model.num_vertices(),
+                model.faces.len()
+            );
             Ok(())
         }
         HandCommand::Info { file, json } => {
@@ -147,7 +156,14 @@ pub fn run(cmd: HandCommand) -> Result<()> {
             println!("wrote {}", out.display());
             Ok(())
         }
-        HandCommand::Render { hand, pose, seed, regions, size, out } => {
+        HandCommand::Render {
+            hand,
+            pose,
+            seed,
+            regions,
+            size,
+            out,
+        } => {
             let model = load_hand(hand.as_deref())?;
             let mesh = pose_mesh(&model, pose, seed)?;
             render_hand(&model, &mesh, regions, size, &out)?;
@@ -166,7 +182,9 @@ pub fn load_hand(path: Option<&Path>) -> Result<ManoModel> {
 }
 
 fn is_procedural(model: &ManoModel) -> bool {
-    model.source.contains(procedural::BUILDER_VERSION.split(' ').next().unwrap_or("procedural"))
+    model
+        .source
+        .contains(procedural::BUILDER_VERSION.split(' ').next().unwrap_or("procedural"))
 }
 
 /// One posed hand mesh.
@@ -185,21 +203,43 @@ pub fn pose_mesh(model: &ManoModel, pose: PoseArg, seed: u64) -> Result<Mesh> {
             if !is_procedural(model) {
                 bail!("--pose fist/pinch are defined on the procedural hand's joint axes; for '{}' use --pose flat or random, or `hand export --params`", model.name);
             }
-            let named = if pose == PoseArg::Fist { NamedPose::Fist } else { NamedPose::Pinch };
+            let named = if pose == PoseArg::Fist {
+                NamedPose::Fist
+            } else {
+                NamedPose::Pinch
+            };
             (PoseSpace::AxisAngle, procedural::named_hand_pose(named).to_vec())
         }
     };
     // Flat and named poses are absolute; random PCA poses are about the mean.
     let flat_hand_mean = pose != PoseArg::Random;
-    let opts = LayerOptions { pose_space: space, flat_hand_mean, ignore_betas: false, with_fingertips: true };
+    let opts = LayerOptions {
+        pose_space: space,
+        flat_hand_mean,
+        ignore_betas: false,
+        with_fingertips: true,
+    };
     let layer = ManoLayer::new(model, opts, DType::F64, &dev)?;
     let z = |n: usize| Tensor::zeros((1, n), DType::F64, &dev);
-    let params = ManoParams::new(z(model.num_betas)?, z(3)?, Tensor::from_vec(hand_pose, (1, space.dim()), &dev)?, z(3)?, space)?;
+    let params = ManoParams::new(
+        z(model.num_betas)?,
+        z(3)?,
+        Tensor::from_vec(hand_pose, (1, space.dim()), &dev)?,
+        z(3)?,
+        space,
+    )?;
     posed_mesh(&layer, &params)
 }
 
 /// Region colours: thumb, index, middle, ring, pinky, palm.
-const REGION_COLOURS: [[u8; 3]; 6] = [[230, 80, 60], [240, 170, 40], [90, 180, 80], [60, 140, 220], [150, 90, 210], [240, 110, 170]];
+const REGION_COLOURS: [[u8; 3]; 6] = [
+    [230, 80, 60],
+    [240, 170, 40],
+    [90, 180, 80],
+    [60, 140, 220],
+    [150, 90, 210],
+    [240, 110, 170],
+];
 
 fn render_hand(model: &ManoModel, mesh: &Mesh, regions: bool, size: u32, out: &Path) -> Result<()> {
     let colours: Option<Vec<[u8; 3]>> = regions.then(|| {
@@ -211,7 +251,14 @@ fn render_hand(model: &ManoModel, mesh: &Mesh, regions: bool, size: u32, out: &P
         }
         c
     });
-    let img = render_views(&[RenderItem { mesh, colours: colours.as_deref() }], &View::hand_views(), size);
+    let img = render_views(
+        &[RenderItem {
+            mesh,
+            colours: colours.as_deref(),
+        }],
+        &View::hand_views(),
+        size,
+    );
     img.save_png(out)?;
     Ok(())
 }
@@ -240,7 +287,9 @@ fn hand_info(model: &ManoModel) -> Result<HandInfo> {
     let mesh = model.template_mesh();
     let r = edge_report(&mesh);
     let v = model.num_vertices();
-    let wrist: Vec<f64> = (0..3).map(|c| (0..v).map(|i| model.j_regressor[i] * model.v_template[3 * i + c]).sum()).collect();
+    let wrist: Vec<f64> = (0..3)
+        .map(|c| (0..v).map(|i| model.j_regressor[i] * model.v_template[3 * i + c]).sum())
+        .collect();
     let tip = &model.v_template[3 * model.fingertips[2] as usize..3 * model.fingertips[2] as usize + 3];
     let length = ((tip[0] - wrist[0]).powi(2) + (tip[1] - wrist[1]).powi(2) + (tip[2] - wrist[2]).powi(2)).sqrt();
     Ok(HandInfo {
@@ -264,11 +313,32 @@ fn hand_info(model: &ManoModel) -> Result<HandInfo> {
 }
 
 fn print_info(i: &HandInfo) {
-    println!("{} ({} hand)\n  source:  {}\n  licence: {}", i.name, i.side, i.source, i.licence);
-    println!("  {} vertices, {} faces; watertight: {} ({} boundary, {} non-manifold edges)", i.vertices, i.faces, i.watertight, i.boundary_edges, i.nonmanifold_edges);
-    println!("  extent (m): {:.4} x {:.4} x {:.4}; wrist to middle fingertip: {:.1} cm", i.extent_m[0], i.extent_m[1], i.extent_m[2], 100.0 * i.wrist_to_middle_tip_m);
-    println!("  {} shape components; pose correctives: {}", i.num_betas, if i.posedirs_zero { "none (zero)" } else { "yes" });
-    let list = |v: &[(String, usize)]| v.iter().map(|(k, n)| format!("{k} ({n})")).collect::<Vec<_>>().join(", ");
+    println!(
+        "{} ({} hand)\n  source:  {}\n  licence: {}",
+        i.name, i.side, i.source, i.licence
+    );
+    println!(
+        "  {} vertices, {} faces; watertight: {} ({} boundary, {} non-manifold edges)",
+        i.vertices, i.faces, i.watertight, i.boundary_edges, i.nonmanifold_edges
+    );
+    println!(
+        "  extent (m): {:.4} x {:.4} x {:.4}; wrist to middle fingertip: {:.1} cm",
+        i.extent_m[0],
+        i.extent_m[1],
+        i.extent_m[2],
+        100.0 * i.wrist_to_middle_tip_m
+    );
+    println!(
+        "  {} shape components; pose correctives: {}",
+        i.num_betas,
+        if i.posedirs_zero { "none (zero)" } else { "yes" }
+    );
+    let list = |v: &[(String, usize)]| {
+        v.iter()
+            .map(|(k, n)| format!("{k} ({n})"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     println!("  contact-prior regions: {}", list(&i.regions));
     println!("  finger sets: {}", list(&i.fingers));
     println!("  fingertips (thumb, index, middle, ring, pinky): {:?}", i.fingertips);
@@ -280,7 +350,12 @@ pub fn demo(args: DemoArgs) -> Result<()> {
     let model = load_hand(None)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create '{}'", args.out.display()))?;
     print_info(&hand_info(&model)?);
-    for (name, pose) in [("flat", PoseArg::Flat), ("fist", PoseArg::Fist), ("pinch", PoseArg::Pinch), ("random", PoseArg::Random)] {
+    for (name, pose) in [
+        ("flat", PoseArg::Flat),
+        ("fist", PoseArg::Fist),
+        ("pinch", PoseArg::Pinch),
+        ("random", PoseArg::Random),
+    ] {
         let mesh = pose_mesh(&model, pose, 0)?;
         let png = args.out.join(format!("hand_{name}.png"));
         render_hand(&model, &mesh, true, 400, &png)?;

@@ -78,7 +78,12 @@ fn read_obj(path: &Path) -> Result<Mesh, GeometryError> {
                 let n = vertices.len() as i64;
                 let idx = it
                     .map(|tok| {
-                        let i: i64 = tok.split('/').next().unwrap_or("").parse().map_err(|_| at("bad face index"))?;
+                        let i: i64 = tok
+                            .split('/')
+                            .next()
+                            .unwrap_or("")
+                            .parse()
+                            .map_err(|_| at("bad face index"))?;
                         let i = if i < 0 { n + i } else { i - 1 };
                         u32::try_from(i).map_err(|_| at("face index out of range"))
                     })
@@ -93,10 +98,7 @@ fn read_obj(path: &Path) -> Result<Mesh, GeometryError> {
             _ => {}
         }
     }
-    Ok(Mesh {
-        vertices,
-        triangles,
-    })
+    Ok(Mesh { vertices, triangles })
 }
 
 fn read_ply(path: &Path) -> Result<Mesh, GeometryError> {
@@ -160,10 +162,7 @@ fn read_ply(path: &Path) -> Result<Mesh, GeometryError> {
             triangles.push([idx[0] as u32, idx[k] as u32, idx[k + 1] as u32]);
         }
     }
-    Ok(Mesh {
-        vertices,
-        triangles,
-    })
+    Ok(Mesh { vertices, triangles })
 }
 
 /// Writes `bytes` to `path` atomically: a temporary file beside it, then a rename.
@@ -181,11 +180,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), GeometryError> {
 }
 
 /// Writes a mesh, choosing OBJ or PLY by extension. `colours`, when given, has one entry per vertex.
-pub fn write_mesh(
-    path: &Path,
-    mesh: &Mesh,
-    colours: Option<&[[u8; 3]]>,
-) -> Result<(), GeometryError> {
+pub fn write_mesh(path: &Path, mesh: &Mesh, colours: Option<&[[u8; 3]]>) -> Result<(), GeometryError> {
     if let Some(c) = colours {
         if c.len() != mesh.vertices.len() {
             return Err(GeometryError::Invalid {
@@ -209,7 +204,13 @@ pub fn write_mesh(
 
 fn obj_bytes(mesh: &Mesh, colours: Option<&[[u8; 3]]>) -> Vec<u8> {
     let mut out = Vec::new();
-    writeln!(out, "# grasptta mesh: {} vertices, {} triangles, metres", mesh.vertices.len(), mesh.triangles.len()).unwrap();
+    writeln!(
+        out,
+        "# grasptta mesh: {} vertices, {} triangles, metres",
+        mesh.vertices.len(),
+        mesh.triangles.len()
+    )
+    .unwrap();
     for (i, v) in mesh.vertices.iter().enumerate() {
         match colours {
             // The widely read "v x y z r g b" extension, colours in [0, 1].
@@ -235,7 +236,11 @@ fn obj_bytes(mesh: &Mesh, colours: Option<&[[u8; 3]]>) -> Vec<u8> {
 
 fn ply_bytes(mesh: &Mesh, colours: Option<&[[u8; 3]]>) -> Vec<u8> {
     let mut out = Vec::new();
-    writeln!(out, "ply\nformat binary_little_endian 1.0\ncomment grasptta mesh, metres").unwrap();
+    writeln!(
+        out,
+        "ply\nformat binary_little_endian 1.0\ncomment grasptta mesh, metres"
+    )
+    .unwrap();
     writeln!(out, "element vertex {}", mesh.vertices.len()).unwrap();
     writeln!(out, "property float x\nproperty float y\nproperty float z").unwrap();
     if colours.is_some() {

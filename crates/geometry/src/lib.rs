@@ -5,6 +5,8 @@
 //! vertex and face normals ([`normals`]), checks watertightness ([`topology`]) and draws meshes
 //! with a small software z-buffer renderer ([`render`]).
 
+#![warn(missing_docs)]
+
 pub mod io;
 pub mod mesh;
 pub mod normals;

@@ -58,11 +58,9 @@ pub struct Mesh {
 impl Mesh {
     /// Builds a mesh, refusing one that is empty, has non-finite coordinates or indices out of range.
     pub fn new(vertices: Vec<[f32; 3]>, triangles: Vec<[u32; 3]>) -> Result<Self, GeometryError> {
-        let mesh = Mesh {
-            vertices,
-            triangles,
-        };
-        mesh.validate().map_err(|reason| GeometryError::Invalid { file: None, reason })?;
+        let mesh = Mesh { vertices, triangles };
+        mesh.validate()
+            .map_err(|reason| GeometryError::Invalid { file: None, reason })?;
         Ok(mesh)
     }
 
@@ -75,12 +73,11 @@ impl Mesh {
                 self.triangles.len()
             ));
         }
-        if let Some(i) = self
-            .vertices
-            .iter()
-            .position(|v| v.iter().any(|c| !c.is_finite()))
-        {
-            return Err(format!("vertex {i} has a NaN or infinite coordinate: {:?}", self.vertices[i]));
+        if let Some(i) = self.vertices.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
+            return Err(format!(
+                "vertex {i} has a NaN or infinite coordinate: {:?}",
+                self.vertices[i]
+            ));
         }
         let n = self.vertices.len() as u32;
         if let Some(i) = self.triangles.iter().position(|t| t.iter().any(|&k| k >= n)) {

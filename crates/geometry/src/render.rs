@@ -25,9 +25,21 @@ impl View {
     /// z to the little finger): the back of the hand, the palm, and the thumb side.
     pub fn hand_views() -> [View; 3] {
         [
-            View { name: "dorsal", forward: [0.0, -1.0, 0.0], up: [1.0, 0.0, 0.0] },
-            View { name: "palmar", forward: [0.0, 1.0, 0.0], up: [1.0, 0.0, 0.0] },
-            View { name: "radial", forward: [0.0, 0.0, 1.0], up: [1.0, 0.0, 0.0] },
+            View {
+                name: "dorsal",
+                forward: [0.0, -1.0, 0.0],
+                up: [1.0, 0.0, 0.0],
+            },
+            View {
+                name: "palmar",
+                forward: [0.0, 1.0, 0.0],
+                up: [1.0, 0.0, 0.0],
+            },
+            View {
+                name: "radial",
+                forward: [0.0, 0.0, 1.0],
+                up: [1.0, 0.0, 0.0],
+            },
         ]
     }
 
@@ -96,15 +108,16 @@ const DEFAULT_COLOUR: [u8; 3] = [200, 170, 150];
 /// Renders `items` from each of `views`, side by side, each panel `size`×`size` pixels. All panels
 /// share one scale (fitted to the largest projected extent), so sizes compare across views.
 pub fn render_views(items: &[RenderItem], views: &[View], size: u32) -> Image {
-    let (lo, hi) = items
-        .iter()
-        .map(|it| it.mesh.bounds())
-        .fold(([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]), |(a, b), (l, h)| {
-            (
-                [a[0].min(l[0]), a[1].min(l[1]), a[2].min(l[2])],
-                [b[0].max(h[0]), b[1].max(h[1]), b[2].max(h[2])],
-            )
-        });
+    let (lo, hi) =
+        items
+            .iter()
+            .map(|it| it.mesh.bounds())
+            .fold(([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]), |(a, b), (l, h)| {
+                (
+                    [a[0].min(l[0]), a[1].min(l[1]), a[2].min(l[2])],
+                    [b[0].max(h[0]), b[1].max(h[1]), b[2].max(h[2])],
+                )
+            });
     let centre = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0];
     let diag = ((hi[0] - lo[0]).powi(2) + (hi[1] - lo[1]).powi(2) + (hi[2] - lo[2]).powi(2)).sqrt();
     let scale = 0.92 * size as f32 / diag.max(1e-9);
@@ -199,7 +212,11 @@ fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 fn normalize(a: [f32; 3]) -> [f32; 3] {
     let n = dot(a, a).sqrt().max(1e-20);
@@ -213,8 +230,19 @@ mod tests {
     #[test]
     fn cube_covers_the_centre_and_leaves_corners_blank() {
         let cube = crate::io::tests::cube_mesh();
-        let view = View { name: "front", forward: [0.0, 0.0, -1.0], up: [0.0, 1.0, 0.0] };
-        let img = render_views(&[RenderItem { mesh: &cube, colours: None }], &[view], 64);
+        let view = View {
+            name: "front",
+            forward: [0.0, 0.0, -1.0],
+            up: [0.0, 1.0, 0.0],
+        };
+        let img = render_views(
+            &[RenderItem {
+                mesh: &cube,
+                colours: None,
+            }],
+            &[view],
+            64,
+        );
         assert_ne!(img.pixel(32, 32), BACKGROUND);
         assert_eq!(img.pixel(1, 1), BACKGROUND);
         // Seen head-on, the front face is lit fully: no back faces anywhere on a closed cube.
@@ -227,8 +255,19 @@ mod tests {
         for t in &mut cube.triangles {
             t.swap(1, 2);
         }
-        let view = View { name: "front", forward: [0.0, 0.0, -1.0], up: [0.0, 1.0, 0.0] };
-        let img = render_views(&[RenderItem { mesh: &cube, colours: None }], &[view], 64);
+        let view = View {
+            name: "front",
+            forward: [0.0, 0.0, -1.0],
+            up: [0.0, 1.0, 0.0],
+        };
+        let img = render_views(
+            &[RenderItem {
+                mesh: &cube,
+                colours: None,
+            }],
+            &[view],
+            64,
+        );
         assert_eq!(img.pixel(32, 32), BACKFACE);
     }
 }

@@ -83,7 +83,10 @@ mod tests {
         assert!(r.is_watertight(), "{r:?}");
         assert_eq!(r.edges, 18);
         // Euler characteristic of a sphere: V - E + F = 2.
-        assert_eq!(cube.vertices.len() as i64 - r.edges as i64 + cube.triangles.len() as i64, 2);
+        assert_eq!(
+            cube.vertices.len() as i64 - r.edges as i64 + cube.triangles.len() as i64,
+            2
+        );
         cube.triangles.pop();
         let r = edge_report(&cube);
         assert_eq!(r.boundary_edges, 3);

@@ -56,12 +56,32 @@ pub fn to_bytes(model: &ManoModel) -> Result<Vec<u8>, ManoError> {
     let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = vec![
         ("v_template".into(), Dtype::F64, vec![v, 3], f64s(&model.v_template)),
         ("f".into(), Dtype::U32, vec![model.faces.len(), 3], u32s(&faces)),
-        ("shapedirs".into(), Dtype::F64, vec![v, 3, model.num_betas], f64s(&model.shapedirs)),
+        (
+            "shapedirs".into(),
+            Dtype::F64,
+            vec![v, 3, model.num_betas],
+            f64s(&model.shapedirs),
+        ),
         ("posedirs".into(), Dtype::F64, vec![v, 3, 135], f64s(&model.posedirs)),
-        ("J_regressor".into(), Dtype::F64, vec![NUM_JOINTS, v], f64s(&model.j_regressor)),
+        (
+            "J_regressor".into(),
+            Dtype::F64,
+            vec![NUM_JOINTS, v],
+            f64s(&model.j_regressor),
+        ),
         ("weights".into(), Dtype::F64, vec![v, NUM_JOINTS], f64s(&model.weights)),
-        ("kintree_table".into(), Dtype::I64, vec![2, NUM_JOINTS], bytes_of(&kintree, |x| x.to_le_bytes().to_vec())),
-        ("hands_components".into(), Dtype::F64, vec![45, 45], f64s(&model.hands_components)),
+        (
+            "kintree_table".into(),
+            Dtype::I64,
+            vec![2, NUM_JOINTS],
+            bytes_of(&kintree, |x| x.to_le_bytes().to_vec()),
+        ),
+        (
+            "hands_components".into(),
+            Dtype::F64,
+            vec![45, 45],
+            f64s(&model.hands_components),
+        ),
         ("hands_mean".into(), Dtype::F64, vec![45], f64s(&model.hands_mean)),
         ("fingertips".into(), Dtype::U32, vec![5], u32s(&model.fingertips)),
     ];
@@ -123,7 +143,8 @@ pub fn save(model: &ManoModel, path: &Path) -> Result<(), ManoError> {
 
 /// Reads a model file written by [`save`] (or by any tool following the table above).
 pub fn load(path: &Path) -> Result<ManoModel, ManoError> {
-    let bytes = std::fs::read(path).map_err(|e| ManoError::Io(format!("cannot read hand model '{}': {e}", path.display())))?;
+    let bytes =
+        std::fs::read(path).map_err(|e| ManoError::Io(format!("cannot read hand model '{}': {e}", path.display())))?;
     from_bytes(&bytes).map_err(|e| e.in_file(path))
 }
 
@@ -140,7 +161,9 @@ pub fn from_bytes(bytes: &[u8]) -> Result<ManoModel, ManoError> {
         )));
     }
     let get = |name: &str, dtype: Dtype| -> Result<(Vec<usize>, &[u8]), ManoError> {
-        let t = st.tensor(name).map_err(|_| fmt(format!("tensor '{name}' is missing")))?;
+        let t = st
+            .tensor(name)
+            .map_err(|_| fmt(format!("tensor '{name}' is missing")))?;
         if t.dtype() != dtype {
             return Err(fmt(format!("tensor '{name}' is {:?}, expected {dtype:?}", t.dtype())));
         }
@@ -149,13 +172,25 @@ pub fn from_bytes(bytes: &[u8]) -> Result<ManoModel, ManoError> {
     let f64s = |name: &str, rank: usize| -> Result<(Vec<usize>, Vec<f64>), ManoError> {
         let (shape, data) = get(name, Dtype::F64)?;
         if shape.len() != rank {
-            return Err(fmt(format!("tensor '{name}' has shape {shape:?}, expected rank {rank}")));
+            return Err(fmt(format!(
+                "tensor '{name}' has shape {shape:?}, expected rank {rank}"
+            )));
         }
-        Ok((shape, data.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect()))
+        Ok((
+            shape,
+            data.chunks_exact(8)
+                .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+                .collect(),
+        ))
     };
     let u32s = |name: &str| -> Result<(Vec<usize>, Vec<u32>), ManoError> {
         let (shape, data) = get(name, Dtype::U32)?;
-        Ok((shape, data.chunks_exact(4).map(|c| u32::from_le_bytes(c.try_into().unwrap())).collect()))
+        Ok((
+            shape,
+            data.chunks_exact(4)
+                .map(|c| u32::from_le_bytes(c.try_into().unwrap()))
+                .collect(),
+        ))
     };
     let (_, v_template) = f64s("v_template", 2)?;
     let (fshape, f) = u32s("f")?;
@@ -167,13 +202,22 @@ pub fn from_bytes(bytes: &[u8]) -> Result<ManoModel, ManoError> {
     if kshape != [2, NUM_JOINTS] {
         return Err(fmt(format!("kintree_table has shape {kshape:?}, expected [2, 16]")));
     }
-    let kin: Vec<i64> = kin.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap())).collect();
+    let kin: Vec<i64> = kin
+        .chunks_exact(8)
+        .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
+        .collect();
     let mut parents = [0i64; NUM_JOINTS];
     for (j, p) in parents.iter_mut().enumerate() {
-        *p = if kin[j] == ROOT_PARENT_IN_FILE || kin[j] < 0 { -1 } else { kin[j] };
+        *p = if kin[j] == ROOT_PARENT_IN_FILE || kin[j] < 0 {
+            -1
+        } else {
+            kin[j]
+        };
     }
     let (_, tips) = u32s("fingertips")?;
-    let fingertips: [u32; 5] = tips.try_into().map_err(|_| fmt("tensor 'fingertips' must hold 5 ids".into()))?;
+    let fingertips: [u32; 5] = tips
+        .try_into()
+        .map_err(|_| fmt("tensor 'fingertips' must hold 5 ids".into()))?;
     let mut regions = BTreeMap::new();
     let mut fingers = BTreeMap::new();
     for name in st.names() {
@@ -186,7 +230,11 @@ pub fn from_bytes(bytes: &[u8]) -> Result<ManoModel, ManoError> {
     let side = match meta.get("side").map(String::as_str) {
         Some("right") => Side::Right,
         Some("left") => Side::Left,
-        other => return Err(fmt(format!("metadata 'side' is {other:?}, expected \"right\" or \"left\""))),
+        other => {
+            return Err(fmt(format!(
+                "metadata 'side' is {other:?}, expected \"right\" or \"left\""
+            )))
+        }
     };
     let model = ManoModel {
         name: meta.get("name").cloned().unwrap_or_default(),

@@ -41,8 +41,15 @@ pub fn to_array(v: &Value, key: &str) -> Result<Array, ManoError> {
     match name {
         "_reconstruct" if module.starts_with("numpy") => ndarray(&o, key),
         "Select" if module.starts_with("chumpy") => {
-            let state = o.state.as_ref().ok_or_else(|| not_mano(format!("'{key}': Select without state")))?;
-            let field = |f: &str| state.dict_get(f).ok_or_else(|| not_mano(format!("'{key}': Select has no '{f}'")));
+            let state = o
+                .state
+                .as_ref()
+                .ok_or_else(|| not_mano(format!("'{key}': Select without state")))?;
+            let field = |f: &str| {
+                state
+                    .dict_get(f)
+                    .ok_or_else(|| not_mano(format!("'{key}': Select has no '{f}'")))
+            };
             let a = to_array(&field("a")?, key)?;
             let idxs = to_array(&field("idxs")?, key)?;
             let shape: Vec<usize> = field("preferred_shape")?
@@ -59,7 +66,10 @@ pub fn to_array(v: &Value, key: &str) -> Result<Array, ManoError> {
                 .collect::<Option<Vec<f64>>>()
                 .ok_or_else(|| not_mano(format!("'{key}': Select index out of range")))?;
             if shape.iter().product::<usize>() != data.len() {
-                return Err(not_mano(format!("'{key}': Select of {} values cannot take shape {shape:?}", data.len())));
+                return Err(not_mano(format!(
+                    "'{key}': Select of {} values cannot take shape {shape:?}",
+                    data.len()
+                )));
             }
             Ok(Array { shape, data })
         }
@@ -78,9 +88,19 @@ pub fn to_array(v: &Value, key: &str) -> Result<Array, ManoError> {
 
 fn ndarray(o: &Object, key: &str) -> Result<Array, ManoError> {
     let bad = |m: &str| not_mano(format!("'{key}': numpy array {m}"));
-    let state = o.state.as_ref().and_then(Value::items).ok_or_else(|| bad("without a state tuple"))?;
+    let state = o
+        .state
+        .as_ref()
+        .and_then(Value::items)
+        .ok_or_else(|| bad("without a state tuple"))?;
     // (version, shape, dtype, is_fortran, data); version 1 adds the leading int.
-    let s: &[Value] = if state.len() == 5 { &state[1..] } else if state.len() == 4 { &state[..] } else { return Err(bad("state has an unexpected length")) };
+    let s: &[Value] = if state.len() == 5 {
+        &state[1..]
+    } else if state.len() == 4 {
+        &state[..]
+    } else {
+        return Err(bad("state has an unexpected length"));
+    };
     let shape: Vec<usize> = s[0]
         .items()
         .ok_or_else(|| bad("shape is not a tuple"))?
@@ -91,7 +111,10 @@ fn ndarray(o: &Object, key: &str) -> Result<Array, ManoError> {
     let (code, big_endian) = dtype(&s[1]).ok_or_else(|| bad("has an unreadable dtype"))?;
     let fortran = s[2].as_int().ok_or_else(|| bad("has no order flag"))? != 0;
     let Value::Bytes(raw) = &s[3] else {
-        return Err(bad(&format!("data is a {} (object arrays are not supported)", s[3].kind())));
+        return Err(bad(&format!(
+            "data is a {} (object arrays are not supported)",
+            s[3].kind()
+        )));
     };
     let n: usize = shape.iter().product();
     let size = match code.as_str() {
@@ -125,7 +148,11 @@ fn ndarray(o: &Object, key: &str) -> Result<Array, ManoError> {
             }
         })
         .collect();
-    let data = if fortran && shape.len() > 1 { fortran_to_c(&data, &shape) } else { data };
+    let data = if fortran && shape.len() > 1 {
+        fortran_to_c(&data, &shape)
+    } else {
+        data
+    };
     Ok(Array { shape, data })
 }
 
@@ -137,7 +164,12 @@ fn dtype(v: &Value) -> Option<(String, bool)> {
         return None;
     }
     let code = o.args.first()?.as_text()?;
-    let order = o.state.as_ref().and_then(Value::items).and_then(|s| s.get(1).and_then(Value::as_text)).unwrap_or_else(|| "<".into());
+    let order = o
+        .state
+        .as_ref()
+        .and_then(Value::items)
+        .and_then(|s| s.get(1).and_then(Value::as_text))
+        .unwrap_or_else(|| "<".into());
     Some((code, order == ">"))
 }
 
@@ -164,7 +196,10 @@ fn fortran_to_c(data: &[f64], shape: &[usize]) -> Vec<f64> {
 }
 
 fn sparse(o: &Object, csc: bool, key: &str) -> Result<Array, ManoError> {
-    let state = o.state.as_ref().ok_or_else(|| not_mano(format!("'{key}': sparse matrix without state")))?;
+    let state = o
+        .state
+        .as_ref()
+        .ok_or_else(|| not_mano(format!("'{key}': sparse matrix without state")))?;
     let field = |f: &str| {
         state
             .dict_get(f)
@@ -180,7 +215,11 @@ fn sparse(o: &Object, csc: bool, key: &str) -> Result<Array, ManoError> {
     let data = to_array(&field("data")?, key)?.data;
     let indices = to_array(&field("indices")?, key)?.data;
     let indptr = to_array(&field("indptr")?, key)?.data;
-    let (outer, inner) = if csc { (shape[1], shape[0]) } else { (shape[0], shape[1]) };
+    let (outer, inner) = if csc {
+        (shape[1], shape[0])
+    } else {
+        (shape[0], shape[1])
+    };
     if indptr.len() != outer + 1 || indices.len() != data.len() {
         return Err(not_mano(format!("'{key}': inconsistent sparse arrays")));
     }
@@ -221,13 +260,16 @@ pub fn arrays(top: &Value) -> Vec<(String, Result<Array, ManoError>)> {
 pub fn from_pickle_bytes(bytes: &[u8], side: Side, source: &str) -> Result<ManoModel, ManoError> {
     let top = pickle::parse(bytes)?;
     if !matches!(top, Value::Dict(_)) {
-        return Err(not_mano(format!("the pickle holds a {}, not a dict of model arrays", top.kind())));
+        return Err(not_mano(format!(
+            "the pickle holds a {}, not a dict of model arrays",
+            top.kind()
+        )));
     }
     let keys = top.dict_keys();
     let get = |k: &str| -> Result<Array, ManoError> {
-        let v = top.dict_get(k).ok_or_else(|| {
-            not_mano(format!("key '{k}' is missing (keys present: {})", keys.join(", ")))
-        })?;
+        let v = top
+            .dict_get(k)
+            .ok_or_else(|| not_mano(format!("key '{k}' is missing (keys present: {})", keys.join(", "))))?;
         to_array(&v, k)
     };
     let v_template = get("v_template")?;
@@ -242,7 +284,10 @@ pub fn from_pickle_bytes(bytes: &[u8], side: Side, source: &str) -> Result<ManoM
     }
     let expect_shape = |name: &str, a: &Array, shape: &[usize]| -> Result<(), ManoError> {
         if a.shape != shape {
-            return Err(not_mano(format!("'{name}' has shape {:?}, expected {shape:?}", a.shape)));
+            return Err(not_mano(format!(
+                "'{name}' has shape {:?}, expected {shape:?}",
+                a.shape
+            )));
         }
         Ok(())
     };
@@ -284,7 +329,11 @@ pub fn from_pickle_bytes(bytes: &[u8], side: Side, source: &str) -> Result<ManoM
     let official = nv == MANO_VERTICES && nf == MANO_FACES;
     let (regions, fingers, fingertips) = if official {
         let r = OfficialRegions::load();
-        (r.contact_prior_regions.clone(), r.finger_vertices_for_finger_count_metric.clone(), r.fingertips())
+        (
+            r.contact_prior_regions.clone(),
+            r.finger_vertices_for_finger_count_metric.clone(),
+            r.fingertips(),
+        )
     } else {
         Default::default()
     };
@@ -292,9 +341,14 @@ pub fn from_pickle_bytes(bytes: &[u8], side: Side, source: &str) -> Result<ManoM
         name: format!("mano_{}", side.as_str()),
         side,
         source: source.to_string(),
-        licence: "MANO model: licensed by the Max Planck Society for non-commercial research; do not redistribute".into(),
+        licence: "MANO model: licensed by the Max Planck Society for non-commercial research; do not redistribute"
+            .into(),
         v_template: v_template.data,
-        faces: f.data.chunks_exact(3).map(|t| [t[0] as u32, t[1] as u32, t[2] as u32]).collect(),
+        faces: f
+            .data
+            .chunks_exact(3)
+            .map(|t| [t[0] as u32, t[1] as u32, t[2] as u32])
+            .collect(),
         num_betas: nb,
         shapedirs: shapedirs.data,
         posedirs: posedirs.data,
@@ -330,6 +384,9 @@ pub fn import_pickle(path: &Path, side: Option<Side>) -> Result<ManoModel, ManoE
         ))
     })?;
     let bytes = std::fs::read(path).map_err(|e| ManoError::Io(format!("cannot read '{}': {e}", path.display())))?;
-    let source = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    let source = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
     from_pickle_bytes(&bytes, side, &source).map_err(|e| e.in_file(path))
 }

@@ -5,16 +5,16 @@
 //! bone offsets) is one matrix product against tables precomputed at construction; the
 //! kinematic chain is evaluated one tree level at a time (MANO's tree has three levels below the
 //! wrist, five joints each) instead of joint by joint; skinning is one product of the weights with
-//! all joint transforms (on CPU a fused kernel, [`crate::skinning`]). Pose correctives are skipped when a model has none (the procedural
+//! all joint transforms (on CPU, fused kernels with their own backward passes). Pose correctives are skipped when a model has none (the procedural
 //! hand), which is exact.
 
 use std::sync::Arc;
 
 use candle_core::{DType, Device, Tensor, D};
 
+use crate::fused::{vertex_stage_tensor_ops, Chain, VertexConstants, VertexStage};
 use crate::model::{ManoModel, HAND_POSE_DIM, NUM_JOINTS, POSEDIRS_DIM};
 use crate::rodrigues::rodrigues;
-use crate::skinning::{vertex_stage_tensor_ops, VertexConstants, VertexStage};
 use crate::ManoError;
 
 /// How `hand_pose` is given.
@@ -90,7 +90,10 @@ impl ManoParams {
         transl: Tensor,
         pose_space: PoseSpace,
     ) -> Result<Self, ManoError> {
-        let b = global_orient.dims2().map_err(|_| bad(format!("global_orient must be [B, 3], got {:?}", global_orient.dims())))?.0;
+        let b = global_orient
+            .dims2()
+            .map_err(|_| bad(format!("global_orient must be [B, 3], got {:?}", global_orient.dims())))?
+            .0;
         for (name, t, width) in [
             ("global_orient", &global_orient, Some(3)),
             ("transl", &transl, Some(3)),
@@ -109,11 +112,23 @@ impl ManoParams {
                 return Err(bad(format!("{name} is on another dtype or device than global_orient")));
             }
         }
-        Ok(ManoParams { betas, global_orient, hand_pose, transl, pose_space })
+        Ok(ManoParams {
+            betas,
+            global_orient,
+            hand_pose,
+            transl,
+            pose_space,
+        })
     }
 
     /// Zero parameters (mean shape, zero pose, no translation) for `batch` hands.
-    pub fn zeros(batch: usize, num_betas: usize, pose_space: PoseSpace, dtype: DType, device: &Device) -> Result<Self, ManoError> {
+    pub fn zeros(
+        batch: usize,
+        num_betas: usize,
+        pose_space: PoseSpace,
+        dtype: DType,
+        device: &Device,
+    ) -> Result<Self, ManoError> {
         let z = |w: usize| Tensor::zeros((batch, w), dtype, device);
         Self::new(z(num_betas)?, z(3)?, z(pose_space.dim())?, z(3)?, pose_space)
     }
@@ -123,9 +138,18 @@ impl ManoParams {
     pub fn from_reference_vector(v: &Tensor) -> Result<Self, ManoError> {
         let (_, w) = v.dims2()?;
         if w != 61 {
-            return Err(bad(format!("reference parameter vectors are [B, 61], got {:?}", v.dims())));
+            return Err(bad(format!(
+                "reference parameter vectors are [B, 61], got {:?}",
+                v.dims()
+            )));
         }
-        Self::new(v.narrow(1, 0, 10)?, v.narrow(1, 10, 3)?, v.narrow(1, 13, 45)?, v.narrow(1, 58, 3)?, PoseSpace::Pca(45))
+        Self::new(
+            v.narrow(1, 0, 10)?,
+            v.narrow(1, 10, 3)?,
+            v.narrow(1, 13, 45)?,
+            v.narrow(1, 58, 3)?,
+            PoseSpace::Pca(45),
+        )
     }
 
     /// The reference's 61-D layout, [B, 61]; requires 10 betas and PCA-45.
@@ -133,7 +157,10 @@ impl ManoParams {
         if self.pose_space != PoseSpace::Pca(45) || self.betas.dims()[1] != 10 {
             return Err(bad("the 61-D layout needs 10 betas and PCA-45 poses".into()));
         }
-        Ok(Tensor::cat(&[&self.betas, &self.global_orient, &self.hand_pose, &self.transl], 1)?)
+        Ok(Tensor::cat(
+            &[&self.betas, &self.global_orient, &self.hand_pose, &self.transl],
+            1,
+        )?)
     }
 
     /// Batch size B.
@@ -189,6 +216,8 @@ pub struct ManoLayer {
     /// [1, 9] identity.
     eye: Tensor,
     levels: Vec<Level>,
+    /// Parent of each joint (root: 0, unused), for the fused chain.
+    parents: [usize; NUM_JOINTS],
     /// Maps the level-ordered joint rows back to MANO's joint order, [16].
     level_to_joint: Tensor,
     /// Fingertip vertex ids, [5].
@@ -234,7 +263,13 @@ impl ManoLayer {
             joints
         };
         // With `ignore_betas` the shape directions are taken as zero: β then has no effect.
-        let shape_dir = |i: usize, c: usize, b: usize| if options.ignore_betas { 0.0 } else { model.shapedirs[(3 * i + c) * s + b] };
+        let shape_dir = |i: usize, c: usize, b: usize| {
+            if options.ignore_betas {
+                0.0
+            } else {
+                model.shapedirs[(3 * i + c) * s + b]
+            }
+        };
         let joint_rest = regress(&|i, c| model.v_template[3 * i + c]);
         let mut joint_dirs = Vec::with_capacity(s * 6 * NUM_JOINTS);
         let mut vertex_dirs = Vec::with_capacity((s + POSEDIRS_DIM) * 3 * v);
@@ -251,7 +286,12 @@ impl ManoLayer {
         }
         let num_coeffs = s + if has_posedirs { POSEDIRS_DIM } else { 0 };
         let vertex_tensor = t(&vertex_dirs, (num_coeffs, 3 * v))?;
-        let vertex_constants = Arc::new(VertexConstants::new(vertex_dirs, num_coeffs, model.v_template.clone(), &model.weights));
+        let vertex_constants = Arc::new(VertexConstants::new(
+            vertex_dirs,
+            num_coeffs,
+            model.v_template.clone(),
+            &model.weights,
+        ));
         // Tree levels: depth of each joint, then per level the parents' rows in level order.
         let mut depth = [0usize; NUM_JOINTS];
         for j in 1..NUM_JOINTS {
@@ -264,7 +304,12 @@ impl ManoLayer {
             let joints: Vec<u32> = (0..NUM_JOINTS).filter(|&j| depth[j] == d).map(|j| j as u32).collect();
             let parent_rows: Vec<u32> = joints
                 .iter()
-                .map(|&j| order.iter().position(|&o| o as i64 == model.parents[j as usize]).unwrap() as u32)
+                .map(|&j| {
+                    order
+                        .iter()
+                        .position(|&o| o as i64 == model.parents[j as usize])
+                        .unwrap() as u32
+                })
                 .collect();
             order.extend(joints.iter().map(|&j| j as usize));
             levels.push(Level {
@@ -272,7 +317,9 @@ impl ManoLayer {
                 joints: Tensor::from_slice(&joints, joints.len(), device)?,
             });
         }
-        let level_to_joint: Vec<u32> = (0..NUM_JOINTS).map(|j| order.iter().position(|&o| o == j).unwrap() as u32).collect();
+        let level_to_joint: Vec<u32> = (0..NUM_JOINTS)
+            .map(|j| order.iter().position(|&o| o == j).unwrap() as u32)
+            .collect();
         Ok(ManoLayer {
             options,
             num_betas: s,
@@ -287,6 +334,7 @@ impl ManoLayer {
             hands_mean: t(&model.hands_mean, (1, HAND_POSE_DIM))?,
             eye: t(&[1., 0., 0., 0., 1., 0., 0., 0., 1.], (1, 9))?,
             levels,
+            parents: model.parents.map(|p| p.max(0) as usize),
             level_to_joint: Tensor::from_slice(&level_to_joint, NUM_JOINTS, device)?,
             fingertips: Tensor::from_slice(&model.fingertips, 5, device)?,
             faces: model.faces.clone(),
@@ -315,7 +363,11 @@ impl ManoLayer {
             PoseSpace::AxisAngle => params.hand_pose.clone(),
             PoseSpace::Pca(k) => params.hand_pose.matmul(&self.components.narrow(0, 0, k)?)?,
         };
-        Ok(if self.options.flat_hand_mean { pose } else { pose.broadcast_add(&self.hands_mean)? })
+        Ok(if self.options.flat_hand_mean {
+            pose
+        } else {
+            pose.broadcast_add(&self.hands_mean)?
+        })
     }
 
     /// Poses a batch of hands. `params.pose_space` must equal the layer's (no silent switch).
@@ -332,13 +384,20 @@ impl ManoLayer {
             )));
         }
         if params.betas.dims()[1] != self.num_betas && !self.options.ignore_betas {
-            return Err(bad(format!("{} betas given, the model has {}", params.betas.dims()[1], self.num_betas)));
+            return Err(bad(format!(
+                "{} betas given, the model has {}",
+                params.betas.dims()[1],
+                self.num_betas
+            )));
         }
         let b = params.batch();
         let nj = NUM_JOINTS;
         let dtype = params.global_orient.dtype();
         if dtype != self.joint_rest.dtype() {
-            return Err(bad(format!("parameters are {dtype:?}, the layer was built for {:?}", self.joint_rest.dtype())));
+            return Err(bad(format!(
+                "parameters are {dtype:?}, the layer was built for {:?}",
+                self.joint_rest.dtype()
+            )));
         }
 
         // 1. Shape: rest joints and bone offsets, linear in β.
@@ -353,37 +412,42 @@ impl ManoLayer {
         // 3. Blend coefficients of the rest-pose vertices: β, then vec(R_1..15 − I) for the
         //    pose correctives (SPEC "Hand model").
         let coeffs = if self.has_posedirs {
-            let feature = rot.narrow(1, 1, nj - 1)?.broadcast_sub(&self.eye)?.reshape((b, (nj - 1) * 9))?;
+            let feature = rot
+                .narrow(1, 1, nj - 1)?
+                .broadcast_sub(&self.eye)?
+                .reshape((b, (nj - 1) * 9))?;
             Tensor::cat(&[&params.betas, &feature], 1)?
         } else {
             params.betas.contiguous()?
         };
 
-        // 4. Forward kinematics, one tree level at a time. Local transforms [R_j | t_j] with
-        //    t_j the bone offset; G_child = G_parent · [R_j | t_j; 0 0 0 1].
-        let local = Tensor::cat(&[&rot.reshape((b, nj, 3, 3))?, &offsets], 3)?; // [B, 16, 3, 4]
-        let mut global = local.narrow(1, 0, 1)?.contiguous()?; // the root, [B, 1, 3, 4]
-        for level in &self.levels {
-            let parent = global.index_select(&level.parent_rows, 1)?;
-            let child = local.index_select(&level.joints, 1)?;
-            let p_rot = parent.narrow(3, 0, 3)?;
-            let p_t = parent.narrow(3, 3, 1)?;
-            let rotated = compose3x3(&p_rot, &child)?; // R_p · [R_j | t_j]
-            let shift = Tensor::cat(&[&Tensor::zeros((b, p_t.dims()[1], 3, 3), dtype, p_t.device())?, &p_t], 3)?;
-            global = Tensor::cat(&[&global, &(rotated + shift)?], 1)?;
-        }
-        let global = global.index_select(&self.level_to_joint, 1)?; // [B, 16, 3, 4] in joint order
-
-        // 5. Skinning transforms A_j = [G_R | G_t − G_R·J_j]; then the vertex stage:
-        //    v = Σ_j w_j A_j [template + coeffs · dirs; 1] + transl.
-        let g_rot = global.narrow(3, 0, 3)?;
-        let g_t = global.narrow(3, 3, 1)?.squeeze(3)?; // joint positions, [B, 16, 3]
-        let moved_rest = g_rot.broadcast_mul(&joints_rest.unsqueeze(2)?)?.sum(3)?;
-        let a = Tensor::cat(&[&g_rot, &(&g_t - moved_rest)?.unsqueeze(3)?], 3)?.reshape((b, nj, 12))?;
-        let vertices = if fused {
-            coeffs.contiguous()?.apply_op3(&a.contiguous()?, &params.transl.contiguous()?, VertexStage(self.vertex_constants.clone()))?
+        // 4. Forward kinematics and the skinning transforms A_j = [G_R | G_t − G_R·J_j], with
+        //    G_child = G_parent · [R_j | J_j − J_parent; 0 0 0 1]; G_t are the posed joints.
+        let (a, g_t) = if fused {
+            let out = rot
+                .contiguous()?
+                .apply_op2(&joints_rest.contiguous()?, Chain(self.parents))?;
+            (out.narrow(2, 0, 12)?.contiguous()?, out.narrow(2, 12, 3)?)
         } else {
-            vertex_stage_tensor_ops(&self.vertex_dirs, &self.template, &self.weights, &coeffs, &a, &params.transl)?
+            self.chain_tensor_ops(&rot, &joints_rest, &offsets)?
+        };
+
+        // 5. The vertex stage: v = Σ_j w_j A_j [template + coeffs · dirs; 1] + transl.
+        let vertices = if fused {
+            coeffs.contiguous()?.apply_op3(
+                &a.contiguous()?,
+                &params.transl.contiguous()?,
+                VertexStage(self.vertex_constants.clone()),
+            )?
+        } else {
+            vertex_stage_tensor_ops(
+                &self.vertex_dirs,
+                &self.template,
+                &self.weights,
+                &coeffs,
+                &a,
+                &params.transl,
+            )?
         };
         let transl = params.transl.unsqueeze(1)?;
 
@@ -393,6 +457,43 @@ impl ManoLayer {
             joints = Tensor::cat(&[&joints, &vertices.index_select(&self.fingertips, 1)?], 1)?;
         }
         Ok(HandOutput { vertices, joints })
+    }
+}
+
+impl ManoLayer {
+    /// Forward kinematics as tensor operations (any device), one tree level at a time:
+    /// `rot` [B, 16, 9], `joints_rest` [B, 16, 3], `offsets` [B, 16, 3, 1] →
+    /// (A [B, 16, 12], posed joints [B, 16, 3]).
+    fn chain_tensor_ops(
+        &self,
+        rot: &Tensor,
+        joints_rest: &Tensor,
+        offsets: &Tensor,
+    ) -> Result<(Tensor, Tensor), ManoError> {
+        let (b, nj, _) = rot.dims3()?;
+        let local = Tensor::cat(&[&rot.reshape((b, nj, 3, 3))?, offsets], 3)?; // [B, 16, 3, 4]
+        let mut global = local.narrow(1, 0, 1)?.contiguous()?; // the root, [B, 1, 3, 4]
+        for level in &self.levels {
+            let parent = global.index_select(&level.parent_rows, 1)?;
+            let child = local.index_select(&level.joints, 1)?;
+            let p_rot = parent.narrow(3, 0, 3)?;
+            let p_t = parent.narrow(3, 3, 1)?;
+            let rotated = compose3x3(&p_rot, &child)?; // R_p · [R_j | t_j]
+            let shift = Tensor::cat(
+                &[
+                    &Tensor::zeros((b, p_t.dims()[1], 3, 3), rot.dtype(), p_t.device())?,
+                    &p_t,
+                ],
+                3,
+            )?;
+            global = Tensor::cat(&[&global, &(rotated + shift)?], 1)?;
+        }
+        let global = global.index_select(&self.level_to_joint, 1)?; // joint order
+        let g_rot = global.narrow(3, 0, 3)?;
+        let g_t = global.narrow(3, 3, 1)?.squeeze(3)?;
+        let moved_rest = g_rot.broadcast_mul(&joints_rest.unsqueeze(2)?)?.sum(3)?;
+        let a = Tensor::cat(&[&g_rot, &(&g_t - moved_rest)?.unsqueeze(3)?], 3)?.reshape((b, nj, 12))?;
+        Ok((a, g_t))
     }
 }
 
@@ -426,24 +527,46 @@ mod tests {
     /// in value and in the gradient of every parameter group.
     #[test]
     fn fused_and_tensor_op_vertex_stages_agree() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/mano/fake_MANO_RIGHT.pkl");
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/mano/fake_MANO_RIGHT.pkl");
         let model = crate::import::import_pickle(&path, None).unwrap();
         let dev = Device::Cpu;
         for ignore_betas in [false, true] {
-            let opts = LayerOptions { ignore_betas, ..LayerOptions::reference() };
+            let opts = LayerOptions {
+                ignore_betas,
+                ..LayerOptions::reference()
+            };
             let layer = ManoLayer::new(&model, opts, DType::F64, &dev).unwrap();
             let vars: Vec<Var> = [10, 3, 45, 3]
                 .iter()
                 .map(|&w| Var::from_tensor(&(Tensor::randn(0f64, 1.0, (3, w), &dev).unwrap() * 0.5).unwrap()).unwrap())
                 .collect();
             let t: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
-            let p = ManoParams::new(t[0].clone(), t[1].clone(), t[2].clone(), t[3].clone(), PoseSpace::Pca(45)).unwrap();
+            let p = ManoParams::new(
+                t[0].clone(),
+                t[1].clone(),
+                t[2].clone(),
+                t[3].clone(),
+                PoseSpace::Pca(45),
+            )
+            .unwrap();
             let w = Tensor::randn(0f64, 1.0, (3, 778, 3), &dev).unwrap();
             let run = |fused: bool| {
                 let out = layer.forward_impl(&p, fused).unwrap();
                 let loss = (&out.vertices * &w).unwrap().sum_all().unwrap();
                 let grads = loss.backward().unwrap();
-                let g: Vec<Vec<f64>> = vars.iter().map(|v| grads.get(v.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap()).collect();
+                let g: Vec<Vec<f64>> = vars
+                    .iter()
+                    .map(|v| {
+                        grads
+                            .get(v.as_tensor())
+                            .unwrap()
+                            .flatten_all()
+                            .unwrap()
+                            .to_vec1()
+                            .unwrap()
+                    })
+                    .collect();
                 (out.vertices.flatten_all().unwrap().to_vec1::<f64>().unwrap(), g)
             };
             let (va, ga) = run(true);

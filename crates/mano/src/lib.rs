@@ -8,7 +8,10 @@
 //! - [`procedural`]: the license-free default right hand, built deterministically.
 //! - [`params`]: the JSON parameter file used by `grasptta hand export`.
 
+#![warn(missing_docs)]
+
 pub mod format;
+mod fused;
 pub mod import;
 pub mod lbs;
 pub mod model;
@@ -16,7 +19,6 @@ pub mod params;
 pub mod pickle;
 pub mod procedural;
 pub mod rodrigues;
-mod skinning;
 
 pub use lbs::{HandOutput, LayerOptions, ManoLayer, ManoParams, PoseSpace};
 pub use model::{ManoModel, Side};

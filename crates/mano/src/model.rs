@@ -15,8 +15,8 @@ pub const POSEDIRS_DIM: usize = 135;
 pub const MANO_PARENTS: [i64; NUM_JOINTS] = [-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14];
 /// Joint names in MANO's order.
 pub const JOINT_NAMES: [&str; NUM_JOINTS] = [
-    "wrist", "index1", "index2", "index3", "middle1", "middle2", "middle3", "pinky1", "pinky2",
-    "pinky3", "ring1", "ring2", "ring3", "thumb1", "thumb2", "thumb3",
+    "wrist", "index1", "index2", "index3", "middle1", "middle2", "middle3", "pinky1", "pinky2", "pinky3", "ring1",
+    "ring2", "ring3", "thumb1", "thumb2", "thumb3",
 ];
 /// Finger names in the order of `fingertips` and of the 21-joint output's last five joints.
 pub const FINGER_NAMES: [&str; 5] = ["thumb", "index", "middle", "ring", "pinky"];
@@ -103,14 +103,21 @@ impl ManoModel {
         let bad = |what: String| Err(ManoError::Invalid(what));
         let v = self.num_vertices();
         if v == 0 || self.v_template.len() != 3 * v {
-            return bad(format!("v_template has {} values, not a multiple of 3", self.v_template.len()));
+            return bad(format!(
+                "v_template has {} values, not a multiple of 3",
+                self.v_template.len()
+            ));
         }
         let expect = [
             ("shapedirs", self.shapedirs.len(), v * 3 * self.num_betas),
             ("posedirs", self.posedirs.len(), v * 3 * POSEDIRS_DIM),
             ("J_regressor", self.j_regressor.len(), NUM_JOINTS * v),
             ("weights", self.weights.len(), v * NUM_JOINTS),
-            ("hands_components", self.hands_components.len(), HAND_POSE_DIM * HAND_POSE_DIM),
+            (
+                "hands_components",
+                self.hands_components.len(),
+                HAND_POSE_DIM * HAND_POSE_DIM,
+            ),
             ("hands_mean", self.hands_mean.len(), HAND_POSE_DIM),
         ];
         for (name, got, want) in expect {
@@ -136,10 +143,16 @@ impl ManoModel {
         }
         for (j, &p) in self.parents.iter().enumerate() {
             if (j == 0 && p != -1) || (j > 0 && !(0..j as i64).contains(&p)) {
-                return bad(format!("joint {j} has parent {p}: the root must be joint 0 and parents must come first"));
+                return bad(format!(
+                    "joint {j} has parent {p}: the root must be joint 0 and parents must come first"
+                ));
             }
         }
-        let ids = self.fingertips.iter().chain(self.regions.values().flatten()).chain(self.fingers.values().flatten());
+        let ids = self
+            .fingertips
+            .iter()
+            .chain(self.regions.values().flatten())
+            .chain(self.fingers.values().flatten());
         if let Some(i) = ids.into_iter().find(|&&i| i as usize >= v) {
             return bad(format!("a region or fingertip refers to vertex {i} beyond {v}"));
         }
@@ -149,7 +162,11 @@ impl ManoModel {
     /// The rest-pose mesh (f32).
     pub fn template_mesh(&self) -> grasptta_geometry::Mesh {
         grasptta_geometry::Mesh {
-            vertices: self.v_template.chunks_exact(3).map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect(),
+            vertices: self
+                .v_template
+                .chunks_exact(3)
+                .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+                .collect(),
             triangles: self.faces.clone(),
         }
     }

@@ -52,7 +52,8 @@ pub enum PoseSpaceName {
 impl ParamsFile {
     /// Reads and parses a file, naming it in errors.
     pub fn read(path: &std::path::Path) -> Result<Self, ManoError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ManoError::Io(format!("cannot read '{}': {e}", path.display())))?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ManoError::Io(format!("cannot read '{}': {e}", path.display())))?;
         serde_json::from_str(&text).map_err(|e| ManoError::Params(format!("'{}': {e}", path.display())))
     }
 
@@ -61,31 +62,47 @@ impl ParamsFile {
         let pose_space = match self.pose_space {
             PoseSpaceName::AxisAngle => {
                 if !self.hand_pose.is_empty() && self.hand_pose.len() != 45 {
-                    return Err(ManoError::Params(format!("axis_angle hand_pose needs 45 values, got {}", self.hand_pose.len())));
+                    return Err(ManoError::Params(format!(
+                        "axis_angle hand_pose needs 45 values, got {}",
+                        self.hand_pose.len()
+                    )));
                 }
                 PoseSpace::AxisAngle
             }
             PoseSpaceName::Pca => {
                 if self.hand_pose.is_empty() || self.hand_pose.len() > 45 {
-                    return Err(ManoError::Params(format!("pca hand_pose needs 1 to 45 coefficients, got {}", self.hand_pose.len())));
+                    return Err(ManoError::Params(format!(
+                        "pca hand_pose needs 1 to 45 coefficients, got {}",
+                        self.hand_pose.len()
+                    )));
                 }
                 PoseSpace::Pca(self.hand_pose.len())
             }
         };
-        Ok(LayerOptions { pose_space, flat_hand_mean: self.flat_hand_mean, ignore_betas: false, with_fingertips: true })
+        Ok(LayerOptions {
+            pose_space,
+            flat_hand_mean: self.flat_hand_mean,
+            ignore_betas: false,
+            with_fingertips: true,
+        })
     }
 
     /// Batch-of-one tensors for a model with `num_betas` shape components.
     pub fn to_params(&self, num_betas: usize, dtype: DType, device: &Device) -> Result<ManoParams, ManoError> {
         if self.betas.len() > num_betas {
-            return Err(ManoError::Params(format!("{} betas given, the model has {num_betas}", self.betas.len())));
+            return Err(ManoError::Params(format!(
+                "{} betas given, the model has {num_betas}",
+                self.betas.len()
+            )));
         }
         let space = self.layer_options()?.pose_space;
         let mut betas = self.betas.clone();
         betas.resize(num_betas, 0.0);
         let mut pose = self.hand_pose.clone();
         pose.resize(space.dim(), 0.0);
-        let t = |v: &[f64]| -> Result<Tensor, ManoError> { Ok(Tensor::from_slice(v, (1, v.len()), device)?.to_dtype(dtype)?) };
+        let t = |v: &[f64]| -> Result<Tensor, ManoError> {
+            Ok(Tensor::from_slice(v, (1, v.len()), device)?.to_dtype(dtype)?)
+        };
         ManoParams::new(
             t(&betas)?,
             t(&self.global_orient.unwrap_or_default())?,

@@ -213,7 +213,9 @@ fn unquote(s: &str) -> Result<Vec<u8>, ManoError> {
                 b't' => out.push(b'\t'),
                 b'r' => out.push(b'\r'),
                 b'x' if i + 2 < b.len() => {
-                    let h = std::str::from_utf8(&b[i + 1..i + 3]).ok().and_then(|h| u8::from_str_radix(h, 16).ok());
+                    let h = std::str::from_utf8(&b[i + 1..i + 3])
+                        .ok()
+                        .and_then(|h| u8::from_str_radix(h, 16).ok());
                     out.push(h.ok_or_else(|| err("bad \\x escape"))?);
                     i += 2;
                 }
@@ -503,7 +505,7 @@ pub fn parse(data: &[u8]) -> Result<Value, ManoError> {
 }
 
 fn pairs(items: Vec<Value>) -> Result<Vec<(Value, Value)>, ManoError> {
-    if items.len() % 2 != 0 {
+    if !items.len().is_multiple_of(2) {
         return Err(err("odd number of items for a dict"));
     }
     let mut it = items.into_iter();
@@ -516,7 +518,10 @@ fn pairs(items: Vec<Value>) -> Result<Vec<(Value, Value)>, ManoError> {
 
 fn set_item(d: &mut Vec<(Value, Value)>, k: Value, v: Value) {
     if let Some(key) = k.as_text() {
-        if let Some(slot) = d.iter_mut().find(|(kk, _)| kk.as_text().as_deref() == Some(key.as_str())) {
+        if let Some(slot) = d
+            .iter_mut()
+            .find(|(kk, _)| kk.as_text().as_deref() == Some(key.as_str()))
+        {
             slot.1 = v;
             return;
         }
@@ -534,7 +539,10 @@ fn call(callable: Value, args: Vec<Value>) -> Result<Value, ManoError> {
         if let Some(Value::Str(s)) = args.first() {
             let enc = args.get(1).and_then(Value::as_text).unwrap_or_else(|| "utf-8".into());
             let bytes = if enc == "latin1" || enc == "latin-1" {
-                s.chars().map(|c| c as u32).map(|c| u8::try_from(c).map_err(|_| err("non-latin-1 char"))).collect::<Result<Vec<_>, _>>()?
+                s.chars()
+                    .map(|c| c as u32)
+                    .map(|c| u8::try_from(c).map_err(|_| err("non-latin-1 char")))
+                    .collect::<Result<Vec<_>, _>>()?
             } else {
                 s.as_bytes().to_vec()
             };

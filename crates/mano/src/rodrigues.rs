@@ -62,8 +62,16 @@ pub fn matrix_to_axis_angle(m: &[f64; 9]) -> [f64; 3] {
             return [v[0] / 2.0, v[1] / 2.0, v[2] / 2.0];
         }
         // θ ≈ π: axis from the diagonal.
-        let axis = [((m[0] + 1.0) / 2.0).max(0.0).sqrt(), ((m[4] + 1.0) / 2.0).max(0.0).sqrt(), ((m[8] + 1.0) / 2.0).max(0.0).sqrt()];
-        return [axis[0] * angle, axis[1].copysign(m[1] + m[3]) * angle, axis[2].copysign(m[2] + m[6]) * angle];
+        let axis = [
+            ((m[0] + 1.0) / 2.0).max(0.0).sqrt(),
+            ((m[4] + 1.0) / 2.0).max(0.0).sqrt(),
+            ((m[8] + 1.0) / 2.0).max(0.0).sqrt(),
+        ];
+        return [
+            axis[0] * angle,
+            axis[1].copysign(m[1] + m[3]) * angle,
+            axis[2].copysign(m[2] + m[6]) * angle,
+        ];
     }
     let s = angle / (2.0 * sin);
     [v[0] * s, v[1] * s, v[2] * s]
@@ -79,9 +87,15 @@ pub fn axis_angle_to_matrix(r: [f64; 3]) -> [f64; 9] {
     let (s, c) = th.sin_cos();
     let t = 1.0 - c;
     [
-        c + x * x * t, x * y * t - z * s, x * z * t + y * s,
-        y * x * t + z * s, c + y * y * t, y * z * t - x * s,
-        z * x * t - y * s, z * y * t + x * s, c + z * z * t,
+        c + x * x * t,
+        x * y * t - z * s,
+        x * z * t + y * s,
+        y * x * t + z * s,
+        c + y * y * t,
+        y * z * t - x * s,
+        z * x * t - y * s,
+        z * y * t + x * s,
+        c + z * z * t,
     ]
 }
 
@@ -107,7 +121,13 @@ mod tests {
 
     #[test]
     fn rodrigues_matches_the_closed_form_and_is_orthonormal() {
-        for r in [[0.3, -1.2, 0.7], [1e-4, 2e-4, -3e-4], [0.0, 0.0, 0.0], [3.0, 0.1, 0.0], [1e-9, 0.0, 0.0]] {
+        for r in [
+            [0.3, -1.2, 0.7],
+            [1e-4, 2e-4, -3e-4],
+            [0.0, 0.0, 0.0],
+            [3.0, 0.1, 0.0],
+            [1e-9, 0.0, 0.0],
+        ] {
             let m = rot(r);
             let want = axis_angle_to_matrix(r);
             for k in 0..9 {

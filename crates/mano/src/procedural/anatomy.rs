@@ -110,10 +110,42 @@ impl HandShape {
         let s = self.size;
         // Knuckle (MCP) positions (x, z), bones (proximal, middle, distal), base radius, splay.
         let fingers = [
-            (0.088, -0.0315, [0.040, 0.023, 0.016], 0.0095, -0.05, 1.0 + self.index_ring_balance, self.finger_length),
-            (0.092, -0.0105, [0.045, 0.028, 0.017], 0.0095, 0.00, 1.0, self.finger_length),
-            (0.087, 0.0095, [0.042, 0.027, 0.017], 0.0088, 0.04, 1.0 - self.index_ring_balance, self.finger_length),
-            (0.079, 0.0290, [0.033, 0.019, 0.015], 0.0080, 0.10, 1.0, self.pinky_length),
+            (
+                0.088,
+                -0.0315,
+                [0.040, 0.023, 0.016],
+                0.0095,
+                -0.05,
+                1.0 + self.index_ring_balance,
+                self.finger_length,
+            ),
+            (
+                0.092,
+                -0.0105,
+                [0.045, 0.028, 0.017],
+                0.0095,
+                0.00,
+                1.0,
+                self.finger_length,
+            ),
+            (
+                0.087,
+                0.0095,
+                [0.042, 0.027, 0.017],
+                0.0088,
+                0.04,
+                1.0 - self.index_ring_balance,
+                self.finger_length,
+            ),
+            (
+                0.079,
+                0.0290,
+                [0.033, 0.019, 0.015],
+                0.0080,
+                0.10,
+                1.0,
+                self.pinky_length,
+            ),
         ];
         let mut digits: Vec<Digit> = fingers
             .iter()
@@ -155,7 +187,16 @@ impl HandShape {
         let nail = orthogonal_unit([0.0, 1.0, -0.35], dir);
         // Rings from the port: two on the metacarpal, one on each joint, two between.
         let stations = vec![0.45 * p, 0.75 * p, p, p + 0.35 * m, p + 0.7 * m, p + m];
-        Digit::new(cmc, dir, nail, [p, m, d], 0.0105 * s * self.thumb_thickness, stations, s, true)
+        Digit::new(
+            cmc,
+            dir,
+            nail,
+            [p, m, d],
+            0.0105 * s * self.thumb_thickness,
+            stations,
+            s,
+            true,
+        )
     }
 }
 
@@ -185,7 +226,16 @@ pub(crate) struct Digit {
 
 impl Digit {
     #[allow(clippy::too_many_arguments)]
-    fn new(base: V3, dir: V3, up: V3, bones: [f64; 3], radius: f64, mut stations: Vec<f64>, size: f64, is_thumb: bool) -> Self {
+    fn new(
+        base: V3,
+        dir: V3,
+        up: V3,
+        bones: [f64; 3],
+        radius: f64,
+        mut stations: Vec<f64>,
+        size: f64,
+        is_thumb: bool,
+    ) -> Self {
         let joint_s = [0.0, bones[0], bones[0] + bones[1]];
         let end = joint_s[2] + bones[2] + TIP_TISSUE * size;
         let r_tip = 0.78 * radius;
@@ -195,7 +245,18 @@ impl Digit {
         for deg in [35.0f64, 62.0] {
             stations.push(cap_c + r_tip * deg.to_radians().sin());
         }
-        Digit { base, dir, up, side: cross(dir, up), bones, joint_s, radius: (radius, r_tip), stations, cap: (cap_c, r_tip), is_thumb }
+        Digit {
+            base,
+            dir,
+            up,
+            side: cross(dir, up),
+            bones,
+            joint_s,
+            radius: (radius, r_tip),
+            stations,
+            cap: (cap_c, r_tip),
+            is_thumb,
+        }
     }
 
     /// Ring radius at axial position `s`: linear taper, then the spherical cap.
@@ -215,7 +276,13 @@ impl Digit {
         let r = self.radius_at(s);
         let flat = if self.is_thumb { 0.9 } else { 0.88 };
         let c = add(self.base, scale(self.dir, s));
-        add(c, add(scale(self.side, r * angle.cos()), scale(self.up, flat * r * angle.sin())))
+        add(
+            c,
+            add(
+                scale(self.side, r * angle.cos()),
+                scale(self.up, flat * r * angle.sin()),
+            ),
+        )
     }
 
     /// Point `k` of a finger's base (knuckle) ring: wider dorsally–palmarly than the finger,
@@ -224,7 +291,10 @@ impl Digit {
         let a = super::surface::finger_angle(k);
         let r = self.radius.0;
         let ry = 1.3 * r * shape.palm_thickness;
-        add(self.base, add(scale(self.side, r * a.cos()), scale(self.up, ry * a.sin())))
+        add(
+            self.base,
+            add(scale(self.side, r * a.cos()), scale(self.up, ry * a.sin())),
+        )
     }
 
     /// One of the two tip vertices (0: towards −side, 1: towards +side) and its axial position.

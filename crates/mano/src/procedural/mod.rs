@@ -106,11 +106,21 @@ fn grasp_types_fitted(model: &ManoModel, surf: &surface::Surface) -> Vec<(&'stat
 /// Thumb angles (on a grid over the ranges of motion) that bring the centre of the thumb's
 /// pad closest to the mean of the centres of the `target` fingers' pads, with the fingers
 /// posed as in `posture`. Uses the rig only (the PCA basis is not needed).
-fn fit_thumb(model: &ManoModel, surf: &surface::Surface, posture: &poses::Posture, target: &[&str]) -> poses::ThumbAngles {
+fn fit_thumb(
+    model: &ManoModel,
+    surf: &surface::Surface,
+    posture: &poses::Posture,
+    target: &[&str],
+) -> poses::ThumbAngles {
     use candle_core::{DType, Device, Tensor};
     let grid: Vec<poses::ThumbAngles> = (0..6)
         .flat_map(|a| (0..6).flat_map(move |b| (0..5).flat_map(move |c| (0..5).map(move |d| (a, b, c, d)))))
-        .map(|(a, b, c, d)| poses::ThumbAngles { cmc_flex: 10.0 * a as f64, cmc_abd: 10.0 * b as f64, mcp: 15.0 * c as f64, ip: 15.0 * d as f64 })
+        .map(|(a, b, c, d)| poses::ThumbAngles {
+            cmc_flex: 10.0 * a as f64,
+            cmc_abd: 10.0 * b as f64,
+            mcp: 15.0 * c as f64,
+            ip: 15.0 * d as f64,
+        })
         .collect();
     let poses: Vec<f64> = grid
         .iter()
@@ -118,12 +128,28 @@ fn fit_thumb(model: &ManoModel, surf: &surface::Surface, posture: &poses::Postur
         .collect();
     let dev = Device::Cpu;
     let n = grid.len();
-    let opts = crate::LayerOptions { pose_space: crate::PoseSpace::AxisAngle, flat_hand_mean: true, ignore_betas: false, with_fingertips: false };
+    let opts = crate::LayerOptions {
+        pose_space: crate::PoseSpace::AxisAngle,
+        flat_hand_mean: true,
+        ignore_betas: false,
+        with_fingertips: false,
+    };
     let layer = crate::ManoLayer::new(model, opts, DType::F64, &dev).expect("the procedural rig is valid");
     let z = |w: usize| Tensor::zeros((n, w), DType::F64, &dev).expect("zeros");
-    let params = crate::ManoParams::new(z(model.num_betas), z(3), Tensor::from_vec(poses, (n, HAND_POSE_DIM), &dev).expect("poses"), z(3), crate::PoseSpace::AxisAngle)
-        .expect("valid parameters");
-    let verts: Vec<Vec<Vec<f64>>> = layer.forward(&params).expect("forward").vertices.to_vec3().expect("vertices");
+    let params = crate::ManoParams::new(
+        z(model.num_betas),
+        z(3),
+        Tensor::from_vec(poses, (n, HAND_POSE_DIM), &dev).expect("poses"),
+        z(3),
+        crate::PoseSpace::AxisAngle,
+    )
+    .expect("valid parameters");
+    let verts: Vec<Vec<Vec<f64>>> = layer
+        .forward(&params)
+        .expect("forward")
+        .vertices
+        .to_vec3()
+        .expect("vertices");
     let centre = |hand: &Vec<Vec<f64>>, region: &str| -> [f64; 3] {
         let ids = &model.regions[region];
         let mut c = [0.0; 3];
@@ -136,10 +162,14 @@ fn fit_thumb(model: &ManoModel, surf: &surface::Surface, posture: &poses::Postur
     };
     let cost = |hand: &Vec<Vec<f64>>| {
         let t = centre(hand, "thumb");
-        let goal = target.iter().map(|r| centre(hand, r)).fold([0.0; 3], |acc, c| vec3::add(acc, vec3::scale(c, 1.0 / target.len() as f64)));
+        let goal = target.iter().map(|r| centre(hand, r)).fold([0.0; 3], |acc, c| {
+            vec3::add(acc, vec3::scale(c, 1.0 / target.len() as f64))
+        });
         vec3::norm(vec3::sub(t, goal))
     };
-    let best = (0..n).min_by(|&a, &b| cost(&verts[a]).partial_cmp(&cost(&verts[b])).unwrap()).expect("non-empty grid");
+    let best = (0..n)
+        .min_by(|&a, &b| cost(&verts[a]).partial_cmp(&cost(&verts[b])).unwrap())
+        .expect("non-empty grid");
     grid[best]
 }
 
@@ -215,13 +245,19 @@ mod tests {
         let length = vec3::norm(vec3::sub(tip, j[0]));
         assert!((0.17..=0.20).contains(&length), "hand length {length}");
         // Palm width across the knuckles: 7.5–9 cm.
-        let zs: Vec<f64> = surf.palm[6].iter().map(|c| surf.positions[c.unwrap() as usize][2]).collect();
+        let zs: Vec<f64> = surf.palm[6]
+            .iter()
+            .map(|c| surf.positions[c.unwrap() as usize][2])
+            .collect();
         let width = zs.iter().cloned().fold(f64::MIN, f64::max) - zs.iter().cloned().fold(f64::MAX, f64::min);
         assert!((0.075..=0.09).contains(&width), "palm width {width}");
         // Finger diameters at the proximal phalanx: 1.4–2.0 cm.
         for d in 0..4 {
             let ring = &surf.digit_rings[d][1];
-            let zs: Vec<f64> = ring.iter().map(|&i| vec3::dot(surf.positions[i as usize], surf.digits[d].side)).collect();
+            let zs: Vec<f64> = ring
+                .iter()
+                .map(|&i| vec3::dot(surf.positions[i as usize], surf.digits[d].side))
+                .collect();
             let dia = zs.iter().cloned().fold(f64::MIN, f64::max) - zs.iter().cloned().fold(f64::MAX, f64::min);
             assert!((0.014..=0.020).contains(&dia), "finger {d} diameter {dia}");
         }
@@ -247,7 +283,11 @@ mod tests {
         for (d, digit) in surf.digits.iter().enumerate() {
             for (k, &jid) in anatomy::DIGIT_JOINTS[d].iter().enumerate() {
                 let want = vec3::add(digit.base, vec3::scale(digit.dir, digit.joint_s[k]));
-                assert!(vec3::norm(vec3::sub(j[jid], want)) < 1e-9, "digit {d} joint {k}: {:?} vs {want:?}", j[jid]);
+                assert!(
+                    vec3::norm(vec3::sub(j[jid], want)) < 1e-9,
+                    "digit {d} joint {k}: {:?} vs {want:?}",
+                    j[jid]
+                );
             }
         }
     }
@@ -257,7 +297,9 @@ mod tests {
         let m = model();
         let s = m.num_betas;
         let along = |b: usize, amount: f64| -> Vec<f64> {
-            (0..m.v_template.len()).map(|k| m.v_template[k] + amount * m.shapedirs[k * s + b]).collect()
+            (0..m.v_template.len())
+                .map(|k| m.v_template[k] + amount * m.shapedirs[k * s + b])
+                .collect()
         };
         let length = |verts: &[f64]| {
             let j = joints(m, verts);
@@ -267,7 +309,10 @@ mod tests {
         let base = length(&m.v_template);
         // β_size = +1 scales the hand by 1 + σ (uniform scale about the wrist at the origin).
         let grown = length(&along(0, 1.0));
-        assert!((grown / base - (1.0 + SHAPE_COMPONENTS[0].1)).abs() < 1e-9, "{grown} / {base}");
+        assert!(
+            (grown / base - (1.0 + SHAPE_COMPONENTS[0].1)).abs() < 1e-9,
+            "{grown} / {base}"
+        );
         // Finger length moves the fingertip and the finger joints, not the wrist.
         let j0 = joints(m, &m.v_template);
         let j1 = joints(m, &along(2, 1.0));
@@ -292,27 +337,54 @@ mod tests {
         use candle_core::{DType, Device, Tensor};
         let m = model();
         let dev = Device::Cpu;
-        let opts = crate::LayerOptions { pose_space: crate::PoseSpace::AxisAngle, flat_hand_mean: true, ignore_betas: false, with_fingertips: false };
+        let opts = crate::LayerOptions {
+            pose_space: crate::PoseSpace::AxisAngle,
+            flat_hand_mean: true,
+            ignore_betas: false,
+            with_fingertips: false,
+        };
         let layer = crate::ManoLayer::new(m, opts, DType::F64, &dev).unwrap();
         let z = |w: usize| Tensor::zeros((1, w), DType::F64, &dev).unwrap();
-        let p = crate::ManoParams::new(z(10), z(3), Tensor::from_slice(pose, (1, 45), &dev).unwrap(), z(3), crate::PoseSpace::AxisAngle).unwrap();
-        let posed: Vec<f64> = layer.forward(&p).unwrap().vertices.flatten_all().unwrap().to_vec1().unwrap();
+        let p = crate::ManoParams::new(
+            z(10),
+            z(3),
+            Tensor::from_slice(pose, (1, 45), &dev).unwrap(),
+            z(3),
+            crate::PoseSpace::AxisAngle,
+        )
+        .unwrap();
+        let posed: Vec<f64> = layer
+            .forward(&p)
+            .unwrap()
+            .vertices
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
         let g = global_rotations(m, pose);
         let pt = |a: &[f64], i: u32| [a[3 * i as usize], a[3 * i as usize + 1], a[3 * i as usize + 2]];
         let mut inverted = 0;
         let mut inverted_off_crease = 0;
         let mut stretch: f64 = 0.0;
-        let rigid = |i: u32| m.weights[i as usize * NUM_JOINTS..(i as usize + 1) * NUM_JOINTS].iter().any(|&w| w > 0.999);
+        let rigid = |i: u32| {
+            m.weights[i as usize * NUM_JOINTS..(i as usize + 1) * NUM_JOINTS]
+                .iter()
+                .any(|&w| w > 0.999)
+        };
         for f in &m.faces {
-            let normal = |a: &[f64]| vec3::cross(vec3::sub(pt(a, f[1]), pt(a, f[0])), vec3::sub(pt(a, f[2]), pt(a, f[0])));
+            let normal =
+                |a: &[f64]| vec3::cross(vec3::sub(pt(a, f[1]), pt(a, f[0])), vec3::sub(pt(a, f[2]), pt(a, f[0])));
             let (n_rest, n_posed) = (normal(&m.v_template), normal(&posed));
             let mut w = [0.0; NUM_JOINTS];
             for &i in f {
-                for j in 0..NUM_JOINTS {
-                    w[j] += m.weights[i as usize * NUM_JOINTS + j];
+                let row = &m.weights[i as usize * NUM_JOINTS..(i as usize + 1) * NUM_JOINTS];
+                for (acc, x) in w.iter_mut().zip(row) {
+                    *acc += x;
                 }
             }
-            let dom = (0..NUM_JOINTS).max_by(|&a, &b| w[a].partial_cmp(&w[b]).unwrap()).unwrap();
+            let dom = (0..NUM_JOINTS)
+                .max_by(|&a, &b| w[a].partial_cmp(&w[b]).unwrap())
+                .unwrap();
             let r = g[dom];
             let rotated = [0, 1, 2].map(|i| r[3 * i] * n_rest[0] + r[3 * i + 1] * n_rest[1] + r[3 * i + 2] * n_rest[2]);
             if vec3::dot(rotated, n_posed) <= 0.0 {
@@ -341,8 +413,14 @@ mod tests {
                 *[&mut f.mcp, &mut f.pip, &mut f.dip][joint] = 90.0;
                 let pose = poses::to_axis_angle(&posture, &surf.digits);
                 let (inverted, _, stretch) = deformation(&pose);
-                assert_eq!(inverted, 0, "finger {finger} joint {joint} at 90°: {inverted} inverted faces");
-                assert!(stretch < 2.0, "finger {finger} joint {joint}: edges stretched {stretch:.2}×");
+                assert_eq!(
+                    inverted, 0,
+                    "finger {finger} joint {joint} at 90°: {inverted} inverted faces"
+                );
+                assert!(
+                    stretch < 2.0,
+                    "finger {finger} joint {joint}: edges stretched {stretch:.2}×"
+                );
             }
         }
     }
@@ -353,8 +431,14 @@ mod tests {
             // Where flexed skin folds onto itself at a crease (the palm under a fully flexed
             // knuckle), a few faces may turn over; nowhere else.
             let (inverted, off_crease, stretch) = deformation(&named_hand_pose(pose));
-            assert_eq!(off_crease, 0, "{pose:?}: {off_crease} inverted faces away from the creases");
-            assert!(inverted <= 15, "{pose:?}: {inverted} inverted faces (1 % of the faces is the bound)");
+            assert_eq!(
+                off_crease, 0,
+                "{pose:?}: {off_crease} inverted faces away from the creases"
+            );
+            assert!(
+                inverted <= 15,
+                "{pose:?}: {inverted} inverted faces (1 % of the faces is the bound)"
+            );
             assert!(stretch < 2.5, "{pose:?}: edges stretched {stretch:.2}×");
         }
     }
@@ -368,7 +452,10 @@ mod tests {
         let m = model();
         let surf = surface::build(&HandShape::default());
         let types = grasp_types_fitted(m, &surf);
-        let samples: Vec<[f64; HAND_POSE_DIM]> = poses::sample_postures(&types, POSTURE_SAMPLES, POSTURE_SEED).iter().map(|p| poses::to_axis_angle(p, &surf.digits)).collect();
+        let samples: Vec<[f64; HAND_POSE_DIM]> = poses::sample_postures(&types, POSTURE_SAMPLES, POSTURE_SEED)
+            .iter()
+            .map(|p| poses::to_axis_angle(p, &surf.digits))
+            .collect();
         let row = |k: usize| &m.hands_components[k * 45..(k + 1) * 45];
         let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         for k in 0..10 {
@@ -377,10 +464,16 @@ mod tests {
             }
             let r = row(k);
             let n2 = dot(r, r);
-            let c: Vec<f64> = samples.iter().map(|s| (0..45).map(|i| r[i] * (s[i] - m.hands_mean[i])).sum::<f64>() / n2).collect();
+            let c: Vec<f64> = samples
+                .iter()
+                .map(|s| (0..45).map(|i| r[i] * (s[i] - m.hands_mean[i])).sum::<f64>() / n2)
+                .collect();
             let mean = c.iter().sum::<f64>() / c.len() as f64;
             let var = c.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (c.len() - 1) as f64;
-            assert!(mean.abs() < 1e-9 && (var - 1.0).abs() < 1e-6, "component {k}: mean {mean}, variance {var}");
+            assert!(
+                mean.abs() < 1e-9 && (var - 1.0).abs() < 1e-6,
+                "component {k}: mean {mean}, variance {var}"
+            );
         }
         // Variances decrease.
         for k in 1..45 {
@@ -391,7 +484,14 @@ mod tests {
     #[test]
     fn build_is_deterministic() {
         let (a, b) = (build(), model().clone());
-        for (name, x, y) in [("v_template", &a.v_template, &b.v_template), ("shapedirs", &a.shapedirs, &b.shapedirs), ("weights", &a.weights, &b.weights), ("J_regressor", &a.j_regressor, &b.j_regressor), ("hands_components", &a.hands_components, &b.hands_components), ("hands_mean", &a.hands_mean, &b.hands_mean)] {
+        for (name, x, y) in [
+            ("v_template", &a.v_template, &b.v_template),
+            ("shapedirs", &a.shapedirs, &b.shapedirs),
+            ("weights", &a.weights, &b.weights),
+            ("J_regressor", &a.j_regressor, &b.j_regressor),
+            ("hands_components", &a.hands_components, &b.hands_components),
+            ("hands_mean", &a.hands_mean, &b.hands_mean),
+        ] {
             let diff = x.iter().zip(y.iter()).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
             assert!(diff == 0.0, "{name} differs between two builds by {diff:e}");
         }

@@ -68,20 +68,84 @@ fn fingers(mcp: f64, pip: f64, dip: f64, spread: f64) -> [FingerAngles; 4] {
 
 /// Grasp postures of Feix et al.'s taxonomy that the PCA space is fitted to (name, posture).
 pub fn grasp_types() -> Vec<(&'static str, Posture)> {
-    let t = |cmc_flex, cmc_abd, mcp, ip| ThumbAngles { cmc_flex, cmc_abd, mcp, ip };
+    let t = |cmc_flex, cmc_abd, mcp, ip| ThumbAngles {
+        cmc_flex,
+        cmc_abd,
+        mcp,
+        ip,
+    };
     let graded = |a: [f64; 3], b: [f64; 3], c: [f64; 3], d: [f64; 3]| {
-        [a, b, c, d].map(|x| FingerAngles { mcp: x[0], spread: 0.0, pip: x[1], dip: x[2] })
+        [a, b, c, d].map(|x| FingerAngles {
+            mcp: x[0],
+            spread: 0.0,
+            pip: x[1],
+            dip: x[2],
+        })
     };
     vec![
-        ("large_diameter", Posture { fingers: fingers(35.0, 45.0, 25.0, 0.0), thumb: t(10.0, 45.0, 15.0, 10.0) }),
-        ("medium_wrap", Posture { fingers: fingers(55.0, 65.0, 40.0, 0.0), thumb: t(20.0, 40.0, 25.0, 20.0) }),
-        ("small_diameter", Posture { fingers: fingers(75.0, 95.0, 55.0, 0.0), thumb: t(30.0, 30.0, 35.0, 35.0) }),
-        ("tip_pinch", Posture { fingers: graded([45., 55., 35.], [30., 40., 25.], [25., 35., 20.], [20., 30., 20.]), thumb: t(5.0, 50.0, 20.0, 20.0) }),
-        ("tripod", Posture { fingers: graded([40., 50., 30.], [45., 50., 30.], [30., 40., 25.], [25., 35., 20.]), thumb: t(10.0, 50.0, 20.0, 15.0) }),
-        ("lateral_pinch", Posture { fingers: graded([70., 85., 45.], [80., 95., 55.], [80., 95., 55.], [80., 95., 55.]), thumb: t(15.0, 15.0, 20.0, 15.0) }),
-        ("sphere", Posture { fingers: fingers(35.0, 40.0, 25.0, 15.0), thumb: t(10.0, 50.0, 15.0, 10.0) }),
-        ("disk", Posture { fingers: fingers(20.0, 25.0, 15.0, 20.0), thumb: t(5.0, 45.0, 10.0, 5.0) }),
-        ("prismatic_4_finger", Posture { fingers: fingers(45.0, 15.0, 10.0, 0.0), thumb: t(10.0, 45.0, 15.0, 10.0) }),
+        (
+            "large_diameter",
+            Posture {
+                fingers: fingers(35.0, 45.0, 25.0, 0.0),
+                thumb: t(10.0, 45.0, 15.0, 10.0),
+            },
+        ),
+        (
+            "medium_wrap",
+            Posture {
+                fingers: fingers(55.0, 65.0, 40.0, 0.0),
+                thumb: t(20.0, 40.0, 25.0, 20.0),
+            },
+        ),
+        (
+            "small_diameter",
+            Posture {
+                fingers: fingers(75.0, 95.0, 55.0, 0.0),
+                thumb: t(30.0, 30.0, 35.0, 35.0),
+            },
+        ),
+        (
+            "tip_pinch",
+            Posture {
+                fingers: graded([45., 55., 35.], [30., 40., 25.], [25., 35., 20.], [20., 30., 20.]),
+                thumb: t(5.0, 50.0, 20.0, 20.0),
+            },
+        ),
+        (
+            "tripod",
+            Posture {
+                fingers: graded([40., 50., 30.], [45., 50., 30.], [30., 40., 25.], [25., 35., 20.]),
+                thumb: t(10.0, 50.0, 20.0, 15.0),
+            },
+        ),
+        (
+            "lateral_pinch",
+            Posture {
+                fingers: graded([70., 85., 45.], [80., 95., 55.], [80., 95., 55.], [80., 95., 55.]),
+                thumb: t(15.0, 15.0, 20.0, 15.0),
+            },
+        ),
+        (
+            "sphere",
+            Posture {
+                fingers: fingers(35.0, 40.0, 25.0, 15.0),
+                thumb: t(10.0, 50.0, 15.0, 10.0),
+            },
+        ),
+        (
+            "disk",
+            Posture {
+                fingers: fingers(20.0, 25.0, 15.0, 20.0),
+                thumb: t(5.0, 45.0, 10.0, 5.0),
+            },
+        ),
+        (
+            "prismatic_4_finger",
+            Posture {
+                fingers: fingers(45.0, 15.0, 10.0, 0.0),
+                thumb: t(10.0, 45.0, 15.0, 10.0),
+            },
+        ),
         ("fist", named_posture(NamedPose::Fist)),
     ]
 }
@@ -104,16 +168,46 @@ pub fn named_posture(p: NamedPose) -> Posture {
         NamedPose::Flat => Posture::default(),
         NamedPose::Fist => Posture {
             fingers: fingers(85.0, 100.0, 60.0, 0.0),
-            thumb: ThumbAngles { cmc_flex: 35.0, cmc_abd: 20.0, mcp: 35.0, ip: 40.0 },
+            thumb: ThumbAngles {
+                cmc_flex: 35.0,
+                cmc_abd: 20.0,
+                mcp: 35.0,
+                ip: 40.0,
+            },
         },
         NamedPose::Pinch => Posture {
             fingers: [
-                FingerAngles { mcp: 40.0, spread: 0.0, pip: 55.0, dip: 30.0 },
-                FingerAngles { mcp: 25.0, spread: 0.0, pip: 30.0, dip: 15.0 },
-                FingerAngles { mcp: 20.0, spread: 0.0, pip: 25.0, dip: 15.0 },
-                FingerAngles { mcp: 15.0, spread: 0.0, pip: 20.0, dip: 10.0 },
+                FingerAngles {
+                    mcp: 40.0,
+                    spread: 0.0,
+                    pip: 55.0,
+                    dip: 30.0,
+                },
+                FingerAngles {
+                    mcp: 25.0,
+                    spread: 0.0,
+                    pip: 30.0,
+                    dip: 15.0,
+                },
+                FingerAngles {
+                    mcp: 20.0,
+                    spread: 0.0,
+                    pip: 25.0,
+                    dip: 15.0,
+                },
+                FingerAngles {
+                    mcp: 15.0,
+                    spread: 0.0,
+                    pip: 20.0,
+                    dip: 10.0,
+                },
             ],
-            thumb: ThumbAngles { cmc_flex: 5.0, cmc_abd: 50.0, mcp: 20.0, ip: 20.0 },
+            thumb: ThumbAngles {
+                cmc_flex: 5.0,
+                cmc_abd: 50.0,
+                mcp: 20.0,
+                ip: 20.0,
+            },
         },
     }
 }
@@ -137,7 +231,10 @@ pub(crate) fn to_axis_angle(posture: &Posture, digits: &[Digit]) -> [f64; HAND_P
         let d = &digits[f];
         let flex_axis = scale(d.side, -1.0);
         let ids = DIGIT_JOINTS[f];
-        set(ids[0], mat3_mul(&rot(d.up, spread_sign[f] * a.spread), &rot(flex_axis, a.mcp)));
+        set(
+            ids[0],
+            mat3_mul(&rot(d.up, spread_sign[f] * a.spread), &rot(flex_axis, a.mcp)),
+        );
         set(ids[1], rot(flex_axis, a.pip));
         set(ids[2], rot(flex_axis, a.dip));
     }
@@ -149,7 +246,13 @@ pub(crate) fn to_axis_angle(posture: &Posture, digits: &[Digit]) -> [f64; HAND_P
     let palmar = orthogonal_unit([0.0, -1.0, 0.0], th.dir);
     let a = &posture.thumb;
     let ids = DIGIT_JOINTS[THUMB];
-    set(ids[0], mat3_mul(&rot(cross(th.dir, palmar), a.cmc_abd), &rot([0.0, -1.0, 0.0], a.cmc_flex)));
+    set(
+        ids[0],
+        mat3_mul(
+            &rot(cross(th.dir, palmar), a.cmc_abd),
+            &rot([0.0, -1.0, 0.0], a.cmc_flex),
+        ),
+    );
     set(ids[1], rot(flex_axis, a.mcp));
     set(ids[2], rot(flex_axis, a.ip));
     out
@@ -169,7 +272,8 @@ pub fn sample_postures(types: &[(&str, Posture)], n: usize, seed: u64) -> Vec<Po
         .map(|i| {
             let base = types[i % types.len()].1;
             let k: f64 = rng.random_range(0.85..1.15);
-            let mut jitter = |x: f64, flexion: f64| x * (1.0 + (k - 1.0) * flexion) + noise.sample(&mut rng) * (0.5 + 0.5 * flexion);
+            let mut jitter =
+                |x: f64, flexion: f64| x * (1.0 + (k - 1.0) * flexion) + noise.sample(&mut rng) * (0.5 + 0.5 * flexion);
             let fingers = base.fingers.map(|f| FingerAngles {
                 mcp: clamp(MCP_RANGE, jitter(f.mcp, 1.0)),
                 spread: clamp(SPREAD_RANGE, jitter(f.spread, 0.0)),
@@ -201,8 +305,12 @@ pub(crate) fn pca(samples: &[[f64; HAND_POSE_DIM]]) -> (Vec<f64>, Vec<f64>) {
             mean[k] += s[k] / n;
         }
     }
-    let cov = faer::Mat::<f64>::from_fn(d, d, |i, j| samples.iter().map(|s| (s[i] - mean[i]) * (s[j] - mean[j])).sum::<f64>() / (n - 1.0));
-    let eig = cov.self_adjoint_eigen(faer::Side::Lower).expect("covariance eigendecomposition");
+    let cov = faer::Mat::<f64>::from_fn(d, d, |i, j| {
+        samples.iter().map(|s| (s[i] - mean[i]) * (s[j] - mean[j])).sum::<f64>() / (n - 1.0)
+    });
+    let eig = cov
+        .self_adjoint_eigen(faer::Side::Lower)
+        .expect("covariance eigendecomposition");
     let (u, s) = (eig.U(), eig.S());
     let mut order: Vec<usize> = (0..d).collect();
     order.sort_by(|&a, &b| s[b].partial_cmp(&s[a]).unwrap());
@@ -210,7 +318,10 @@ pub(crate) fn pca(samples: &[[f64; HAND_POSE_DIM]]) -> (Vec<f64>, Vec<f64>) {
     for &c in &order {
         let sd = s[c].max(0.0).sqrt();
         let col: Vec<f64> = (0..d).map(|r| u[(r, c)]).collect();
-        let big = col.iter().cloned().fold(0.0f64, |m, x| if x.abs() > m.abs() { x } else { m });
+        let big = col
+            .iter()
+            .cloned()
+            .fold(0.0f64, |m, x| if x.abs() > m.abs() { x } else { m });
         let sign = if big < 0.0 { -1.0 } else { 1.0 };
         comps.extend(col.iter().map(|x| sign * sd * x));
     }

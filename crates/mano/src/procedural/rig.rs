@@ -24,7 +24,10 @@ pub(crate) fn regressor(surface: &Surface) -> Vec<f64> {
             j[joint * v + i as usize] += 1.0 / ids.len() as f64;
         }
     };
-    let wrist: Vec<u32> = surface.palm[1].iter().map(|c| c.expect("wrist ring is whole")).collect();
+    let wrist: Vec<u32> = surface.palm[1]
+        .iter()
+        .map(|c| c.expect("wrist ring is whole"))
+        .collect();
     set(0, &wrist);
     for (dgt, d) in surface.digits.iter().enumerate() {
         let ids = DIGIT_JOINTS[dgt];
@@ -43,8 +46,15 @@ pub(crate) fn regressor(surface: &Surface) -> Vec<f64> {
 /// Weights along a digit: the wrist, then its three joints, with smoothstep transitions of
 /// half-width `h[k]` centred on each joint (at most two non-zero at any point).
 fn chain_weights(s: f64, d: &Digit, h: [f64; 3]) -> [f64; 4] {
-    let u: Vec<f64> = (0..3).map(|k| smoothstep((s - d.joint_s[k] + h[k]) / (2.0 * h[k]))).collect();
-    [1.0 - u[0], u[0] * (1.0 - u[1]), u[0] * u[1] * (1.0 - u[2]), u[0] * u[1] * u[2]]
+    let u: Vec<f64> = (0..3)
+        .map(|k| smoothstep((s - d.joint_s[k] + h[k]) / (2.0 * h[k])))
+        .collect();
+    [
+        1.0 - u[0],
+        u[0] * (1.0 - u[1]),
+        u[0] * u[1] * (1.0 - u[2]),
+        u[0] * u[1] * u[2],
+    ]
 }
 
 /// Skinning weights [V][16]: digits along their chain; palm vertices between the wrist, the
@@ -79,7 +89,11 @@ pub(crate) fn weights(surface: &Surface, size: f64) -> Vec<f64> {
                 let near = 1.0 - smoothstep((rho - thumb.radius.0) / (0.02 * size));
                 let wt = along * near;
                 let total = wf + wt;
-                let (wf, wt) = if total > 1.0 { (wf / total, wt / total) } else { (wf, wt) };
+                let (wf, wt) = if total > 1.0 {
+                    (wf / total, wt / total)
+                } else {
+                    (wf, wt)
+                };
                 row[0] += 1.0 - wf - wt;
                 row[DIGIT_JOINTS[finger][0]] += wf;
                 row[DIGIT_JOINTS[THUMB][0]] += wt;
@@ -122,7 +136,11 @@ pub(crate) fn regions(surface: &Surface) -> (BTreeMap<String, Vec<u32>>, BTreeMa
         fingers.insert(name.to_string(), all);
     }
     // Palm centre: palmar columns 28–31 of palm rings 3 and 4.
-    let palm: Vec<u32> = [3, 4].iter().flat_map(|&r| (28..32).map(move |c| (r, c))).map(|(r, c)| surface.palm[r][c].unwrap()).collect();
+    let palm: Vec<u32> = [3, 4]
+        .iter()
+        .flat_map(|&r| (28..32).map(move |c| (r, c)))
+        .map(|(r, c)| surface.palm[r][c].unwrap())
+        .collect();
     prior.insert(REGION_NAMES[5].to_string(), palm);
     (prior, fingers)
 }
@@ -131,4 +149,3 @@ pub(crate) fn regions(surface: &Surface) -> (BTreeMap<String, Vec<u32>>, BTreeMa
 pub(crate) fn fingertips(surface: &Surface) -> [u32; 5] {
     DIGIT_OF_FINGER.map(|d| surface.tips[d][0])
 }
-

@@ -30,7 +30,12 @@ pub(crate) enum Part {
     Palm { ring: usize, col: usize },
     /// A digit's ring `ring` (1-based; 0 is the shared base ring), vertex `k`; `s` is the distance
     /// along the digit's axis from its first joint, metres.
-    Digit { digit: usize, ring: usize, k: usize, s: f64 },
+    Digit {
+        digit: usize,
+        ring: usize,
+        k: usize,
+        s: f64,
+    },
     /// One of the two vertices closing a digit's tip.
     Tip { digit: usize, which: usize, s: f64 },
 }
@@ -54,7 +59,11 @@ pub(crate) struct Surface {
 /// right), then −18°, …, −162° across the palm; cos along the finger's side axis (+z), sin
 /// along its dorsal axis.
 pub(crate) fn finger_angle(k: usize) -> f64 {
-    let deg = if k < 5 { 162.0 - 36.0 * k as f64 } else { -18.0 - 36.0 * (k - 5) as f64 };
+    let deg = if k < 5 {
+        162.0 - 36.0 * k as f64
+    } else {
+        -18.0 - 36.0 * (k - 5) as f64
+    };
     deg.to_radians()
 }
 
@@ -123,7 +132,9 @@ pub(crate) fn build(shape: &HandShape) -> Surface {
     let pv = |r: usize, c: usize| palm[r][c].expect("palm vertex exists");
     // The thumb's first joint (CMC) sits inside the palm: halfway between the port's centre
     // and four palm vertices further in (the regressor uses the same weights).
-    let cmc = thumb_cmc_weights(&palm).iter().fold([0.0; 3], |acc, &(i, w)| add(acc, scale(positions[i as usize], w)));
+    let cmc = thumb_cmc_weights(&palm)
+        .iter()
+        .fold([0.0; 3], |acc, &(i, w)| add(acc, scale(positions[i as usize], w)));
     digits[THUMB] = shape.thumb(cmc);
 
     // Base rings: finger knuckle columns; the thumb port's boundary, in cyclic order.
@@ -131,7 +142,11 @@ pub(crate) fn build(shape: &HandShape) -> Surface {
     let mut digit_rings: Vec<Vec<Vec<u32>>> = Vec::new();
     let mut tips: Vec<[u32; 2]> = Vec::new();
     for (dgt, d) in digits.iter().enumerate() {
-        let base: Vec<u32> = if dgt == THUMB { port.clone() } else { (0..RING).map(|k| pv(6, knuckle_column(dgt, k))).collect() };
+        let base: Vec<u32> = if dgt == THUMB {
+            port.clone()
+        } else {
+            (0..RING).map(|k| pv(6, knuckle_column(dgt, k))).collect()
+        };
         // Ring angles around the digit axis: fixed for fingers; for the thumb, those of the port
         // boundary, blended to uniform spacing by its second ring (so no twist, and rings at
         // the joints are symmetric about the axis).
@@ -149,7 +164,9 @@ pub(crate) fn build(shape: &HandShape) -> Surface {
                 unwrapped.push(a);
             }
             let dir = (unwrapped[RING - 1] - unwrapped[0]).signum();
-            let uniform: Vec<f64> = (0..RING).map(|k| raw[0] + dir * 2.0 * std::f64::consts::PI * k as f64 / RING as f64).collect();
+            let uniform: Vec<f64> = (0..RING)
+                .map(|k| raw[0] + dir * 2.0 * std::f64::consts::PI * k as f64 / RING as f64)
+                .collect();
             let blended: Vec<f64> = unwrapped.iter().zip(&uniform).map(|(a, u)| 0.5 * (a + u)).collect();
             vec![blended, uniform]
         } else {
@@ -161,7 +178,17 @@ pub(crate) fn build(shape: &HandShape) -> Surface {
             let ring: Vec<u32> = (0..RING)
                 .map(|k| {
                     let p = d.ring_point(s, ring_angles[k], shape);
-                    push(p, Part::Digit { digit: dgt, ring: ri + 1, k, s }, &mut positions, &mut parts)
+                    push(
+                        p,
+                        Part::Digit {
+                            digit: dgt,
+                            ring: ri + 1,
+                            k,
+                            s,
+                        },
+                        &mut positions,
+                        &mut parts,
+                    )
                 })
                 .collect();
             rings.push(ring);
@@ -187,14 +214,21 @@ pub(crate) fn build(shape: &HandShape) -> Surface {
     for r in 0..PALM_RINGS - 1 {
         for c in 0..PALM_COLUMNS {
             let c1 = (c + 1) % PALM_COLUMNS;
-            let in_port = (r == PORT_RINGS[0] || r == PORT_RINGS[1]) && PORT_COLUMNS.windows(2).any(|w| w[0] == c && w[1] == c1);
+            let in_port =
+                (r == PORT_RINGS[0] || r == PORT_RINGS[1]) && PORT_COLUMNS.windows(2).any(|w| w[0] == c && w[1] == c1);
             if !in_port {
                 quad(pv(r, c), pv(r, c1), pv(r + 1, c1), pv(r + 1, c), &mut faces);
             }
         }
     }
     for f in 0..3 {
-        quad(pv(6, 5 * f + 4), pv(6, 5 * f + 5), pv(6, 34 - 5 * f), pv(6, 35 - 5 * f), &mut faces);
+        quad(
+            pv(6, 5 * f + 4),
+            pv(6, 5 * f + 5),
+            pv(6, 34 - 5 * f),
+            pv(6, 35 - 5 * f),
+            &mut faces,
+        );
     }
     for (dgt, rings) in digit_rings.iter().enumerate() {
         for pair in rings.windows(2) {
@@ -217,18 +251,41 @@ pub(crate) fn build(shape: &HandShape) -> Surface {
         faces.push([b, last[7], a]);
     }
     orient_outward(&positions, &mut faces);
-    Surface { positions, faces, parts, digit_rings, tips, palm, digits }
+    Surface {
+        positions,
+        faces,
+        parts,
+        digit_rings,
+        tips,
+        palm,
+        digits,
+    }
 }
 
 /// Regressor weights of the thumb's CMC joint: half on the port boundary, half on four palm
 /// vertices of ring 3 about 2.5 cm inwards (columns 4 and 5 dorsal, 34 and 35 palmar).
 pub(crate) fn thumb_cmc_weights(palm: &[Vec<Option<u32>>]) -> Vec<(u32, f64)> {
     let pv = |r: usize, c: usize| palm[r][c].expect("palm vertex exists");
-    let mut w: Vec<(u32, f64)> = [(2, 38), (2, 39), (2, 0), (2, 1), (3, 1), (4, 1), (4, 0), (4, 39), (4, 38), (3, 38)]
-        .iter()
-        .map(|&(r, c)| (pv(r, c), 0.05))
-        .collect();
-    w.extend([(3, 4), (3, 5), (3, 34), (3, 35)].iter().map(|&(r, c)| (pv(r, c), 0.125)));
+    let mut w: Vec<(u32, f64)> = [
+        (2, 38),
+        (2, 39),
+        (2, 0),
+        (2, 1),
+        (3, 1),
+        (4, 1),
+        (4, 0),
+        (4, 39),
+        (4, 38),
+        (3, 38),
+    ]
+    .iter()
+    .map(|&(r, c)| (pv(r, c), 0.05))
+    .collect();
+    w.extend(
+        [(3, 4), (3, 5), (3, 34), (3, 35)]
+            .iter()
+            .map(|&(r, c)| (pv(r, c), 0.125)),
+    );
     w
 }
 
@@ -280,5 +337,9 @@ fn orient_outward(positions: &[V3], faces: &mut [[u32; 3]]) {
 /// Ring index (within `Surface::digit_rings[d]`) that sits on the digit's joint `joint` (1 or 2).
 pub(crate) fn joint_ring_index(d: &Digit, joint: usize) -> usize {
     let target = d.joint_s[joint];
-    1 + d.stations.iter().position(|&s| (s - target).abs() < 1e-12).expect("a ring sits on each joint")
+    1 + d
+        .stations
+        .iter()
+        .position(|&s| (s - target).abs() < 1e-12)
+        .expect("a ring sits on each joint")
 }

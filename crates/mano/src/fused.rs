@@ -1,14 +1,18 @@
-//! The vertex stage of the layer as one fused CPU operation with its own backward pass:
-//! blend shapes and pose correctives (one matrix product), linear blend skinning and the
-//! translation.
+//! The layer's two heavy stages as fused CPU operations with their own backward passes:
 //!
-//! Written as tensor operations, this stage makes candle keep and differentiate several
+//! - [`VertexStage`]: blend shapes and pose correctives (one matrix product), linear blend
+//!   skinning and the translation;
+//! - [`Chain`]: forward kinematics down the joint tree and the skinning transforms.
+//!
+//! Written as tensor operations, the vertex stage makes candle keep and differentiate several
 //! [B, V, 3]-sized intermediates, and candle's backward also forms gradients for the constant
 //! blend-shape matrices and reduces broadcasts to them; that dominated the layer's time. Here
 //! forward and backward are single passes (a `faer` matrix product, then a loop over the
 //! vertices with each vertex's sparse weights, parallel over the batch) and only the inputs
-//! that need gradients get them. Other devices use [`vertex_stage_tensor_ops`], the same
-//! equations as tensor operations; a test checks that the two agree in value and gradient.
+//! that need gradients get them. The chain, as tensor operations, is some forty small
+//! operations whose per-operation cost dominated at small batches. Other devices use the
+//! tensor-operation forms ([`vertex_stage_tensor_ops`], `ManoLayer::chain_tensor_ops`); a test
+//! checks that the two agree in value and gradient.
 
 use std::sync::Arc;
 
@@ -17,6 +21,9 @@ use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 use crate::model::NUM_JOINTS;
+
+/// Joint transform of the chain: row-major 3×3 rotation and translation.
+type Affine<F> = ([F; 9], [F; 3]);
 
 /// Values per joint transform: a row-major 3×4 [R | t].
 const T: usize = 12;
@@ -108,16 +115,20 @@ impl VertexConstants {
         let nv = self.num_vertices;
         let batch = transl.len() / 3;
         let mut verts = self.shaped(coeffs, batch);
-        verts.par_chunks_mut(3 * nv).zip(a.par_chunks(NUM_JOINTS * T)).zip(transl.par_chunks(3)).for_each(|((verts, a), tr)| {
-            let a = transforms(a);
-            for (v, p) in verts.chunks_exact_mut(3).enumerate() {
-                let t = self.blend(v, &a);
-                let q = [p[0], p[1], p[2]];
-                for i in 0..3 {
-                    p[i] = t[4 * i] * q[0] + t[4 * i + 1] * q[1] + t[4 * i + 2] * q[2] + t[4 * i + 3] + tr[i];
+        verts
+            .par_chunks_mut(3 * nv)
+            .zip(a.par_chunks(NUM_JOINTS * T))
+            .zip(transl.par_chunks(3))
+            .for_each(|((verts, a), tr)| {
+                let a = transforms(a);
+                for (v, p) in verts.chunks_exact_mut(3).enumerate() {
+                    let t = self.blend(v, &a);
+                    let q = [p[0], p[1], p[2]];
+                    for i in 0..3 {
+                        p[i] = t[4 * i] * q[0] + t[4 * i + 1] * q[1] + t[4 * i + 2] * q[2] + t[4 * i + 3] + tr[i];
+                    }
                 }
-            }
-        });
+            });
         verts
     }
 
@@ -248,7 +259,13 @@ impl CustomOp3 for VertexStage {
     ) -> Result<(CpuStorage, Shape)> {
         let b = l3.dims()[0];
         let k = &self.0;
-        let out = dispatch((s1, l1), (s2, l2), (s3, l3), |c, a, t| k.forward(c, a, t), |c, a, t| k.forward(c, a, t))?;
+        let out = dispatch(
+            (s1, l1),
+            (s2, l2),
+            (s3, l3),
+            |c, a, t| k.forward(c, a, t),
+            |c, a, t| k.forward(c, a, t),
+        )?;
         Ok((out, Shape::from((b, k.num_vertices, 3))))
     }
 
@@ -290,7 +307,13 @@ impl CustomOp3 for VertexStageGrad {
     ) -> Result<(CpuStorage, Shape)> {
         let b = l3.dims()[0];
         let k = &self.0;
-        let out = dispatch((s1, l1), (s2, l2), (s3, l3), |c, a, g| k.backward(c, a, g), |c, a, g| k.backward(c, a, g))?;
+        let out = dispatch(
+            (s1, l1),
+            (s2, l2),
+            (s3, l3),
+            |c, a, g| k.backward(c, a, g),
+            |c, a, g| k.backward(c, a, g),
+        )?;
         Ok((out, Shape::from((b, k.num_coeffs + NUM_JOINTS * T + 3))))
     }
 }
@@ -311,5 +334,225 @@ pub(crate) fn vertex_stage_tensor_ops(
     let blended = weights.broadcast_matmul(a)?.reshape((b, v, 3, 4))?;
     let ones = Tensor::ones((b, v, 1), rest.dtype(), rest.device())?;
     let homog = Tensor::cat(&[&rest, &ones], 2)?;
-    blended.broadcast_mul(&homog.unsqueeze(2)?)?.sum(3)?.broadcast_add(&transl.unsqueeze(1)?)
+    blended
+        .broadcast_mul(&homog.unsqueeze(2)?)?
+        .sum(3)?
+        .broadcast_add(&transl.unsqueeze(1)?)
+}
+
+/// Row-major 3×3 times 3×3.
+fn mul33<F: Real>(a: &[F; 9], b: &[F; 9]) -> [F; 9] {
+    let mut c = [F::zero(); 9];
+    for i in 0..3 {
+        for j in 0..3 {
+            c[3 * i + j] = a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j];
+        }
+    }
+    c
+}
+
+/// Row-major 3×3 times a vector.
+fn mul3<F: Real>(a: &[F; 9], v: &[F; 3]) -> [F; 3] {
+    [0, 1, 2].map(|i| a[3 * i] * v[0] + a[3 * i + 1] * v[1] + a[3 * i + 2] * v[2])
+}
+
+/// Transposed row-major 3×3 times a vector.
+fn mul3t<F: Real>(a: &[F; 9], v: &[F; 3]) -> [F; 3] {
+    [0, 1, 2].map(|i| a[i] * v[0] + a[3 + i] * v[1] + a[6 + i] * v[2])
+}
+
+/// Output width per joint of [`Chain`]: A_j (3×4) then the joint's posed position.
+const CHAIN_OUT: usize = 15;
+
+/// Forward kinematics (SPEC "Hand model") and the skinning transforms:
+/// (R [B, 16, 9], rest joints J [B, 16, 3]) → [B, 16, 15] holding, per joint,
+/// A_j = [G_R | G_t − G_R·J_j] (row-major 3×4), then G_t (the posed joint).
+/// G_j = G_parent ∘ [R_j | J_j − J_parent]; the root's G is [R_0 | J_0].
+pub(crate) struct Chain(pub(crate) [usize; NUM_JOINTS]);
+
+impl Chain {
+    fn globals<F: Real>(&self, rot: &[F], joints: &[F]) -> Vec<Affine<F>> {
+        let mut g: Vec<Affine<F>> = Vec::with_capacity(NUM_JOINTS);
+        for j in 0..NUM_JOINTS {
+            let r: [F; 9] = rot[9 * j..9 * j + 9].try_into().expect("9 values");
+            let jj = [joints[3 * j], joints[3 * j + 1], joints[3 * j + 2]];
+            if j == 0 {
+                g.push((r, jj));
+            } else {
+                let p = self.0[j];
+                let t = [0, 1, 2].map(|k| jj[k] - joints[3 * p + k]);
+                let (pr, pt) = g[p];
+                let moved = mul3(&pr, &t);
+                g.push((mul33(&pr, &r), [0, 1, 2].map(|k| moved[k] + pt[k])));
+            }
+        }
+        g
+    }
+
+    fn forward<F: Real>(&self, rot: &[F], joints: &[F]) -> Vec<F> {
+        let batch = joints.len() / (3 * NUM_JOINTS);
+        let mut out = vec![F::zero(); batch * NUM_JOINTS * CHAIN_OUT];
+        out.par_chunks_mut(NUM_JOINTS * CHAIN_OUT)
+            .zip(rot.par_chunks(9 * NUM_JOINTS).zip(joints.par_chunks(3 * NUM_JOINTS)))
+            .for_each(|(out, (rot, joints))| {
+                for (j, (gr, gt)) in self.globals(rot, joints).into_iter().enumerate() {
+                    let o = &mut out[CHAIN_OUT * j..CHAIN_OUT * (j + 1)];
+                    let moved = mul3(&gr, &[joints[3 * j], joints[3 * j + 1], joints[3 * j + 2]]);
+                    for i in 0..3 {
+                        o[4 * i..4 * i + 3].copy_from_slice(&gr[3 * i..3 * i + 3]);
+                        o[4 * i + 3] = gt[i] - moved[i];
+                        o[12 + i] = gt[i];
+                    }
+                }
+            });
+        out
+    }
+
+    /// Gradients (dR [16 × 9] | dJ [16 × 3]) per batch row from the output gradient.
+    fn backward<F: Real>(&self, rot: &[F], joints: &[F], grad: &[F]) -> Vec<F> {
+        let batch = joints.len() / (3 * NUM_JOINTS);
+        let mut out = vec![F::zero(); batch * NUM_JOINTS * 12];
+        out.par_chunks_mut(NUM_JOINTS * 12)
+            .zip(rot.par_chunks(9 * NUM_JOINTS))
+            .zip(
+                joints
+                    .par_chunks(3 * NUM_JOINTS)
+                    .zip(grad.par_chunks(NUM_JOINTS * CHAIN_OUT)),
+            )
+            .for_each(|((out, rot), (joints, grad))| {
+                let g = self.globals(rot, joints);
+                let jt = |j: usize| [joints[3 * j], joints[3 * j + 1], joints[3 * j + 2]];
+                let mut d_gr = [[F::zero(); 9]; NUM_JOINTS];
+                let mut d_gt = [[F::zero(); 3]; NUM_JOINTS];
+                let mut d_r = [[F::zero(); 9]; NUM_JOINTS];
+                let mut d_j = [[F::zero(); 3]; NUM_JOINTS];
+                // Through the outputs: A_R = G_R, A_t = G_t − G_R·J_j, position = G_t.
+                for j in 0..NUM_JOINTS {
+                    let o = &grad[CHAIN_OUT * j..CHAIN_OUT * (j + 1)];
+                    let da_t = [o[3], o[7], o[11]];
+                    let jj = jt(j);
+                    for i in 0..3 {
+                        for k in 0..3 {
+                            d_gr[j][3 * i + k] += o[4 * i + k] - da_t[i] * jj[k];
+                        }
+                        d_gt[j][i] += da_t[i] + o[12 + i];
+                    }
+                    let back = mul3t(&g[j].0, &da_t);
+                    for k in 0..3 {
+                        d_j[j][k] -= back[k];
+                    }
+                }
+                // Down the tree in reverse: children (higher ids) before their parents.
+                for j in (1..NUM_JOINTS).rev() {
+                    let p = self.0[j];
+                    let r: [F; 9] = rot[9 * j..9 * j + 9].try_into().expect("9 values");
+                    let t = [0, 1, 2].map(|k| jt(j)[k] - jt(p)[k]);
+                    let pr = g[p].0;
+                    // G_R_j = G_R_p · R_j
+                    for i in 0..3 {
+                        for k in 0..3 {
+                            let mut acc = F::zero();
+                            let mut acc_r = F::zero();
+                            for m in 0..3 {
+                                acc += d_gr[j][3 * i + m] * r[3 * k + m];
+                                acc_r += pr[3 * m + i] * d_gr[j][3 * m + k];
+                            }
+                            d_gr[p][3 * i + k] += acc;
+                            d_r[j][3 * i + k] += acc_r;
+                        }
+                    }
+                    // G_t_j = G_R_p · t_j + G_t_p, t_j = J_j − J_p
+                    let dgt = d_gt[j];
+                    for i in 0..3 {
+                        for k in 0..3 {
+                            d_gr[p][3 * i + k] += dgt[i] * t[k];
+                        }
+                        d_gt[p][i] += dgt[i];
+                    }
+                    let dt = mul3t(&pr, &dgt);
+                    for k in 0..3 {
+                        d_j[j][k] += dt[k];
+                        d_j[p][k] -= dt[k];
+                    }
+                }
+                // The root: G_R_0 = R_0, G_t_0 = J_0.
+                for k in 0..9 {
+                    d_r[0][k] += d_gr[0][k];
+                }
+                for k in 0..3 {
+                    d_j[0][k] += d_gt[0][k];
+                }
+                for j in 0..NUM_JOINTS {
+                    out[9 * j..9 * j + 9].copy_from_slice(&d_r[j]);
+                    out[9 * NUM_JOINTS + 3 * j..9 * NUM_JOINTS + 3 * j + 3].copy_from_slice(&d_j[j]);
+                }
+            });
+        out
+    }
+}
+
+impl candle_core::CustomOp2 for Chain {
+    fn name(&self) -> &'static str {
+        "mano-kinematic-chain"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let b = l2.dims()[0];
+        let out = match (s1, s2) {
+            (CpuStorage::F32(_), CpuStorage::F32(_)) => {
+                CpuStorage::F32(self.forward(contiguous(s1, l1, "rotations")?, contiguous(s2, l2, "joints")?))
+            }
+            (CpuStorage::F64(_), CpuStorage::F64(_)) => {
+                CpuStorage::F64(self.forward(contiguous(s1, l1, "rotations")?, contiguous(s2, l2, "joints")?))
+            }
+            _ => candle_core::bail!("kinematic chain: inputs must both be f32 or both f64"),
+        };
+        Ok((out, Shape::from((b, NUM_JOINTS, CHAIN_OUT))))
+    }
+
+    fn bwd(
+        &self,
+        rot: &Tensor,
+        joints: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let b = joints.dims()[0];
+        let all = rot.apply_op3_no_bwd(joints, &grad.contiguous()?, &ChainGrad(self.0))?;
+        let dr = all.narrow(1, 0, 9 * NUM_JOINTS)?.reshape(rot.shape())?;
+        let dj = all
+            .narrow(1, 9 * NUM_JOINTS, 3 * NUM_JOINTS)?
+            .reshape((b, NUM_JOINTS, 3))?;
+        Ok((Some(dr), Some(dj)))
+    }
+}
+
+/// The backward op of [`Chain`]: (R, J, output gradient) → [B, 16·9 + 16·3].
+struct ChainGrad([usize; NUM_JOINTS]);
+
+impl CustomOp3 for ChainGrad {
+    fn name(&self) -> &'static str {
+        "mano-kinematic-chain-backward"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let b = l2.dims()[0];
+        let chain = Chain(self.0);
+        let out = dispatch(
+            (s1, l1),
+            (s2, l2),
+            (s3, l3),
+            |r, j, g| chain.backward(r, j, g),
+            |r, j, g| chain.backward(r, j, g),
+        )?;
+        Ok((out, Shape::from((b, 12 * NUM_JOINTS))))
+    }
 }
