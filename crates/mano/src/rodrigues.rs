@@ -165,6 +165,42 @@ mod tests {
     }
 
     #[test]
+    fn gradient_near_zero_matches_finite_differences_on_both_sides_of_the_switch() {
+        // θ² = 1.4e-7 (Taylor branch), 2e-6 (exact branch, just above the switch), 0.3.
+        let w: Vec<f64> = (0..9).map(|i| (i as f64 * 0.71 + 0.2).cos()).collect();
+        let wt = Tensor::from_slice(&w, (1, 9), &Device::Cpu).unwrap();
+        let f = |r: [f64; 3]| -> f64 {
+            let m = axis_angle_to_matrix(r);
+            m.iter().zip(&w).map(|(a, b)| a * b).sum()
+        };
+        for r0 in [[3e-4, -2e-4, 1e-4], [1e-3, 8e-4, -3e-4], [0.3, 0.4, -0.2]] {
+            let r = candle_core::Var::from_slice(&r0, (1, 3), &Device::Cpu).unwrap();
+            let loss = (rodrigues(r.as_tensor()).unwrap() * &wt).unwrap().sum_all().unwrap();
+            let g: Vec<f64> = loss
+                .backward()
+                .unwrap()
+                .get(r.as_tensor())
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            for k in 0..3 {
+                let h = 1e-7;
+                let (mut a, mut b) = (r0, r0);
+                a[k] += h;
+                b[k] -= h;
+                let numeric = (f(a) - f(b)) / (2.0 * h);
+                assert!(
+                    (g[k] - numeric).abs() < 1e-7,
+                    "r = {r0:?}, d/dr{k}: {} vs {numeric}",
+                    g[k]
+                );
+            }
+        }
+    }
+
+    #[test]
     fn axis_angle_round_trips() {
         for r in [[0.3, -1.2, 0.7], [0.0, 0.0, 1e-5], [2.5, 0.3, -0.4]] {
             let back = matrix_to_axis_angle(&axis_angle_to_matrix(r));

@@ -186,7 +186,7 @@ impl HandShape {
         // The pad faces mostly palmar, a little towards the fingers; the nail the opposite way.
         let nail = orthogonal_unit([0.0, 1.0, -0.35], dir);
         // Rings from the port: two on the metacarpal, one on each joint, two between.
-        let stations = vec![0.45 * p, 0.75 * p, p, p + 0.35 * m, p + 0.7 * m, p + m];
+        let stations = vec![0.65 * p, 0.85 * p, p, p + 0.35 * m, p + 0.7 * m, p + m];
         Digit::new(
             cmc,
             dir,

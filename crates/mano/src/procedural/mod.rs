@@ -39,8 +39,23 @@ pub const DEFAULT_HAND_PATH: &str = "data/hands/procedural_right.safetensors";
 
 /// Builds the procedural right hand.
 pub fn build() -> ManoModel {
+    let surf = surface::build(&HandShape::default());
+    let mut model = rigged(&surf);
+    let types = grasp_types_fitted(&model, &surf);
+    let samples: Vec<[f64; HAND_POSE_DIM]> = poses::sample_postures(&types, POSTURE_SAMPLES, POSTURE_SEED)
+        .iter()
+        .map(|p| poses::to_axis_angle(p, &surf.digits))
+        .collect();
+    let (hands_mean, hands_components) = poses::pca(&samples);
+    model.hands_mean = hands_mean;
+    model.hands_components = hands_components;
+    model
+}
+
+/// The hand with everything but its PCA pose space (zero there): the surface of the mean
+/// shape, shape blend shapes, regressor, weights and regions.
+fn rigged(surf: &surface::Surface) -> ManoModel {
     let shape = HandShape::default();
-    let surf = surface::build(&shape);
     let v = surf.positions.len();
     let s = SHAPE_COMPONENTS.len();
     let mut shapedirs = vec![0.0; v * 3 * s];
@@ -53,8 +68,8 @@ pub fn build() -> ManoModel {
             }
         }
     }
-    let (regions, fingers) = rig::regions(&surf);
-    let mut model = ManoModel {
+    let (regions, fingers) = rig::regions(surf);
+    ManoModel {
         name: "procedural_right".into(),
         side: Side::Right,
         source: format!("grasptta {BUILDER_VERSION} (grasptta hand build)"),
@@ -64,53 +79,54 @@ pub fn build() -> ManoModel {
         shapedirs,
         num_betas: s,
         posedirs: vec![0.0; v * 3 * POSEDIRS_DIM],
-        j_regressor: rig::regressor(&surf),
-        weights: rig::weights(&surf, shape.size),
+        j_regressor: rig::regressor(surf),
+        weights: rig::weights(surf, shape.size),
         parents: MANO_PARENTS,
         hands_components: vec![0.0; HAND_POSE_DIM * HAND_POSE_DIM],
         hands_mean: vec![0.0; HAND_POSE_DIM],
-        fingertips: rig::fingertips(&surf),
+        fingertips: rig::fingertips(surf),
         regions,
         fingers,
-    };
-    let types = grasp_types_fitted(&model, &surf);
-    let samples: Vec<[f64; HAND_POSE_DIM]> = poses::sample_postures(&types, POSTURE_SAMPLES, POSTURE_SEED)
-        .iter()
-        .map(|p| poses::to_axis_angle(p, &surf.digits))
-        .collect();
-    let (hands_mean, hands_components) = poses::pca(&samples);
-    model.hands_mean = hands_mean;
-    model.hands_components = hands_components;
-    model
+    }
 }
 
-/// The grasp types with the thumbs of the precision grasps fitted to their fingers
-/// ([`fit_thumb`]): tip pinch to the index pad, tripod between the index and middle pads.
+/// What the thumb reaches for when fitted: the pads of fingers, or the middle phalanges of
+/// the index and middle fingers (where the thumb rests in a fist).
+#[derive(Clone, Copy, PartialEq)]
+enum ThumbTarget {
+    Pads(&'static [&'static str]),
+    FistPhalanges,
+}
+
+/// The grasp types with the thumb fitted ([`fit_thumb`]) where it must meet the fingers: tip
+/// pinch (index pad), tripod (index and middle pads), fist (over the middle phalanges).
 fn grasp_types_fitted(model: &ManoModel, surf: &surface::Surface) -> Vec<(&'static str, poses::Posture)> {
     poses::grasp_types()
         .into_iter()
         .map(|(name, mut p)| {
-            let target: &[&str] = match name {
-                "tip_pinch" => &["index"],
-                "tripod" => &["index", "middle"],
-                _ => &[],
+            let target = match name {
+                "tip_pinch" => Some(ThumbTarget::Pads(&["index"])),
+                "tripod" => Some(ThumbTarget::Pads(&["index", "middle"])),
+                "fist" => Some(ThumbTarget::FistPhalanges),
+                _ => None,
             };
-            if !target.is_empty() {
-                p.thumb = fit_thumb(model, surf, &p, target);
+            if let Some(t) = target {
+                p.thumb = fit_thumb(model, surf, &p, t);
             }
             (name, p)
         })
         .collect()
 }
 
-/// Thumb angles (on a grid over the ranges of motion) that bring the centre of the thumb's
-/// pad closest to the mean of the centres of the `target` fingers' pads, with the fingers
-/// posed as in `posture`. Uses the rig only (the PCA basis is not needed).
+/// Thumb angles, on a grid over the thumb's ranges of motion, that bring the centre of the
+/// thumb's pad closest to `target` without the thumb passing through another digit (checked
+/// with [`grasptta_geometry::intersect::self_intersections`]), the fingers posed as in
+/// `posture`. Uses the rig only (the PCA basis is not needed).
 fn fit_thumb(
     model: &ManoModel,
     surf: &surface::Surface,
     posture: &poses::Posture,
-    target: &[&str],
+    target: ThumbTarget,
 ) -> poses::ThumbAngles {
     use candle_core::{DType, Device, Tensor};
     let grid: Vec<poses::ThumbAngles> = (0..6)
@@ -150,8 +166,7 @@ fn fit_thumb(
         .vertices
         .to_vec3()
         .expect("vertices");
-    let centre = |hand: &Vec<Vec<f64>>, region: &str| -> [f64; 3] {
-        let ids = &model.regions[region];
+    let centre = |hand: &Vec<Vec<f64>>, ids: &[u32]| -> [f64; 3] {
         let mut c = [0.0; 3];
         for &i in ids {
             for k in 0..3 {
@@ -160,26 +175,64 @@ fn fit_thumb(
         }
         c
     };
+    let goal_sets: Vec<Vec<u32>> = match target {
+        ThumbTarget::Pads(names) => names.iter().map(|r| model.regions[*r].clone()).collect(),
+        ThumbTarget::FistPhalanges => (0..2)
+            .map(|d| surf.digit_rings[d][surface::joint_ring_index(&surf.digits[d], 1) + 1].clone())
+            .collect(),
+    };
     let cost = |hand: &Vec<Vec<f64>>| {
-        let t = centre(hand, "thumb");
-        let goal = target.iter().map(|r| centre(hand, r)).fold([0.0; 3], |acc, c| {
-            vec3::add(acc, vec3::scale(c, 1.0 / target.len() as f64))
+        let t = centre(hand, &model.regions["thumb"]);
+        let goal = goal_sets.iter().map(|ids| centre(hand, ids)).fold([0.0; 3], |acc, c| {
+            vec3::add(acc, vec3::scale(c, 1.0 / goal_sets.len() as f64))
         });
         vec3::norm(vec3::sub(t, goal))
     };
-    let best = (0..n)
-        .min_by(|&a, &b| cost(&verts[a]).partial_cmp(&cost(&verts[b])).unwrap())
-        .expect("non-empty grid");
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| cost(&verts[a]).partial_cmp(&cost(&verts[b])).unwrap());
+    let best = order
+        .into_iter()
+        .find(|&c| digits_clear_of_each_other(model, surf, &verts[c]))
+        .expect("some thumb pose on the grid clears the fingers");
     grid[best]
 }
 
+/// The digit (builder order) a face belongs to, from its first vertex; None on the palm.
+fn face_digit(surf: &surface::Surface, face: [u32; 3]) -> Option<usize> {
+    match surf.parts[face[0] as usize] {
+        surface::Part::Digit { digit, .. } | surface::Part::Tip { digit, .. } => Some(digit),
+        surface::Part::Palm { .. } => None,
+    }
+}
+
+/// No face of one digit crosses a face of another digit.
+fn digits_clear_of_each_other(model: &ManoModel, surf: &surface::Surface, verts: &[Vec<f64>]) -> bool {
+    let mesh = grasptta_geometry::Mesh {
+        vertices: verts.iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect(),
+        triangles: model.faces.clone(),
+    };
+    grasptta_geometry::intersect::self_intersections(&mesh, 0.0)
+        .iter()
+        .all(
+            |&(a, b)| match (face_digit(surf, model.faces[a]), face_digit(surf, model.faces[b])) {
+                (Some(x), Some(y)) => x == y,
+                _ => true,
+            },
+        )
+}
+
 /// The 45-D axis-angle pose of a named pose on the procedural hand (pinch: the thumb fitted
-/// to the index pad).
+/// to the index pad; fist: the thumb fitted over the index and middle fingers).
 pub fn named_hand_pose(pose: poses::NamedPose) -> [f64; HAND_POSE_DIM] {
     let surf = surface::build(&HandShape::default());
     let mut posture = poses::named_posture(pose);
-    if pose == poses::NamedPose::Pinch {
-        posture.thumb = fit_thumb(&build(), &surf, &posture, &["index"]);
+    let target = match pose {
+        poses::NamedPose::Pinch => Some(ThumbTarget::Pads(&["index"])),
+        poses::NamedPose::Fist => Some(ThumbTarget::FistPhalanges),
+        poses::NamedPose::Flat => None,
+    };
+    if let Some(t) = target {
+        posture.thumb = fit_thumb(&rigged(&surf), &surf, &posture, t);
     }
     poses::to_axis_angle(&posture, &surf.digits)
 }
@@ -440,6 +493,81 @@ mod tests {
                 "{pose:?}: {inverted} inverted faces (1 % of the faces is the bound)"
             );
             assert!(stretch < 2.5, "{pose:?}: edges stretched {stretch:.2}×");
+        }
+    }
+
+    /// Self-intersecting face pairs of a posed hand that are not at a crease: between two
+    /// digits, or between a digit beyond its first two rings and the palm, or within a digit
+    /// more than one joint apart. (Crease pairs: within a digit across one joint, palm–palm,
+    /// palm against a digit's first two rings.)
+    fn intersections_off_crease(pose: &[f64; HAND_POSE_DIM]) -> (usize, Vec<String>) {
+        use candle_core::{DType, Device, Tensor};
+        let m = model();
+        let surf = surface::build(&HandShape::default());
+        let dev = Device::Cpu;
+        let opts = crate::LayerOptions {
+            pose_space: crate::PoseSpace::AxisAngle,
+            flat_hand_mean: true,
+            ignore_betas: false,
+            with_fingertips: false,
+        };
+        let layer = crate::ManoLayer::new(m, opts, DType::F64, &dev).unwrap();
+        let z = |w: usize| Tensor::zeros((1, w), DType::F64, &dev).unwrap();
+        let p = crate::ManoParams::new(
+            z(10),
+            z(3),
+            Tensor::from_slice(pose, (1, 45), &dev).unwrap(),
+            z(3),
+            crate::PoseSpace::AxisAngle,
+        )
+        .unwrap();
+        let mesh = layer.forward(&p).unwrap().to_meshes(layer.faces()).unwrap().remove(0);
+        let pairs = grasptta_geometry::intersect::self_intersections(&mesh, 0.0);
+        let where_ = |f: usize| match surf.parts[m.faces[f][0] as usize] {
+            surface::Part::Palm { .. } => (None, 0),
+            surface::Part::Digit { digit, ring, .. } => (Some(digit), ring),
+            surface::Part::Tip { digit, .. } => (Some(digit), usize::MAX / 2),
+        };
+        let bad: Vec<String> = pairs
+            .iter()
+            .filter(|&&(a, b)| match (where_(a), where_(b)) {
+                ((None, _), (None, _)) => false,
+                ((None, _), (Some(_), r)) | ((Some(_), r), (None, _)) => r > 2,
+                ((Some(x), r), (Some(y), q)) => x != y || r.abs_diff(q) > 3,
+            })
+            .map(|&(a, b)| format!("{:?} / {:?}", where_(a), where_(b)))
+            .collect();
+        (pairs.len(), bad)
+    }
+
+    #[test]
+    fn self_intersection_stays_at_the_creases() {
+        let surf = surface::build(&HandShape::default());
+        let (rest, _) = intersections_off_crease(&[0.0; HAND_POSE_DIM]);
+        assert_eq!(rest, 0, "the rest pose intersects itself");
+        let mut cases: Vec<(String, [f64; HAND_POSE_DIM])> = vec![
+            ("fist".into(), named_hand_pose(poses::NamedPose::Fist)),
+            ("pinch".into(), named_hand_pose(poses::NamedPose::Pinch)),
+        ];
+        for finger in 0..4 {
+            for joint in 0..3 {
+                let mut posture = poses::Posture::default();
+                let f = &mut posture.fingers[finger];
+                *[&mut f.mcp, &mut f.pip, &mut f.dip][joint] = 90.0;
+                cases.push((
+                    format!("finger {finger} joint {joint} at 90°"),
+                    poses::to_axis_angle(&posture, &surf.digits),
+                ));
+            }
+        }
+        for (name, pose) in cases {
+            let (all, bad) = intersections_off_crease(&pose);
+            assert!(
+                bad.is_empty(),
+                "{name}: {} of {all} intersecting face pairs away from a crease: {:?}",
+                bad.len(),
+                &bad[..bad.len().min(5)]
+            );
         }
     }
 

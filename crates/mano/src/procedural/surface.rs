@@ -18,7 +18,7 @@ pub(crate) const RING: usize = 10;
 /// Palm rings: cap, wrist, four between, knuckles.
 pub(crate) const PALM_RINGS: usize = 7;
 /// Position of each palm ring between the wrist (0) and the knuckles (1); ring 0 is the cap.
-const PALM_T: [f64; PALM_RINGS] = [-1.0, 0.0, 0.15, 0.35, 0.55, 0.78, 1.0];
+const PALM_T: [f64; PALM_RINGS] = [-1.0, 0.0, 0.15, 0.27, 0.39, 0.65, 1.0];
 /// Palm rings and columns of the thumb port (columns 38, 39, 0, 1 wrap around the radial side).
 const PORT_RINGS: [usize; 3] = [2, 3, 4];
 const PORT_COLUMNS: [usize; 4] = [38, 39, 0, 1];
