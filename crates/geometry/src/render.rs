@@ -227,22 +227,20 @@ fn normalize(a: [f32; 3]) -> [f32; 3] {
 mod tests {
     use super::*;
 
-    #[test]
-    fn cube_covers_the_centre_and_leaves_corners_blank() {
-        let cube = crate::io::tests::cube_mesh();
+    /// A 64-pixel render looking down −z.
+    fn front_view(mesh: &Mesh) -> Image {
         let view = View {
             name: "front",
             forward: [0.0, 0.0, -1.0],
             up: [0.0, 1.0, 0.0],
         };
-        let img = render_views(
-            &[RenderItem {
-                mesh: &cube,
-                colours: None,
-            }],
-            &[view],
-            64,
-        );
+        render_views(&[RenderItem { mesh, colours: None }], &[view], 64)
+    }
+
+    #[test]
+    fn cube_covers_the_centre_and_leaves_corners_blank() {
+        let cube = crate::io::tests::cube_mesh();
+        let img = front_view(&cube);
         assert_ne!(img.pixel(32, 32), BACKGROUND);
         assert_eq!(img.pixel(1, 1), BACKGROUND);
         // Seen head-on, the front face is lit fully: no back faces anywhere on a closed cube.
@@ -255,19 +253,7 @@ mod tests {
         for t in &mut cube.triangles {
             t.swap(1, 2);
         }
-        let view = View {
-            name: "front",
-            forward: [0.0, 0.0, -1.0],
-            up: [0.0, 1.0, 0.0],
-        };
-        let img = render_views(
-            &[RenderItem {
-                mesh: &cube,
-                colours: None,
-            }],
-            &[view],
-            64,
-        );
+        let img = front_view(&cube);
         assert_eq!(img.pixel(32, 32), BACKFACE);
     }
 }

@@ -111,10 +111,9 @@ impl VertexConstants {
         out
     }
 
-    fn forward<F: Real>(&self, coeffs: &[F], a: &[F], transl: &[F]) -> Vec<F> {
+    /// Skins the rest-pose vertices `verts` [B, V·3] (from [`Self::shaped`]) in place.
+    fn forward<F: Real>(&self, mut verts: Vec<F>, a: &[F], transl: &[F]) -> Vec<F> {
         let nv = self.num_vertices;
-        let batch = transl.len() / 3;
-        let mut verts = self.shaped(coeffs, batch);
         verts
             .par_chunks_mut(3 * nv)
             .zip(a.par_chunks(NUM_JOINTS * T))
@@ -132,13 +131,13 @@ impl VertexConstants {
         verts
     }
 
-    /// Gradients of Σ out ⊙ g (g [B, V·3]), per batch row [dcoeffs (C) | dA (16·12) | dtransl (3)].
-    fn backward<F: Real>(&self, coeffs: &[F], a: &[F], g: &[F]) -> Vec<F> {
+    /// Gradients of Σ out ⊙ g (g [B, V·3]) given the rest-pose vertices `verts` [B, V·3], per
+    /// batch row [dcoeffs (C) | dA (16·12) | dtransl (3)].
+    fn backward<F: Real>(&self, verts: &[F], a: &[F], g: &[F]) -> Vec<F> {
         let nv = self.num_vertices;
         let batch = g.len() / (3 * nv);
         let c = self.num_coeffs;
         let width = c + NUM_JOINTS * T + 3;
-        let verts = self.shaped(coeffs, batch);
         let mut out = vec![F::zero(); batch * width];
         // Gradient with respect to the rest-pose vertices, [B, V·3].
         let mut dv = vec![F::zero(); batch * 3 * nv];
@@ -240,8 +239,21 @@ fn dispatch(
     })
 }
 
-/// (coeffs [B, C], A [B, 16, 12], transl [B, 3]) → vertices [B, V, 3].
-pub(crate) struct VertexStage(pub(crate) Arc<VertexConstants>);
+/// (coeffs [B, C], A [B, 16, 12], transl [B, 3]) → vertices [B, V, 3]. One per forward pass:
+/// it keeps the rest-pose vertices it computed for its backward pass (saving a matrix product).
+pub(crate) struct VertexStage {
+    constants: Arc<VertexConstants>,
+    rest: std::sync::Mutex<Option<CpuStorage>>,
+}
+
+impl VertexStage {
+    pub(crate) fn new(constants: Arc<VertexConstants>) -> Self {
+        VertexStage {
+            constants,
+            rest: std::sync::Mutex::new(None),
+        }
+    }
+}
 
 impl CustomOp3 for VertexStage {
     fn name(&self) -> &'static str {
@@ -258,13 +270,22 @@ impl CustomOp3 for VertexStage {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let b = l3.dims()[0];
-        let k = &self.0;
+        let k = &self.constants;
+        let keep = |rest: CpuStorage| *self.rest.lock().expect("cache lock") = Some(rest);
         let out = dispatch(
             (s1, l1),
             (s2, l2),
             (s3, l3),
-            |c, a, t| k.forward(c, a, t),
-            |c, a, t| k.forward(c, a, t),
+            |c, a, t| {
+                let rest = k.shaped(c, b);
+                keep(CpuStorage::F32(rest.clone()));
+                k.forward(rest, a, t)
+            },
+            |c, a, t| {
+                let rest = k.shaped(c, b);
+                keep(CpuStorage::F64(rest.clone()));
+                k.forward(rest, a, t)
+            },
         )?;
         Ok((out, Shape::from((b, k.num_vertices, 3))))
     }
@@ -278,9 +299,17 @@ impl CustomOp3 for VertexStage {
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let b = transl.dims()[0];
-        let c = self.0.num_coeffs;
-        let grad = grad.reshape((b, 3 * self.0.num_vertices))?.contiguous()?;
-        let all = coeffs.apply_op3_no_bwd(a, &grad, &VertexStageGrad(self.0.clone()))?;
+        let c = self.constants.num_coeffs;
+        let grad = grad.reshape((b, 3 * self.constants.num_vertices))?.contiguous()?;
+        let rest = self.rest.lock().expect("cache lock").take();
+        let all = coeffs.apply_op3_no_bwd(
+            a,
+            &grad,
+            &VertexStageGrad {
+                constants: self.constants.clone(),
+                rest,
+            },
+        )?;
         let dc = Some(all.narrow(1, 0, c)?);
         let da = all.narrow(1, c, NUM_JOINTS * T)?.reshape(a.shape())?;
         let dt = all.narrow(1, c + NUM_JOINTS * T, 3)?;
@@ -288,8 +317,12 @@ impl CustomOp3 for VertexStage {
     }
 }
 
-/// (coeffs, A, output gradient [B, V·3]) → [B, C + 16·12 + 3].
-struct VertexStageGrad(Arc<VertexConstants>);
+/// (coeffs, A, output gradient [B, V·3]) → [B, C + 16·12 + 3], with the forward pass's
+/// rest-pose vertices when it kept them.
+struct VertexStageGrad {
+    constants: Arc<VertexConstants>,
+    rest: Option<CpuStorage>,
+}
 
 impl CustomOp3 for VertexStageGrad {
     fn name(&self) -> &'static str {
@@ -306,13 +339,21 @@ impl CustomOp3 for VertexStageGrad {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let b = l3.dims()[0];
-        let k = &self.0;
+        let k = &self.constants;
+        let n = b * 3 * k.num_vertices;
+        // The kept rest-pose vertices if they fit, else recomputed.
         let out = dispatch(
             (s1, l1),
             (s2, l2),
             (s3, l3),
-            |c, a, g| k.backward(c, a, g),
-            |c, a, g| k.backward(c, a, g),
+            |c, a, g| match &self.rest {
+                Some(CpuStorage::F32(rest)) if rest.len() == n => k.backward(rest, a, g),
+                _ => k.backward(&k.shaped(c, b), a, g),
+            },
+            |c, a, g| match &self.rest {
+                Some(CpuStorage::F64(rest)) if rest.len() == n => k.backward(rest, a, g),
+                _ => k.backward(&k.shaped(c, b), a, g),
+            },
         )?;
         Ok((out, Shape::from((b, k.num_coeffs + NUM_JOINTS * T + 3))))
     }

@@ -437,7 +437,7 @@ impl ManoLayer {
             coeffs.contiguous()?.apply_op3(
                 &a.contiguous()?,
                 &params.transl.contiguous()?,
-                VertexStage(self.vertex_constants.clone()),
+                VertexStage::new(self.vertex_constants.clone()),
             )?
         } else {
             vertex_stage_tensor_ops(

@@ -383,12 +383,9 @@ mod tests {
         g
     }
 
-    /// Posed faces whose normal points against their dominant bone's rotated rest normal (all,
-    /// and those with a vertex outside every blend zone, i.e. away from the creases), and the
-    /// largest edge stretch (posed / rest length).
-    fn deformation(pose: &[f64; HAND_POSE_DIM]) -> (usize, usize, f64) {
+    /// The default hand's vertices in a 45-D axis-angle pose (flat mean, zero β), [V·3], metres.
+    fn posed_vertices(pose: &[f64; HAND_POSE_DIM]) -> Vec<f64> {
         use candle_core::{DType, Device, Tensor};
-        let m = model();
         let dev = Device::Cpu;
         let opts = crate::LayerOptions {
             pose_space: crate::PoseSpace::AxisAngle,
@@ -396,24 +393,26 @@ mod tests {
             ignore_betas: false,
             with_fingertips: false,
         };
-        let layer = crate::ManoLayer::new(m, opts, DType::F64, &dev).unwrap();
+        let layer = crate::ManoLayer::new(model(), opts, DType::F64, &dev).unwrap();
         let z = |w: usize| Tensor::zeros((1, w), DType::F64, &dev).unwrap();
-        let p = crate::ManoParams::new(
-            z(10),
-            z(3),
-            Tensor::from_slice(pose, (1, 45), &dev).unwrap(),
-            z(3),
-            crate::PoseSpace::AxisAngle,
-        )
-        .unwrap();
-        let posed: Vec<f64> = layer
+        let hand_pose = Tensor::from_slice(pose, (1, 45), &dev).unwrap();
+        let p = crate::ManoParams::new(z(10), z(3), hand_pose, z(3), crate::PoseSpace::AxisAngle).unwrap();
+        layer
             .forward(&p)
             .unwrap()
             .vertices
             .flatten_all()
             .unwrap()
             .to_vec1()
-            .unwrap();
+            .unwrap()
+    }
+
+    /// Posed faces whose normal points against their dominant bone's rotated rest normal (all,
+    /// and those with a vertex outside every blend zone, i.e. away from the creases), and the
+    /// largest edge stretch (posed / rest length).
+    fn deformation(pose: &[f64; HAND_POSE_DIM]) -> (usize, usize, f64) {
+        let m = model();
+        let posed = posed_vertices(pose);
         let g = global_rotations(m, pose);
         let pt = |a: &[f64], i: u32| [a[3 * i as usize], a[3 * i as usize + 1], a[3 * i as usize + 2]];
         let mut inverted = 0;
@@ -501,27 +500,16 @@ mod tests {
     /// more than one joint apart. (Crease pairs: within a digit across one joint, palm–palm,
     /// palm against a digit's first two rings.)
     fn intersections_off_crease(pose: &[f64; HAND_POSE_DIM]) -> (usize, Vec<String>) {
-        use candle_core::{DType, Device, Tensor};
         let m = model();
         let surf = surface::build(&HandShape::default());
-        let dev = Device::Cpu;
-        let opts = crate::LayerOptions {
-            pose_space: crate::PoseSpace::AxisAngle,
-            flat_hand_mean: true,
-            ignore_betas: false,
-            with_fingertips: false,
+        let posed = posed_vertices(pose);
+        let mesh = grasptta_geometry::Mesh {
+            vertices: posed
+                .chunks_exact(3)
+                .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+                .collect(),
+            triangles: m.faces.clone(),
         };
-        let layer = crate::ManoLayer::new(m, opts, DType::F64, &dev).unwrap();
-        let z = |w: usize| Tensor::zeros((1, w), DType::F64, &dev).unwrap();
-        let p = crate::ManoParams::new(
-            z(10),
-            z(3),
-            Tensor::from_slice(pose, (1, 45), &dev).unwrap(),
-            z(3),
-            crate::PoseSpace::AxisAngle,
-        )
-        .unwrap();
-        let mesh = layer.forward(&p).unwrap().to_meshes(layer.faces()).unwrap().remove(0);
         let pairs = grasptta_geometry::intersect::self_intersections(&mesh, 0.0);
         let where_ = |f: usize| match surf.parts[m.faces[f][0] as usize] {
             surface::Part::Palm { .. } => (None, 0),
