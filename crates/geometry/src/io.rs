@@ -1,12 +1,13 @@
-//! Reading and writing meshes: OBJ (our own reader) and PLY (ply-rs) in; OBJ and binary PLY out, both
-//! with optional per-vertex colours. Writes are atomic (temporary file, then rename).
+//! Reading and writing meshes: OBJ (our own reader), PLY (ply-rs), STL (stl_io) and OFF (our
+//! own reader) in; OBJ and binary PLY out, both with optional per-vertex colours. Writes are
+//! atomic (temporary file, then rename).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use crate::{GeometryError, Mesh};
 
-const READ_FORMATS: &str = ".obj, .ply";
+const READ_FORMATS: &str = ".obj, .ply, .stl, .off";
 
 /// An sRGB colour per vertex, for contact maps and region displays.
 pub type VertexColours = [Vec<[u8; 3]>];
@@ -38,6 +39,8 @@ pub fn read_mesh(path: &Path) -> Result<Mesh, GeometryError> {
     let mesh = match ext(path).as_str() {
         "obj" => read_obj(path)?,
         "ply" => read_ply(path)?,
+        "stl" => read_stl(path)?,
+        "off" => read_off(path)?,
         _ => {
             return Err(GeometryError::UnsupportedFormat {
                 file: path.to_path_buf(),
@@ -160,6 +163,68 @@ fn read_ply(path: &Path) -> Result<Mesh, GeometryError> {
         // Fan-triangulate polygons.
         for k in 1..idx.len() - 1 {
             triangles.push([idx[0] as u32, idx[k] as u32, idx[k + 1] as u32]);
+        }
+    }
+    Ok(Mesh { vertices, triangles })
+}
+
+/// STL, ASCII or binary; stl_io merges the per-triangle corners into shared vertices.
+fn read_stl(path: &Path) -> Result<Mesh, GeometryError> {
+    let file = std::fs::File::open(path).map_err(io_err(path))?;
+    let mut reader = std::io::BufReader::new(file);
+    let indexed = stl_io::read_stl(&mut reader).map_err(|e| parse_err(path, e))?;
+    Ok(Mesh {
+        vertices: indexed.vertices.iter().map(|v| [v[0], v[1], v[2]]).collect(),
+        triangles: indexed.faces.iter().map(|f| f.vertices.map(|i| i as u32)).collect(),
+    })
+}
+
+/// OFF (Object File Format): `OFF`, counts, vertices, then faces as `n i0 … in-1`
+/// (fan-triangulated). Comments (`#`) and per-element colours after the indices are ignored.
+fn read_off(path: &Path) -> Result<Mesh, GeometryError> {
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    let mut tokens = text
+        .lines()
+        .map(|l| l.split('#').next().unwrap_or(""))
+        .flat_map(|l| l.split_whitespace())
+        .peekable();
+    match tokens.next() {
+        Some(h) if h.ends_with("OFF") => {}
+        _ => return Err(parse_err(path, "missing the OFF header")),
+    }
+    let mut next_num = |what: &str| -> Result<f64, GeometryError> {
+        tokens
+            .next()
+            .and_then(|t| t.parse::<f64>().ok())
+            .ok_or_else(|| parse_err(path, format!("expected {what}")))
+    };
+    let nv = next_num("the vertex count")? as usize;
+    let nf = next_num("the face count")? as usize;
+    let _edges = next_num("the edge count")?;
+    let mut vertices = Vec::with_capacity(nv);
+    for i in 0..nv {
+        let mut p = [0f32; 3];
+        for c in &mut p {
+            *c = next_num(&format!("vertex {i} coordinates"))? as f32;
+        }
+        vertices.push(p);
+    }
+    let mut triangles = Vec::with_capacity(nf);
+    for f in 0..nf {
+        let n = next_num(&format!("face {f}'s vertex count"))? as usize;
+        let mut idx = Vec::with_capacity(n);
+        for _ in 0..n {
+            let i = next_num(&format!("face {f}'s indices"))?;
+            if i < 0.0 || i.fract() != 0.0 {
+                return Err(parse_err(path, format!("face {f} has a bad index {i}")));
+            }
+            idx.push(i as u32);
+        }
+        if n < 3 {
+            return Err(parse_err(path, format!("face {f} has {n} vertices")));
+        }
+        for k in 1..n - 1 {
+            triangles.push([idx[0], idx[k], idx[k + 1]]);
         }
     }
     Ok(Mesh { vertices, triangles })
@@ -306,6 +371,48 @@ pub(crate) mod tests {
             let back = read_mesh(&p).unwrap();
             assert_eq!(back, cube, "{name}");
         }
+    }
+
+    #[test]
+    fn stl_and_off_give_the_cube() {
+        let cube = cube_mesh();
+        // Binary STL written by hand: 80-byte header, count, then normal + 3 corners + attribute.
+        let mut stl = vec![0u8; 80];
+        stl.extend_from_slice(&(cube.triangles.len() as u32).to_le_bytes());
+        for t in &cube.triangles {
+            stl.extend_from_slice(&[0u8; 12]);
+            for &i in t {
+                for c in cube.vertices[i as usize] {
+                    stl.extend_from_slice(&c.to_le_bytes());
+                }
+            }
+            stl.extend_from_slice(&[0u8; 2]);
+        }
+        let p = tmp("cube.stl");
+        std::fs::write(&p, stl).unwrap();
+        let m = read_mesh(&p).unwrap();
+        assert_eq!(m.triangles.len(), 12);
+        assert_eq!(m.vertices.len(), 8, "corners are merged");
+        assert!((m.signed_volume() - 1.0).abs() < 1e-9);
+        crate::topology::edge_report(&m)
+            .is_watertight()
+            .then_some(())
+            .expect("watertight");
+        // OFF with a comment, quads and the cube's faces.
+        let mut off = String::from("OFF # a cube\n8 6 0\n");
+        for v in &cube.vertices {
+            off += &format!("{} {} {}\n", v[0], v[1], v[2]);
+        }
+        for q in cube.triangles.chunks(2) {
+            off += &format!("4 {} {} {} {}\n", q[0][0], q[0][1], q[0][2], q[1][2]);
+        }
+        let p = tmp("cube.off");
+        std::fs::write(&p, off).unwrap();
+        assert_eq!(read_mesh(&p).unwrap(), cube);
+        let p = tmp("bad.off");
+        std::fs::write(&p, "OFF\n3 1 0\n0 0 0\n1 0 0\n").unwrap();
+        let e = read_mesh(&p).unwrap_err().to_string();
+        assert!(e.contains("bad.off") && e.contains("expected"), "{e}");
     }
 
     #[test]

@@ -1,18 +1,25 @@
 //! Triangle meshes for grasptta.
 //!
 //! [`Mesh`] (f32 vertices in metres, u32 triangles) is the CPU-side type that file I/O, metrics,
-//! simulation and rendering share. This crate reads and writes OBJ and PLY ([`io`]), computes
-//! vertex and face normals ([`normals`]), checks watertightness ([`topology`]) and draws meshes
-//! with a small software z-buffer renderer ([`render`]) and finds self-intersections
-//! ([`intersect`]).
+//! simulation and rendering share. This crate reads OBJ, PLY, STL and OFF and writes OBJ and PLY
+//! ([`io`]), refuses meshes that are not in metres ([`units`]), computes vertex and face normals
+//! ([`normals`]), checks watertightness ([`topology`]), samples surfaces ([`sampling`]), finds
+//! nearest neighbours ([`neighbours`]), tests inside by winding number ([`winding`]), finds
+//! self-intersections ([`intersect`]), draws meshes with a small z-buffer renderer ([`render`]),
+//! and gives the contact quantities as differentiable candle tensors ([`contact`]).
 
 #![warn(missing_docs)]
 
+pub mod contact;
 pub mod intersect;
 pub mod io;
 pub mod mesh;
+pub mod neighbours;
 pub mod normals;
 pub mod render;
+pub mod sampling;
 pub mod topology;
+pub mod units;
+pub mod winding;
 
 pub use mesh::{GeometryError, Mesh};
