@@ -16,10 +16,12 @@ pub mod io;
 pub mod mesh;
 pub mod neighbours;
 pub mod normals;
+pub mod query;
 pub mod render;
 pub mod sampling;
 pub mod topology;
 pub mod units;
+pub mod voxels;
 pub mod winding;
 
 pub use mesh::{GeometryError, Mesh};
