@@ -336,22 +336,7 @@ pub(crate) mod tests {
 
     /// The unit cube [0,1]³, 8 vertices, 12 outward triangles.
     pub fn cube_mesh() -> Mesh {
-        let vertices = (0..8)
-            .map(|i| [(i & 1) as f32, ((i >> 1) & 1) as f32, ((i >> 2) & 1) as f32])
-            .collect();
-        let quads = [
-            [0, 2, 3, 1], // z = 0, normal -z
-            [4, 5, 7, 6], // z = 1
-            [0, 1, 5, 4], // y = 0
-            [2, 6, 7, 3], // y = 1
-            [0, 4, 6, 2], // x = 0
-            [1, 3, 7, 5], // x = 1
-        ];
-        let triangles = quads
-            .iter()
-            .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
-            .collect();
-        Mesh::new(vertices, triangles).unwrap()
+        crate::shapes::cuboid([0.0; 3], [1.0; 3])
     }
 
     fn tmp(name: &str) -> PathBuf {

@@ -19,6 +19,7 @@ pub mod normals;
 pub mod query;
 pub mod render;
 pub mod sampling;
+pub mod shapes;
 pub mod topology;
 pub mod units;
 pub mod voxels;

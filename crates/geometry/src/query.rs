@@ -32,12 +32,25 @@ impl MeshQuery {
     pub fn new(mesh: &Mesh) -> Result<Self, GeometryError> {
         let closed = topology::edge_report(mesh).is_watertight();
         let verts: Vec<Vector> = mesh.vertices.iter().map(|v| Vector::new(v[0], v[1], v[2])).collect();
-        let flags = if closed { TriMeshFlags::ORIENTED | TriMeshFlags::HALF_EDGE_TOPOLOGY } else { TriMeshFlags::empty() };
-        let trimesh = TriMesh::with_flags(verts, mesh.triangles.clone(), flags).map_err(|e| GeometryError::Invalid {
-            file: None,
-            reason: format!("cannot build a triangle BVH: {e:?}"),
-        })?;
-        Ok(MeshQuery { trimesh, mesh: mesh.clone(), inside: if closed { InsideTest::Exact } else { InsideTest::WindingNumber } })
+        let flags = if closed {
+            TriMeshFlags::ORIENTED | TriMeshFlags::HALF_EDGE_TOPOLOGY
+        } else {
+            TriMeshFlags::empty()
+        };
+        let trimesh =
+            TriMesh::with_flags(verts, mesh.triangles.clone(), flags).map_err(|e| GeometryError::Invalid {
+                file: None,
+                reason: format!("cannot build a triangle BVH: {e:?}"),
+            })?;
+        Ok(MeshQuery {
+            trimesh,
+            mesh: mesh.clone(),
+            inside: if closed {
+                InsideTest::Exact
+            } else {
+                InsideTest::WindingNumber
+            },
+        })
     }
 
     /// Which inside test this mesh uses.
@@ -56,7 +69,11 @@ impl MeshQuery {
     /// Whether `p` is inside the mesh.
     pub fn is_inside(&self, p: [f32; 3]) -> bool {
         match self.inside {
-            InsideTest::Exact => self.trimesh.project_local_point(Vector::new(p[0], p[1], p[2]), false).is_inside,
+            InsideTest::Exact => {
+                self.trimesh
+                    .project_local_point(Vector::new(p[0], p[1], p[2]), false)
+                    .is_inside
+            }
             InsideTest::WindingNumber => winding::is_inside(&self.mesh, p),
         }
     }
@@ -89,7 +106,11 @@ mod tests {
         assert_eq!(q.inside_test(), InsideTest::Exact);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         for _ in 0..500 {
-            let p: [f32; 3] = [rng.random_range(-0.5..1.5), rng.random_range(-0.5..1.5), rng.random_range(-0.5..1.5)];
+            let p: [f32; 3] = [
+                rng.random_range(-0.5..1.5),
+                rng.random_range(-0.5..1.5),
+                rng.random_range(-0.5..1.5),
+            ];
             let expected = p.iter().all(|&c| (0.0..=1.0).contains(&c));
             assert_eq!(q.is_inside(p), expected, "{p:?}");
             assert_eq!(winding::is_inside(&cube, p), expected, "{p:?}");

@@ -54,7 +54,8 @@ pub fn surface(mesh: &Mesh, pitch: f32) -> Voxels {
     let index = |p: [f32; 3]| [0, 1, 2].map(|k| (((p[k] - lo[k]) / pitch).floor().max(0.0) as usize).min(dims[k] - 1));
     for t in &mesh.triangles {
         let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
-        let len = |p: [f32; 3], q: [f32; 3]| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+        let len =
+            |p: [f32; 3], q: [f32; 3]| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
         let n = ((len(a, b).max(len(b, c)).max(len(c, a)) / (0.5 * pitch)).ceil() as usize).max(1);
         for i in 0..=n {
             for j in 0..=(n - i) {
