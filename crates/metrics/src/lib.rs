@@ -3,11 +3,13 @@
 //! for a hand in tests; finger counts need the hand model's finger vertex sets and are `None`
 //! without them.
 //!
-//! [`ObjectContext`] holds what depends on the object only (its query structure, voxels and
-//! surface sample) so that it is built once per object and reused across its grasps.
-//! Simulation displacement and set-level diversity are not here yet.
+//! [`ObjectContext`] holds what depends on the object only (its query structure, voxels,
+//! surface sample and convex decomposition) so that it is built once per object and reused
+//! across its grasps. Set-level diversity and the report formats are not here yet.
 
 #![warn(missing_docs)]
+
+pub mod simulation;
 
 use std::collections::BTreeMap;
 
@@ -28,6 +30,8 @@ pub struct MetricsConfig {
     pub object_points: usize,
     /// Seed of the object surface sample.
     pub seed: u64,
+    /// The physics of the simulation displacement.
+    pub simulation: simulation::SimulationConfig,
 }
 
 impl Default for MetricsConfig {
@@ -38,6 +42,7 @@ impl Default for MetricsConfig {
             finger_threshold_m: 0.004,
             object_points: 3000,
             seed: 0,
+            simulation: simulation::SimulationConfig::default(),
         }
     }
 }
@@ -61,6 +66,8 @@ pub struct GraspMetrics {
     pub penetration_depth_cm: f64,
     /// Penetration volume, cm³.
     pub penetration_volume_cm3: PenetrationVolume,
+    /// How far the object's centre of mass moves in the simulation with the hand fixed, cm.
+    pub simulation_displacement_cm: f64,
     /// Whether hand and object touch (a contact within the threshold, or penetration).
     pub contact: bool,
     /// Object surface points within the contact threshold of a hand vertex, %.
@@ -166,6 +173,7 @@ pub struct ObjectContext {
     surface_voxels: voxels::Voxels,
     points: Vec<[f32; 3]>,
     point_cloud: PointCloud,
+    decomposition: rapier3d::parry::shape::SharedShape,
 }
 
 impl ObjectContext {
@@ -176,6 +184,7 @@ impl ObjectContext {
         let surface_voxels = voxels::surface(object, config.voxel_pitch_m);
         let points = sampling::sample_surface(object, config.object_points, config.seed).points;
         let point_cloud = PointCloud::new(&points);
+        let decomposition = simulation::decompose(object, &config.simulation);
         Ok(ObjectContext {
             config,
             query,
@@ -183,6 +192,7 @@ impl ObjectContext {
             surface_voxels,
             points,
             point_cloud,
+            decomposition,
         })
     }
 
@@ -249,6 +259,7 @@ impl ObjectContext {
         Ok(GraspMetrics {
             penetration_depth_cm: 100.0 * depth as f64,
             penetration_volume_cm3: volume,
+            simulation_displacement_cm: simulation::displacement_cm(&self.decomposition, hand, &c.simulation),
             contact: object_in_contact > 0 || depth > 0.0,
             object_contact_pct: 100.0 * object_in_contact as f64 / self.points.len() as f64,
             hand_contact_pct: 100.0 * hand_in_contact as f64 / hand.vertices.len() as f64,
