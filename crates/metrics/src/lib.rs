@@ -9,7 +9,9 @@
 
 #![warn(missing_docs)]
 
+pub mod diversity;
 pub mod simulation;
+pub mod summary;
 
 use std::collections::BTreeMap;
 
