@@ -1,9 +1,13 @@
 //! Simulation displacement (SPEC "Metrics"): the hand is fixed, the object is a dynamic body
 //! made of its convex decomposition (parry's V-HACD: no external binary), gravity acts for 35
 //! steps of 1/240 s, and the metric is how far the object's centre of mass moved, cm.
-//! Measured here, rapier 0.36's free fall over these 35 steps matches the continuous ½gt²
-//! (10.42 cm) to 0.01 mm, not a plain semi-implicit Euler sum g·dt²·n(n+1)/2 (10.72 cm): the
-//! test below checks which.
+//!
+//! Solver: one step of `dt` per step with `solver_iterations` projected Gauss–Seidel iterations,
+//! which is what PyBullet's `numSolverIterations` counts (the reference's 150). rapier's own
+//! `num_solver_iterations` are substeps, each a full solve: 150 of those cost about five times
+//! as much and integrate differently. With one substep the integrator is semi-implicit Euler,
+//! so a free fall over n steps drops g·dt²·n(n+1)/2 (10.72 cm for these defaults), not the
+//! continuous ½gt² (10.42 cm); the test below checks which.
 
 use rapier3d::parry::shape::SharedShape;
 use rapier3d::parry::transformation::vhacd::VHACDParameters;
@@ -22,7 +26,7 @@ pub struct SimulationConfig {
     pub dt: f32,
     /// Number of steps.
     pub steps: usize,
-    /// Solver iterations per step.
+    /// Projected Gauss–Seidel iterations per step (PyBullet's `numSolverIterations`).
     pub solver_iterations: usize,
     /// Friction of hand and object.
     pub friction: f32,
@@ -78,7 +82,9 @@ pub fn displacement_cm(object_shape: &SharedShape, hand: &Mesh, config: &Simulat
     let n = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt().max(1e-12);
     world.gravity = Vector::new(g[0], g[1], g[2]) * (config.gravity_m_s2 / n);
     world.integration_parameters.dt = config.dt;
-    world.integration_parameters.num_solver_iterations = config.solver_iterations;
+    // One substep with many PGS iterations: PyBullet's scheme (see the module docs).
+    world.integration_parameters.num_solver_iterations = 1;
+    world.integration_parameters.num_internal_pgs_iterations = config.solver_iterations;
     if let Ok(hand_collider) = ColliderBuilder::trimesh(vectors(hand), hand.triangles.clone()) {
         world.insert(
             RigidBodyBuilder::fixed(),
@@ -106,7 +112,7 @@ mod tests {
     use grasptta_geometry::shapes::cuboid;
 
     #[test]
-    fn an_unheld_object_falls_by_half_g_t_squared() {
+    fn an_unheld_object_falls_by_the_semi_implicit_euler_sum() {
         let c = SimulationConfig::default();
         let object = cuboid([-0.02; 3], [0.02; 3]);
         let far_hand = cuboid([1.0, 1.0, 1.0], [1.1, 1.1, 1.1]);
