@@ -122,8 +122,8 @@ mod tests {
         let euler = 100.0 * c.gravity_m_s2 as f64 * (c.dt as f64).powi(2) * n * (n + 1.0) / 2.0;
         assert!((10.4..=10.8).contains(&d), "{d} cm");
         assert!(
-            (d - continuous).abs() < 0.01,
-            "{d} cm vs ½gt² {continuous} cm (Euler sum {euler} cm)"
+            (d - euler).abs() < 0.01,
+            "{d} cm vs the Euler sum {euler} cm (½gt² is {continuous} cm)"
         );
     }
 
