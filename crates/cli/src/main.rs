@@ -1,5 +1,6 @@
 //! `grasptta`: the command-line tool.
 
+mod evaluate;
 mod hand;
 
 use clap::{Parser, Subcommand};
@@ -19,6 +20,8 @@ enum Command {
     Hand(hand::HandCommand),
     /// Runs the bundled demo on the default hand and writes its outputs to `out/`.
     Demo(hand::DemoArgs),
+    /// Grasp metrics of one grasp or a folder of grasps of one object.
+    Evaluate(evaluate::EvaluateArgs),
 }
 
 fn main() {
@@ -26,6 +29,7 @@ fn main() {
     let result = match cli.command {
         Command::Hand(cmd) => hand::run(cmd),
         Command::Demo(args) => hand::demo(args),
+        Command::Evaluate(args) => evaluate::run(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

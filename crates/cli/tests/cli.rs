@@ -146,3 +146,75 @@ fn render_writes_a_png_with_the_hand_in_it() {
     ]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("procedural"));
 }
+
+#[test]
+fn evaluate_reports_closed_form_depth_and_refuses_millimetres() {
+    use grasptta_geometry::{io::write_mesh, shapes};
+    let dir = tmp("eval");
+    let grasps = dir.join("grasps");
+    std::fs::create_dir_all(&grasps).unwrap();
+    let object = dir.join("box.obj");
+    write_mesh(&object, &shapes::cuboid([-0.03, -0.03, -0.06], [0.03, 0.03, 0.0]), None).unwrap();
+    // Two "hands": spheres pushed 4 mm and 9 mm into the box's top face.
+    for (name, d) in [("a.obj", 0.004f32), ("b.ply", 0.009)] {
+        write_mesh(
+            &grasps.join(name),
+            &shapes::uv_sphere([0.0, 0.0, 0.02 - d], 0.02, 24, 48),
+            None,
+        )
+        .unwrap();
+    }
+    let out = grasptta(&[
+        "evaluate",
+        "--object",
+        object.to_str().unwrap(),
+        "--dir",
+        grasps.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let depths: Vec<f64> = report["grasps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| g["penetration_depth_cm"].as_f64().unwrap())
+        .collect();
+    assert!(
+        (depths[0] - 0.4).abs() < 1e-3 && (depths[1] - 0.9).abs() < 1e-3,
+        "{depths:?}"
+    );
+    assert!((report["summary"]["penetration_depth_cm"]["mean"].as_f64().unwrap() - 0.65).abs() < 1e-3);
+    assert!(
+        report["grasps"][0]["fingers_in_contact"].is_null(),
+        "a sphere has no fingers"
+    );
+    // The same box in millimetres is refused, naming the file and the scale.
+    let mm = dir.join("box_mm.obj");
+    write_mesh(&mm, &shapes::cuboid([-30.0, -30.0, -60.0], [30.0, 30.0, 0.0]), None).unwrap();
+    let out = grasptta(&[
+        "evaluate",
+        "--object",
+        mm.to_str().unwrap(),
+        "--hand-mesh",
+        grasps.join("a.obj").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("box_mm.obj") && err.contains("--scale 0.001"),
+        "{err}"
+    );
+    // With --scale it is accepted and gives the same depth.
+    let out = grasptta(&[
+        "evaluate",
+        "--object",
+        mm.to_str().unwrap(),
+        "--scale",
+        "0.001",
+        "--hand-mesh",
+        grasps.join("a.obj").to_str().unwrap(),
+        "--json",
+    ]);
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!((report["grasps"][0]["penetration_depth_cm"].as_f64().unwrap() - 0.4).abs() < 1e-3);
+}

@@ -27,9 +27,9 @@ fn parse_err(path: &Path, reason: impl ToString) -> GeometryError {
 }
 
 fn io_err(path: &Path) -> impl Fn(std::io::Error) -> GeometryError + '_ {
-    move |source| GeometryError::Io {
+    move |cause| GeometryError::Io {
         file: path.to_path_buf(),
-        source,
+        cause,
     }
 }
 

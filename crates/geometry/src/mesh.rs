@@ -30,12 +30,12 @@ pub enum GeometryError {
         expected: &'static str,
     },
     /// An operating-system I/O error.
-    #[error("I/O error on '{}': {source}", .file.display())]
+    #[error("I/O error on '{}': {cause}", .file.display())]
     Io {
         /// The file.
         file: PathBuf,
         /// The underlying error.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
 }
 

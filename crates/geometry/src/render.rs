@@ -95,7 +95,7 @@ impl Image {
 fn png_err(path: &Path, e: png::EncodingError) -> GeometryError {
     GeometryError::Io {
         file: path.to_path_buf(),
-        source: std::io::Error::other(e),
+        cause: std::io::Error::other(e),
     }
 }
 

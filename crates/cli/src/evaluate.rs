@@ -1,0 +1,171 @@
+//! `grasptta evaluate`: the metrics of one grasp or a folder of grasps of one object.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use candle_core::{DType, Device};
+use clap::Args;
+use grasptta_geometry::{io::read_mesh, units::check_metres, Mesh};
+use grasptta_mano::params::ParamsFile;
+use grasptta_mano::{ManoLayer, ManoModel};
+use grasptta_metrics::summary::{summarize, Summary};
+use grasptta_metrics::{GraspMetrics, MetricsConfig, ObjectContext};
+use rayon::prelude::*;
+
+/// Options of `grasptta evaluate`.
+#[derive(Args)]
+pub struct EvaluateArgs {
+    /// Object mesh (OBJ, PLY, STL, OFF), metres.
+    #[arg(long)]
+    object: PathBuf,
+    /// Scale applied to the object first (e.g. 0.001 for millimetres).
+    #[arg(long)]
+    scale: Option<f32>,
+    /// One grasp as a hand mesh in the object's frame.
+    #[arg(long, conflicts_with_all = ["params", "dir"])]
+    hand_mesh: Option<PathBuf>,
+    /// One grasp as MANO parameters (the `hand export` JSON).
+    #[arg(long, conflicts_with = "dir")]
+    params: Option<PathBuf>,
+    /// A folder of grasps: hand meshes (.obj, .ply, .stl, .off) and parameter files (.json).
+    #[arg(long)]
+    dir: Option<PathBuf>,
+    /// Hand model for parameter files and finger counts (default: the bundled procedural hand).
+    #[arg(long)]
+    hand: Option<PathBuf>,
+    /// Print JSON (one object per grasp and the summary) instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(serde::Serialize)]
+struct GraspReport {
+    file: String,
+    #[serde(flatten)]
+    metrics: GraspMetrics,
+}
+
+#[derive(serde::Serialize)]
+struct Report {
+    object: String,
+    grasps: Vec<GraspReport>,
+    summary: Option<Summary>,
+}
+
+fn hand_from(path: &Path, model: &ManoModel) -> Result<Mesh> {
+    if path.extension().and_then(|e| e.to_str()) == Some("json") {
+        let p = ParamsFile::read(path)?;
+        let layer = ManoLayer::new(model, p.layer_options()?, DType::F64, &Device::Cpu)?;
+        let out = layer.forward(&p.to_params(model.num_betas, DType::F64, &Device::Cpu)?)?;
+        Ok(out.to_meshes(layer.faces())?.remove(0))
+    } else {
+        Ok(read_mesh(path)?)
+    }
+}
+
+/// Runs the command.
+pub fn run(args: EvaluateArgs) -> Result<()> {
+    let model = crate::hand::load_hand(args.hand.as_deref())?;
+    let mut object = read_mesh(&args.object)?;
+    check_metres(&mut object, &args.object, args.scale)?;
+    let files: Vec<PathBuf> = match (&args.hand_mesh, &args.params, &args.dir) {
+        (Some(m), None, None) => vec![m.clone()],
+        (None, Some(p), None) => vec![p.clone()],
+        (None, None, Some(d)) => {
+            let mut f: Vec<PathBuf> = std::fs::read_dir(d)
+                .with_context(|| format!("cannot read the folder '{}'", d.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    matches!(
+                        p.extension().and_then(|e| e.to_str()),
+                        Some("obj" | "ply" | "stl" | "off" | "json")
+                    )
+                })
+                .collect();
+            f.sort();
+            if f.is_empty() {
+                bail!("no grasps (.obj, .ply, .stl, .off or .json) in '{}'", d.display());
+            }
+            f
+        }
+        _ => bail!("give one of --hand-mesh, --params or --dir"),
+    };
+    let ctx = ObjectContext::new(&object, MetricsConfig::default())?;
+    let bar = if args.json {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(files.len() as u64)
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} grasps, {per_sec}, ETA {eta}")
+            .expect("valid template"),
+    );
+    let results: Vec<Result<GraspReport>> = files
+        .par_iter()
+        .map(|f| {
+            let hand = hand_from(f, &model).with_context(|| format!("grasp '{}'", f.display()))?;
+            let fingers =
+                (hand.vertices.len() == model.num_vertices() && !model.fingers.is_empty()).then_some(&model.fingers);
+            let metrics = ctx.evaluate(&hand, fingers)?;
+            bar.inc(1);
+            Ok(GraspReport {
+                file: f.display().to_string(),
+                metrics,
+            })
+        })
+        .collect();
+    bar.finish_and_clear();
+    let grasps: Vec<GraspReport> = results.into_iter().collect::<Result<_>>()?;
+    let summary = summarize(&grasps.iter().map(|g| g.metrics.clone()).collect::<Vec<_>>());
+    let report = Report {
+        object: args.object.display().to_string(),
+        grasps,
+        summary,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_table(&report);
+    }
+    Ok(())
+}
+
+fn print_table(r: &Report) {
+    println!("| grasp | depth (cm) | volume surface (cm³) | volume solid (cm³) | displacement (cm) | contact | object contact (%) | fingers | CMap |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for g in &r.grasps {
+        let m = &g.metrics;
+        println!(
+            "| {} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {:.1} | {} | {:.1} |",
+            g.file,
+            m.penetration_depth_cm,
+            m.penetration_volume_cm3.surface,
+            m.penetration_volume_cm3.solid,
+            m.simulation_displacement_cm,
+            if m.contact { "yes" } else { "no" },
+            m.object_contact_pct,
+            m.fingers_in_contact
+                .map(|n| n.to_string())
+                .unwrap_or_else(|| "–".into()),
+            m.cmap_score
+        );
+    }
+    if let Some(s) = &r.summary {
+        println!(
+            "| mean ± std ({} grasps) | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.0} % | {:.1} | {} | {:.1} |",
+            s.grasps,
+            s.penetration_depth_cm.mean,
+            s.penetration_depth_cm.std,
+            s.penetration_volume_surface_cm3.mean,
+            s.penetration_volume_surface_cm3.std,
+            s.penetration_volume_solid_cm3.mean,
+            s.penetration_volume_solid_cm3.std,
+            s.simulation_displacement_cm.mean,
+            s.simulation_displacement_cm.std,
+            s.contact_ratio_pct,
+            s.object_contact_pct.mean,
+            s.fingers_in_contact.map(|f| format!("{:.1}", f.mean)).unwrap_or_else(|| "–".into()),
+            s.cmap_score.mean
+        );
+    }
+}
