@@ -19,6 +19,15 @@ pub struct Diversity {
 /// Default number of clusters.
 pub const DEFAULT_K: usize = 20;
 
+/// The rows of `data` assigned to cluster `c`.
+fn members_of<'a>(data: &'a [Vec<f64>], assign: &[usize], c: usize) -> Vec<&'a Vec<f64>> {
+    data.iter()
+        .zip(assign)
+        .filter(|(_, &a)| a == c)
+        .map(|(x, _)| x)
+        .collect()
+}
+
 fn dist2(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
 }
@@ -72,12 +81,7 @@ pub fn diversity(joints: &[Vec<[f32; 3]>], k: usize, seed: u64) -> Diversity {
         let changed = new != assign;
         assign = new;
         for (c, centre) in centres.iter_mut().enumerate() {
-            let members: Vec<&Vec<f64>> = data
-                .iter()
-                .zip(&assign)
-                .filter(|(_, &a)| a == c)
-                .map(|(x, _)| x)
-                .collect();
+            let members = members_of(&data, &assign, c);
             if !members.is_empty() {
                 for (d, v) in centre.iter_mut().enumerate() {
                     *v = members.iter().map(|m| m[d]).sum::<f64>() / members.len() as f64;
@@ -91,12 +95,7 @@ pub fn diversity(joints: &[Vec<[f32; 3]>], k: usize, seed: u64) -> Diversity {
     let mut entropy = 0.0;
     let mut sizes = Vec::new();
     for (c, centre) in centres.iter().enumerate() {
-        let members: Vec<&Vec<f64>> = data
-            .iter()
-            .zip(&assign)
-            .filter(|(_, &a)| a == c)
-            .map(|(x, _)| x)
-            .collect();
+        let members = members_of(&data, &assign, c);
         if members.is_empty() {
             continue;
         }
