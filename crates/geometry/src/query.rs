@@ -24,7 +24,8 @@ pub enum InsideTest {
 pub struct MeshQuery {
     trimesh: TriMesh,
     mesh: Mesh,
-    inside: InsideTest,
+    /// The winding-number tree of an open mesh; `None` when the exact test applies.
+    winding: Option<winding::WindingTree>,
 }
 
 impl MeshQuery {
@@ -45,17 +46,16 @@ impl MeshQuery {
         Ok(MeshQuery {
             trimesh,
             mesh: mesh.clone(),
-            inside: if closed {
-                InsideTest::Exact
-            } else {
-                InsideTest::WindingNumber
-            },
+            winding: (!closed).then(|| winding::WindingTree::new(mesh)),
         })
     }
 
     /// Which inside test this mesh uses.
     pub fn inside_test(&self) -> InsideTest {
-        self.inside
+        match self.winding {
+            None => InsideTest::Exact,
+            Some(_) => InsideTest::WindingNumber,
+        }
     }
 
     /// The closest point on the surface to `p` and its distance, metres.
@@ -68,23 +68,33 @@ impl MeshQuery {
 
     /// Whether `p` is inside the mesh.
     pub fn is_inside(&self, p: [f32; 3]) -> bool {
-        match self.inside {
-            InsideTest::Exact => {
+        match &self.winding {
+            None => {
                 self.trimesh
                     .project_local_point(Vector::new(p[0], p[1], p[2]), false)
                     .is_inside
             }
-            InsideTest::WindingNumber => winding::is_inside(&self.mesh, p),
+            Some(tree) => tree.is_inside(p),
         }
+    }
+
+    /// Distance to the surface (metres) and whether `p` is inside, from one projection when the
+    /// inside test is exact.
+    pub fn distance_and_inside(&self, p: [f32; 3]) -> (f32, bool) {
+        let q = Vector::new(p[0], p[1], p[2]);
+        let proj = self.trimesh.project_local_point(q, false);
+        let inside = match &self.winding {
+            None => proj.is_inside,
+            Some(tree) => tree.is_inside(p),
+        };
+        ((proj.point - q).length(), inside)
     }
 
     /// Signed distance to the surface, metres: negative inside.
     pub fn signed_distance(&self, p: [f32; 3]) -> f32 {
-        let (_, d) = self.closest_point(p);
-        if self.is_inside(p) {
-            -d
-        } else {
-            d
+        match self.distance_and_inside(p) {
+            (d, true) => -d,
+            (d, false) => d,
         }
     }
 

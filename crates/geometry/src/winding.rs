@@ -2,30 +2,180 @@
 //! angles of the triangles seen from a point, over 4π. It is 1 inside and 0 outside a closed,
 //! outward-oriented mesh, and degrades gracefully on open or multi-part meshes (real object
 //! meshes are often both), where thresholding at ½ still separates inside from outside.
+//!
+//! [`winding_number`] sums every triangle (exact, O(F) per point); [`WindingTree`] gives the same
+//! number in O(log F) by the far-field approximation of Barill et al. 2018: a cluster of
+//! triangles seen from far away subtends the solid angle of one dipole, its summed area vector at
+//! its area-weighted centre.
 
 use crate::Mesh;
 
-/// Winding number of `mesh` around `p`.
+/// Solid angle of triangle `t` seen from `p`, steradians (positive from the side its
+/// counter-clockwise normal points away from).
+fn solid_angle(mesh: &Mesh, t: [u32; 3], p: [f64; 3]) -> f64 {
+    let [a, b, c] = t.map(|i| {
+        let v = mesh.vertices[i as usize];
+        [v[0] as f64 - p[0], v[1] as f64 - p[1], v[2] as f64 - p[2]]
+    });
+    let (la, lb, lc) = (norm(a), norm(b), norm(c));
+    // Van Oosterom–Strackee: tan(Ω/2) = a·(b×c) / (|a||b||c| + (a·b)|c| + (b·c)|a| + (c·a)|b|).
+    let num = dot(a, cross(b, c));
+    let den = la * lb * lc + dot(a, b) * lc + dot(b, c) * la + dot(c, a) * lb;
+    2.0 * num.atan2(den)
+}
+
+/// Winding number of `mesh` around `p`, summed over every triangle.
 pub fn winding_number(mesh: &Mesh, p: [f32; 3]) -> f64 {
     let p = p.map(f64::from);
-    let mut total = 0.0;
-    for t in &mesh.triangles {
-        let [a, b, c] = t.map(|i| {
-            let v = mesh.vertices[i as usize];
-            [v[0] as f64 - p[0], v[1] as f64 - p[1], v[2] as f64 - p[2]]
-        });
-        let (la, lb, lc) = (norm(a), norm(b), norm(c));
-        // Van Oosterom–Strackee: tan(Ω/2) = a·(b×c) / (|a||b||c| + (a·b)|c| + (b·c)|a| + (c·a)|b|).
-        let num = dot(a, cross(b, c));
-        let den = la * lb * lc + dot(a, b) * lc + dot(b, c) * la + dot(c, a) * lb;
-        total += 2.0 * num.atan2(den);
-    }
+    let total: f64 = mesh.triangles.iter().map(|&t| solid_angle(mesh, t, p)).sum();
     total / (4.0 * std::f64::consts::PI)
 }
 
 /// Whether `p` is inside `mesh` by winding number (≥ ½).
 pub fn is_inside(mesh: &Mesh, p: [f32; 3]) -> bool {
     winding_number(mesh, p) >= 0.5
+}
+
+/// Triangles per leaf of [`WindingTree`].
+const LEAF_SIZE: usize = 8;
+
+/// A cluster is approximated when the point is farther than `BETA` times its radius from its
+/// centre (Barill et al.'s accuracy parameter; their 2 gives errors up to 0.035 in the test
+/// below, 3 gives 0.012).
+const BETA: f64 = 3.0;
+
+struct Node {
+    /// Area-weighted centroid of the cluster's triangles.
+    centre: [f64; 3],
+    /// Σ area · unit normal over the cluster.
+    area_vector: [f64; 3],
+    /// Largest distance from `centre` to a vertex of the cluster.
+    radius: f64,
+    /// A range of `WindingTree::order` (a leaf) or the two children.
+    content: Content,
+}
+
+enum Content {
+    Leaf(std::ops::Range<usize>),
+    Split(usize, usize),
+}
+
+/// A mesh prepared for fast winding numbers (see the module docs): within 0.02 of
+/// [`winding_number`] wherever it is tested, and exact near the surface, where the clusters
+/// around a point are summed triangle by triangle.
+pub struct WindingTree {
+    mesh: Mesh,
+    order: Vec<[u32; 3]>,
+    nodes: Vec<Node>,
+}
+
+impl WindingTree {
+    /// Builds the cluster tree by median splits along each cluster's longest axis.
+    pub fn new(mesh: &Mesh) -> Self {
+        let mut tree = WindingTree {
+            mesh: mesh.clone(),
+            order: mesh.triangles.clone(),
+            nodes: Vec::new(),
+        };
+        if !tree.order.is_empty() {
+            tree.build(0..mesh.triangles.len());
+        }
+        tree
+    }
+
+    fn vertex(&self, i: u32) -> [f64; 3] {
+        self.mesh.vertices[i as usize].map(f64::from)
+    }
+
+    fn centroid(&self, t: [u32; 3]) -> [f64; 3] {
+        let [a, b, c] = t.map(|i| self.vertex(i));
+        [0, 1, 2].map(|k| (a[k] + b[k] + c[k]) / 3.0)
+    }
+
+    fn build(&mut self, range: std::ops::Range<usize>) -> usize {
+        let mut centre = [0.0; 3];
+        let mut area_vector = [0.0; 3];
+        let mut area_sum = 0.0;
+        let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
+        for &t in &self.order[range.clone()] {
+            let [a, b, c] = t.map(|i| self.vertex(i));
+            let n = cross(sub(b, a), sub(c, a));
+            let area = 0.5 * norm(n);
+            let g = self.centroid(t);
+            for k in 0..3 {
+                area_vector[k] += 0.5 * n[k];
+                centre[k] += area * g[k];
+                lo[k] = lo[k].min(g[k]);
+                hi[k] = hi[k].max(g[k]);
+            }
+            area_sum += area;
+        }
+        let centre = if area_sum > 0.0 {
+            centre.map(|x| x / area_sum)
+        } else {
+            [0, 1, 2].map(|k| 0.5 * (lo[k] + hi[k]))
+        };
+        let radius = self.order[range.clone()]
+            .iter()
+            .flat_map(|t| t.map(|i| norm(sub(self.vertex(i), centre))))
+            .fold(0.0, f64::max);
+        let id = self.nodes.len();
+        self.nodes.push(Node {
+            centre,
+            area_vector,
+            radius,
+            content: Content::Leaf(range.clone()),
+        });
+        if range.len() > LEAF_SIZE {
+            let axis = (0..3)
+                .max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b])))
+                .unwrap_or(0);
+            let mid = range.len() / 2;
+            let mut part: Vec<([u32; 3], f64)> = self.order[range.clone()]
+                .iter()
+                .map(|&t| (t, self.centroid(t)[axis]))
+                .collect();
+            part.select_nth_unstable_by(mid, |a, b| a.1.total_cmp(&b.1));
+            for (slot, (t, _)) in self.order[range.clone()].iter_mut().zip(part) {
+                *slot = t;
+            }
+            let left = self.build(range.start..range.start + mid);
+            let right = self.build(range.start + mid..range.end);
+            self.nodes[id].content = Content::Split(left, right);
+        }
+        id
+    }
+
+    /// Winding number around `p`.
+    pub fn winding_number(&self, p: [f32; 3]) -> f64 {
+        let p = p.map(f64::from);
+        let mut total = 0.0;
+        let mut stack = if self.nodes.is_empty() { vec![] } else { vec![0] };
+        while let Some(id) = stack.pop() {
+            let node = &self.nodes[id];
+            let r = sub(node.centre, p);
+            let d = norm(r);
+            if d > BETA * node.radius {
+                total += dot(node.area_vector, r) / (d * d * d);
+                continue;
+            }
+            match &node.content {
+                Content::Leaf(range) => {
+                    total += self.order[range.clone()]
+                        .iter()
+                        .map(|&t| solid_angle(&self.mesh, t, p))
+                        .sum::<f64>();
+                }
+                Content::Split(a, b) => stack.extend([*a, *b]),
+            }
+        }
+        total / (4.0 * std::f64::consts::PI)
+    }
+
+    /// Whether `p` is inside by winding number (≥ ½).
+    pub fn is_inside(&self, p: [f32; 3]) -> bool {
+        self.winding_number(p) >= 0.5
+    }
 }
 
 fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -37,6 +187,9 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
         a[2] * b[0] - a[0] * b[2],
         a[0] * b[1] - a[1] * b[0],
     ]
+}
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 fn norm(a: [f64; 3]) -> f64 {
     dot(a, a).sqrt()
@@ -65,5 +218,30 @@ mod tests {
         assert!(is_inside(&open, [0.2, 0.5, 0.5]));
         assert!(!is_inside(&open, [1.3, 0.5, 0.5]));
         assert!(!is_inside(&open, [0.5, 0.5, -0.2]));
+    }
+
+    #[test]
+    fn the_tree_matches_the_exact_sum() {
+        use rand::{Rng, SeedableRng};
+        // A closed sphere and the same sphere with a cap cut off (open), points inside, outside,
+        // near and far.
+        let sphere = crate::shapes::uv_sphere([0.01, -0.02, 0.0], 0.05, 24, 48);
+        let mut open = sphere.clone();
+        open.triangles
+            .retain(|t| t.iter().all(|&i| open.vertices[i as usize][2] > -0.04));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for mesh in [&sphere, &open] {
+            let tree = WindingTree::new(mesh);
+            let mut worst: f64 = 0.0;
+            for _ in 0..2000 {
+                let p: [f32; 3] = [0; 3].map(|_| rng.random_range(-0.15..0.15));
+                let exact = winding_number(mesh, p);
+                worst = worst.max((tree.winding_number(p) - exact).abs());
+                if (exact - 0.5).abs() > 0.02 {
+                    assert_eq!(tree.is_inside(p), exact >= 0.5, "{p:?}");
+                }
+            }
+            assert!(worst < 0.02, "{worst}");
+        }
     }
 }

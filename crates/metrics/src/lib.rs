@@ -215,8 +215,7 @@ impl ObjectContext {
         let mut depth: f32 = 0.0;
         let mut vertex_dist = Vec::with_capacity(hand.vertices.len());
         for &v in &hand.vertices {
-            let (_, d) = self.query.closest_point(v);
-            let inside = self.query.is_inside(v);
+            let (d, inside) = self.query.distance_and_inside(v);
             if inside {
                 depth = depth.max(d);
             }

@@ -8,9 +8,21 @@
 //! as much and integrate differently. With one substep the integrator is semi-implicit Euler,
 //! so a free fall over n steps drops g·dt²·n(n+1)/2 (10.72 cm for these defaults), not the
 //! continuous ½gt² (10.42 cm); the test below checks which.
+//!
+//! Contacts are recomputed every step (rapier's contact recycling, which keeps contacts until a
+//! pair has moved 5 cm, lowered the mean displacement of a test set of grasps from 1.0 to
+//! 0.6 cm), and speculative contacts reach [`SimulationConfig::contact_prediction_m`], more than
+//! the object can travel in one step, instead of rapier's 2 cm (which costs twice the time and
+//! changes nothing).
+//!
+//! The decomposition follows what PyBullet's V-HACD produces for the reference: a convex object
+//! is one hull, and every hull keeps at most 64 vertices (V-HACD's `maxNumVerticesPerCH`).
+//! parry's exact hulls keep every mesh vertex of their part (200–300 on a 2,000-triangle sphere,
+//! which it also splits into 7 parts), and contact generation scans them all.
 
 use rapier3d::parry::shape::SharedShape;
-use rapier3d::parry::transformation::vhacd::VHACDParameters;
+use rapier3d::parry::transformation::try_convex_hull;
+use rapier3d::parry::transformation::vhacd::{VHACDParameters, VHACD};
 use rapier3d::prelude::*;
 
 use grasptta_geometry::Mesh;
@@ -40,6 +52,14 @@ pub struct SimulationConfig {
     pub vhacd_resolution: u32,
     /// Most convex parts in the decomposition.
     pub max_convex_hulls: u32,
+    /// Most vertices of one convex part (V-HACD's `maxNumVerticesPerCH`, 64 in PyBullet).
+    pub max_hull_vertices: usize,
+    /// A closed object whose convex hull is larger than the object by less than this fraction of
+    /// its volume is simulated as that one hull.
+    pub convex_tolerance: f64,
+    /// Distance at which speculative contacts start, m: more than the object's largest travel in
+    /// one step (g·steps·dt² = 6 mm for the defaults).
+    pub contact_prediction_m: f32,
 }
 
 impl Default for SimulationConfig {
@@ -56,6 +76,9 @@ impl Default for SimulationConfig {
             object_mass_kg: 1.0,
             vhacd_resolution: 64,
             max_convex_hulls: 16,
+            max_hull_vertices: 64,
+            convex_tolerance: 0.0025,
+            contact_prediction_m: 0.01,
         }
     }
 }
@@ -66,12 +89,90 @@ fn vectors(mesh: &Mesh) -> Vec<Vector> {
 
 /// The object's convex decomposition: compute it once per object and reuse it for its grasps.
 pub fn decompose(object: &Mesh, config: &SimulationConfig) -> SharedShape {
+    let points = vectors(object);
+    let volume = object.signed_volume();
+    if grasptta_geometry::topology::is_watertight(object) && volume > 0.0 {
+        if let Ok((hull_points, hull_triangles)) = try_convex_hull(&points) {
+            let hull_volume = Mesh {
+                vertices: hull_points.iter().map(|p| [p.x, p.y, p.z]).collect(),
+                triangles: hull_triangles,
+            }
+            .signed_volume();
+            if hull_volume - volume < config.convex_tolerance * volume {
+                return compound(vec![hull_points], config.max_hull_vertices);
+            }
+        }
+    }
     let params = VHACDParameters {
         resolution: config.vhacd_resolution,
         max_convex_hulls: config.max_convex_hulls,
         ..Default::default()
     };
-    SharedShape::convex_decomposition_with_params(&vectors(object), &object.triangles, &params)
+    let parts = VHACD::decompose(&params, &points, &object.triangles, true)
+        .compute_exact_convex_hulls(&points, &object.triangles)
+        .into_iter()
+        .map(|(p, _)| p)
+        .collect();
+    compound(parts, config.max_hull_vertices)
+}
+
+/// A compound of the convex hulls of `parts`, each reduced to at most `max_vertices` vertices.
+fn compound(parts: Vec<Vec<Vector>>, max_vertices: usize) -> SharedShape {
+    let shapes = parts
+        .iter()
+        .filter_map(|p| SharedShape::convex_hull(&reduce_hull(p, max_vertices)))
+        .map(|s| (Pose::IDENTITY, s))
+        .collect();
+    SharedShape::compound(shapes)
+}
+
+/// At most `max` of `points` whose hull approximates theirs: starting from four extreme points,
+/// repeatedly add the point farthest outside the current hull (as V-HACD's hull simplification
+/// adds the points that grow the hull most). Points come back unchanged when they are few or
+/// degenerate (flat).
+fn reduce_hull(points: &[Vector], max: usize) -> Vec<Vector> {
+    if points.len() <= max.max(4) {
+        return points.to_vec();
+    }
+    let farthest = |from: &dyn Fn(Vector) -> f32| {
+        (0..points.len())
+            .max_by(|&a, &b| from(points[a]).total_cmp(&from(points[b])))
+            .unwrap_or(0)
+    };
+    let centroid = points.iter().copied().sum::<Vector>() / points.len() as f32;
+    let a = farthest(&|p| (p - centroid).length());
+    let b = farthest(&|p| (p - points[a]).length());
+    let ab = (points[b] - points[a]).normalize_or_zero();
+    let c = farthest(&|p| (p - points[a]).reject_from_normalized(ab).length());
+    let normal = ab.cross(points[c] - points[a]).normalize_or_zero();
+    let d = farthest(&|p| (p - points[a]).dot(normal).abs());
+    let mut chosen = vec![a, b, c, d];
+    chosen.dedup();
+    if chosen.len() < 4 || (points[d] - points[a]).dot(normal).abs() < 1e-9 {
+        return points.to_vec();
+    }
+    while chosen.len() < max {
+        let subset: Vec<Vector> = chosen.iter().map(|&i| points[i]).collect();
+        let Ok((hull, triangles)) = try_convex_hull(&subset) else {
+            return points.to_vec();
+        };
+        let inner = hull.iter().copied().sum::<Vector>() / hull.len() as f32;
+        let planes: Vec<(Vector, Vector)> = triangles
+            .iter()
+            .map(|t| {
+                let [p, q, r] = t.map(|i| hull[i as usize]);
+                let n = (q - p).cross(r - p).normalize_or_zero();
+                (p, if n.dot(inner - p) > 0.0 { -n } else { n })
+            })
+            .collect();
+        let outside = |p: Vector| planes.iter().map(|&(o, n)| n.dot(p - o)).fold(f32::MIN, f32::max);
+        let next = farthest(&|p| outside(p));
+        if outside(points[next]) <= 1e-7 || chosen.contains(&next) {
+            break;
+        }
+        chosen.push(next);
+    }
+    chosen.iter().map(|&i| points[i]).collect()
 }
 
 /// Displacement of the object's centre of mass after the simulation, cm. `object_shape` comes
@@ -85,6 +186,8 @@ pub fn displacement_cm(object_shape: &SharedShape, hand: &Mesh, config: &Simulat
     // One substep with many PGS iterations: PyBullet's scheme (see the module docs).
     world.integration_parameters.num_solver_iterations = 1;
     world.integration_parameters.num_internal_pgs_iterations = config.solver_iterations;
+    world.integration_parameters.contact_recycling = false;
+    world.integration_parameters.normalized_prediction_distance = config.contact_prediction_m;
     if let Ok(hand_collider) = ColliderBuilder::trimesh(vectors(hand), hand.triangles.clone()) {
         world.insert(
             RigidBodyBuilder::fixed(),
@@ -109,7 +212,7 @@ pub fn displacement_cm(object_shape: &SharedShape, hand: &Mesh, config: &Simulat
 #[cfg(test)]
 mod tests {
     use super::*;
-    use grasptta_geometry::shapes::cuboid;
+    use grasptta_geometry::shapes::{cuboid, uv_sphere};
 
     #[test]
     fn an_unheld_object_falls_by_the_semi_implicit_euler_sum() {
@@ -125,6 +228,84 @@ mod tests {
             (d - euler).abs() < 0.01,
             "{d} cm vs the Euler sum {euler} cm (½gt² is {continuous} cm)"
         );
+    }
+
+    /// The parts of a decomposition as (vertex count, volume m³).
+    fn parts(shape: &SharedShape) -> Vec<(usize, f64)> {
+        let compound = shape.as_compound().expect("a compound");
+        compound
+            .shapes()
+            .iter()
+            .map(|(_, s)| {
+                let hull = s.as_convex_polyhedron().expect("convex parts");
+                (hull.points().len(), s.mass_properties(1.0).mass() as f64)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_convex_object_is_one_hull_of_at_most_64_vertices() {
+        let c = SimulationConfig::default();
+        // A 1,980-triangle sphere: its 64-vertex hull is inscribed, so a little smaller.
+        let r = 0.035f64;
+        let sphere = uv_sphere([0.01, 0.0, 0.0], r as f32, 23, 45);
+        let p = parts(&decompose(&sphere, &c));
+        assert_eq!(p.len(), 1, "{p:?}");
+        assert!(p[0].0 <= 64, "{p:?}");
+        let exact = 4.0 / 3.0 * std::f64::consts::PI * r.powi(3);
+        assert!(p[0].1 < exact && p[0].1 > 0.9 * exact, "{} vs {exact}", p[0].1);
+        // A 4 cm cube's surface sampled on a 9 × 9 grid per face: its corners are kept, so the
+        // reduced hull is the cube itself.
+        let grid: Vec<Vector> = (0..729)
+            .map(|n| [n % 9, (n / 9) % 9, n / 81].map(|i| 0.005 * i as f32 - 0.02))
+            .filter(|p| p.iter().any(|x| x.abs() > 0.0199))
+            .map(|p| Vector::new(p[0], p[1], p[2]))
+            .collect();
+        let reduced = reduce_hull(&grid, 64);
+        assert!(reduced.len() <= 64);
+        let box_hull = parts(&compound(vec![reduced], 64));
+        assert!((box_hull[0].1 / 0.04f64.powi(3) - 1.0).abs() < 1e-4, "{box_hull:?}");
+    }
+
+    #[test]
+    fn a_concave_object_is_several_hulls_covering_it() {
+        let c = SimulationConfig::default();
+        // An L of two 4 × 4 × 2 cm slabs (one closed mesh): 48 cm³, convex hull 56 cm³.
+        let l = {
+            let a = cuboid([0.0, 0.0, 0.0], [0.04, 0.04, 0.02]);
+            let b = cuboid([0.0, 0.0, 0.02], [0.02, 0.04, 0.04]);
+            let mut m = a.clone();
+            m.vertices.extend(&b.vertices);
+            m.triangles
+                .extend(b.triangles.iter().map(|t| t.map(|i| i + a.vertices.len() as u32)));
+            m
+        };
+        let p = parts(&decompose(&l, &c));
+        assert!(p.len() >= 2, "{p:?}");
+        assert!(p.iter().all(|&(n, _)| n <= 64));
+        let total: f64 = p.iter().map(|&(_, v)| v).sum();
+        assert!((total / 48e-6 - 1.0).abs() < 0.1, "{total} m³");
+    }
+
+    #[test]
+    fn an_object_touching_a_wall_lands_on_the_floor_below() {
+        // The "hand" is one mesh: a wall 0.5 mm from the cube's side (so hand and object are in
+        // contact from the start) and a floor 1 cm below it. The cube falls 1 cm and stays; with
+        // contacts kept from the first step the floor is never seen and it falls through.
+        let c = SimulationConfig::default();
+        let object = cuboid([-0.02; 3], [0.02; 3]);
+        let wall = cuboid([0.0205, -0.05, -0.03], [0.03, 0.05, 0.05]);
+        let floor = cuboid([-0.05, -0.05, -0.04], [0.05, 0.05, -0.03]);
+        let mut hand = wall.clone();
+        hand.vertices.extend(&floor.vertices);
+        hand.triangles.extend(
+            floor
+                .triangles
+                .iter()
+                .map(|t| t.map(|i| i + wall.vertices.len() as u32)),
+        );
+        let d = displacement_cm(&decompose(&object, &c), &hand, &c);
+        assert!((0.9..1.2).contains(&d), "{d} cm");
     }
 
     #[test]
