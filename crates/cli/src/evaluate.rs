@@ -1,13 +1,16 @@
-//! `grasptta evaluate`: the metrics of one grasp or a folder of grasps of one object.
+//! `grasptta evaluate`: the metrics of one grasp or a folder of grasps of one object; and
+//! `grasptta report`: Table 1 and Fig. 9 of the paper from several `evaluate --json` results.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device};
 use clap::Args;
-use grasptta_geometry::{io::read_mesh, units::check_metres, Mesh};
+use grasptta_geometry::io::{read_mesh, write_atomic};
+use grasptta_geometry::{units::check_metres, Mesh};
 use grasptta_mano::params::ParamsFile;
 use grasptta_mano::{ManoLayer, ManoModel};
+use grasptta_metrics::report::{self, ScatterSet};
 use grasptta_metrics::summary::{summarize, Summary};
 use grasptta_metrics::{GraspMetrics, MetricsConfig, ObjectContext};
 use rayon::prelude::*;
@@ -36,20 +39,135 @@ pub struct EvaluateArgs {
     /// Print JSON (one object per grasp and the summary) instead of a table.
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    outputs: ReportOutputs,
+    /// Per-grasp CSV file to write.
+    #[arg(long)]
+    csv: Option<PathBuf>,
+    /// Name of this set of grasps in the table and the plot.
+    #[arg(long, default_value = "grasps")]
+    label: String,
 }
 
-#[derive(serde::Serialize)]
+/// The files of the paper-style report, shared by `evaluate` and `report`.
+#[derive(Args)]
+pub struct ReportOutputs {
+    /// Table 1 of the paper to write: Markdown (.md) or CSV (.csv); may be repeated.
+    #[arg(long)]
+    table: Vec<PathBuf>,
+    /// Fig. 9 of the paper to write as PNG: penetration volume against displacement.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+/// Options of `grasptta report`.
+#[derive(Args)]
+pub struct ReportArgs {
+    /// Results of `grasptta evaluate --json`, one per set of grasps (a column of the table).
+    #[arg(required = true)]
+    results: Vec<PathBuf>,
+    /// Names of the sets, in the order of the results (default: the file names).
+    #[arg(long)]
+    label: Vec<String>,
+    #[command(flatten)]
+    outputs: ReportOutputs,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
 struct GraspReport {
     file: String,
     #[serde(flatten)]
     metrics: GraspMetrics,
 }
 
-#[derive(serde::Serialize)]
+#[derive(serde::Serialize, serde::Deserialize)]
 struct Report {
     object: String,
     grasps: Vec<GraspReport>,
     summary: Option<Summary>,
+}
+
+impl ReportOutputs {
+    /// Refuses file names whose format is unknown, before any work is done.
+    fn check(&self) -> Result<()> {
+        for path in &self.table {
+            if !matches!(path.extension().and_then(|e| e.to_str()), Some("md" | "csv")) {
+                bail!("--table '{}': give a .md or .csv file", path.display());
+            }
+        }
+        if let Some(path) = &self.plot {
+            if path.extension().and_then(|e| e.to_str()) != Some("png") {
+                bail!("--plot '{}': give a .png file", path.display());
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes the table files and the plot for `sets` (label, grasps); the Markdown table is
+    /// printed when neither is asked for and `print` is set.
+    fn write(&self, sets: &[(String, &[GraspReport])], print: bool) -> Result<()> {
+        let columns: Vec<(String, Summary)> = sets
+            .iter()
+            .filter_map(|(label, grasps)| {
+                summarize(&grasps.iter().map(|g| g.metrics.clone()).collect::<Vec<_>>()).map(|s| (label.clone(), s))
+            })
+            .collect();
+        for path in &self.table {
+            let text = match path.extension().and_then(|e| e.to_str()) {
+                Some("csv") => report::table1_csv(&columns),
+                _ => report::table1_markdown(&columns),
+            };
+            write_atomic(path, text.as_bytes())?;
+        }
+        if let Some(path) = &self.plot {
+            let scatter: Vec<ScatterSet> = sets
+                .iter()
+                .map(|(label, grasps)| ScatterSet {
+                    label: label.clone(),
+                    points: grasps
+                        .iter()
+                        .map(|g| {
+                            (
+                                g.metrics.penetration_volume_cm3.surface,
+                                g.metrics.simulation_displacement_cm,
+                            )
+                        })
+                        .collect(),
+                })
+                .collect();
+            report::write_scatter_png(path, &scatter)?;
+        }
+        if print && self.table.is_empty() && self.plot.is_none() {
+            print!("{}", report::table1_markdown(&columns));
+        }
+        Ok(())
+    }
+}
+
+/// Runs `grasptta report`.
+pub fn run_report(args: ReportArgs) -> Result<()> {
+    args.outputs.check()?;
+    if !args.label.is_empty() && args.label.len() != args.results.len() {
+        bail!(
+            "{} labels for {} results: give one --label per result or none",
+            args.label.len(),
+            args.results.len()
+        );
+    }
+    let mut reports = Vec::new();
+    for (i, path) in args.results.iter().enumerate() {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read '{}'", path.display()))?;
+        let r: Report = serde_json::from_str(&text)
+            .with_context(|| format!("'{}' is not the JSON of `grasptta evaluate --json`", path.display()))?;
+        let label = args.label.get(i).cloned().unwrap_or_else(|| {
+            path.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| path.display().to_string())
+        });
+        reports.push((label, r));
+    }
+    let sets: Vec<(String, &[GraspReport])> = reports.iter().map(|(l, r)| (l.clone(), r.grasps.as_slice())).collect();
+    args.outputs.write(&sets, true)
 }
 
 fn hand_from(path: &Path, model: &ManoModel) -> Result<Mesh> {
@@ -65,6 +183,7 @@ fn hand_from(path: &Path, model: &ManoModel) -> Result<Mesh> {
 
 /// Runs the command.
 pub fn run(args: EvaluateArgs) -> Result<()> {
+    args.outputs.check()?;
     let model = crate::hand::load_hand(args.hand.as_deref())?;
     let mut object = read_mesh(&args.object)?;
     check_metres(&mut object, &args.object, args.scale)?;
@@ -122,6 +241,15 @@ pub fn run(args: EvaluateArgs) -> Result<()> {
         grasps,
         summary,
     };
+    if let Some(path) = &args.csv {
+        let rows: Vec<(String, GraspMetrics)> = report
+            .grasps
+            .iter()
+            .map(|g| (g.file.clone(), g.metrics.clone()))
+            .collect();
+        write_atomic(path, report::grasps_csv(&rows).as_bytes())?;
+    }
+    args.outputs.write(&[(args.label.clone(), &report.grasps)], false)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

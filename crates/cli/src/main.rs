@@ -22,6 +22,8 @@ enum Command {
     Demo(hand::DemoArgs),
     /// Grasp metrics of one grasp or a folder of grasps of one object.
     Evaluate(evaluate::EvaluateArgs),
+    /// The paper's Table 1 and Fig. 9 from several `evaluate --json` results.
+    Report(evaluate::ReportArgs),
 }
 
 fn main() {
@@ -30,6 +32,7 @@ fn main() {
         Command::Hand(cmd) => hand::run(cmd),
         Command::Demo(args) => hand::demo(args),
         Command::Evaluate(args) => evaluate::run(args),
+        Command::Report(args) => evaluate::run_report(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

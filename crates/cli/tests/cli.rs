@@ -218,3 +218,74 @@ fn evaluate_reports_closed_form_depth_and_refuses_millimetres() {
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!((report["grasps"][0]["penetration_depth_cm"].as_f64().unwrap() - 0.4).abs() < 1e-3);
 }
+
+#[test]
+fn evaluate_and_report_write_table1_the_csv_and_the_plot() {
+    use grasptta_geometry::{io::write_mesh, shapes};
+    let dir = tmp("report");
+    let object = dir.join("box.obj");
+    write_mesh(&object, &shapes::cuboid([-0.03, -0.03, -0.06], [0.03, 0.03, 0.0]), None).unwrap();
+    // Set "near": spheres 2, 5 and 8 mm into the top face; set "far": one sphere 2 cm above.
+    let mut results = Vec::new();
+    for (set, depths) in [("near", vec![0.002f32, 0.005, 0.008]), ("far", vec![-0.02])] {
+        let grasps = dir.join(set);
+        std::fs::create_dir_all(&grasps).unwrap();
+        for (i, d) in depths.iter().enumerate() {
+            let sphere = shapes::uv_sphere([0.0, 0.0, 0.02 - d], 0.02, 24, 48);
+            write_mesh(&grasps.join(format!("{i}.obj")), &sphere, None).unwrap();
+        }
+        let json = dir.join(format!("{set}.json"));
+        let csv = dir.join(format!("{set}.csv"));
+        let out = grasptta(&[
+            "evaluate",
+            "--object",
+            object.to_str().unwrap(),
+            "--dir",
+            grasps.to_str().unwrap(),
+            "--json",
+            "--csv",
+            csv.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        std::fs::write(&json, &out.stdout).unwrap();
+        // The CSV has the JSON's values, one row per grasp.
+        let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let text = std::fs::read_to_string(&csv).unwrap();
+        let rows: Vec<Vec<&str>> = text.lines().skip(1).map(|l| l.split(',').collect()).collect();
+        assert_eq!(rows.len(), depths.len());
+        for (row, g) in rows.iter().zip(report["grasps"].as_array().unwrap()) {
+            let depth: f64 = row[1].parse().unwrap();
+            assert_eq!(depth, g["penetration_depth_cm"].as_f64().unwrap());
+        }
+        results.push(json);
+    }
+    let (table_md, table_csv, plot) = (dir.join("t.md"), dir.join("t.csv"), dir.join("fig9.png"));
+    let out = grasptta(&[
+        "report",
+        results[0].to_str().unwrap(),
+        results[1].to_str().unwrap(),
+        "--label",
+        "Near",
+        "--label",
+        "Far",
+        "--table",
+        table_md.to_str().unwrap(),
+        "--table",
+        table_csv.to_str().unwrap(),
+        "--plot",
+        plot.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let md = std::fs::read_to_string(&table_md).unwrap();
+    assert!(md.starts_with("| | | Near | Far |"), "{md}");
+    // Depth: the closed-form mean (2 + 5 + 8) / 3 mm = 0.50 cm, and 0 for the far set;
+    // contact ratio 100 % and 0 %.
+    let csv = std::fs::read_to_string(&table_csv).unwrap();
+    assert!(csv.contains("Penetration: Depth (cm) ↓,0.50,0.00"), "{csv}");
+    assert!(csv.contains("Contact: Ratio (%) ↑,100.00,0.00"), "{csv}");
+    let png = std::fs::read(&plot).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    // A bad table name is refused before any work.
+    let out = grasptta(&["report", results[0].to_str().unwrap(), "--table", "t.txt"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains(".md or .csv"));
+}

@@ -5,11 +5,13 @@
 //!
 //! [`ObjectContext`] holds what depends on the object only (its query structure, voxels,
 //! surface sample and convex decomposition) so that it is built once per object and reused
-//! across its grasps. Set-level diversity and the report formats are not here yet.
+//! across its grasps. [`diversity`] and [`summary`] work on sets of grasps, [`report`] writes
+//! them as CSV, Markdown and the paper's figure.
 
 #![warn(missing_docs)]
 
 pub mod diversity;
+pub mod report;
 pub mod simulation;
 pub mod summary;
 

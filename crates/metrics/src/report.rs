@@ -1,0 +1,344 @@
+//! Report formats: per-grasp CSV, the paper's Table 1 (Markdown or CSV, one column per set of
+//! grasps) and its Fig. 9 (penetration volume against simulation displacement, PNG).
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use grasptta_geometry::render::Image;
+use grasptta_geometry::GeometryError;
+use plotters::prelude::*;
+
+use crate::summary::Summary;
+use crate::GraspMetrics;
+
+/// Per-grasp CSV columns: the JSON field names, with the volume split in two and the finger
+/// names joined by `;`.
+const GRASP_COLUMNS: [&str; 11] = [
+    "grasp",
+    "penetration_depth_cm",
+    "penetration_volume_surface_cm3",
+    "penetration_volume_solid_cm3",
+    "simulation_displacement_cm",
+    "contact",
+    "object_contact_pct",
+    "hand_contact_pct",
+    "fingers_in_contact",
+    "fingers",
+    "cmap_score",
+];
+
+/// Quotes a CSV field when it needs it (RFC 4180).
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+/// One row per grasp, named by `name`; empty cells for finger counts of non-hand meshes.
+pub fn grasps_csv(grasps: &[(String, GraspMetrics)]) -> String {
+    let mut out = GRASP_COLUMNS.join(",") + "\n";
+    for (name, m) in grasps {
+        let cells = [
+            csv_field(name),
+            m.penetration_depth_cm.to_string(),
+            m.penetration_volume_cm3.surface.to_string(),
+            m.penetration_volume_cm3.solid.to_string(),
+            m.simulation_displacement_cm.to_string(),
+            m.contact.to_string(),
+            m.object_contact_pct.to_string(),
+            m.hand_contact_pct.to_string(),
+            m.fingers_in_contact.map(|n| n.to_string()).unwrap_or_default(),
+            csv_field(&m.fingers.as_ref().map(|f| f.join(";")).unwrap_or_default()),
+            m.cmap_score.to_string(),
+        ];
+        out += &(cells.join(",") + "\n");
+    }
+    out
+}
+
+/// (group, metric, the cell of a set): one row of Table 1.
+type Table1Row = (&'static str, &'static str, fn(&Summary) -> Option<String>);
+
+/// The rows of Table 1. The paper's "Variance" row holds standard deviations (its values are in
+/// cm and printed ±), so that is what it gets here. `Volume, solid` is ours, after the
+/// reference's surface-voxel volume; the perceptual score needs people rating renders
+/// (`grasptta hand render`), so its cells are empty.
+fn table1_rows() -> Vec<Table1Row> {
+    vec![
+        ("Penetration", "Depth (cm) ↓", |s| {
+            Some(format!("{:.2}", s.penetration_depth_cm.mean))
+        }),
+        ("", "Volume (cm³) ↓", |s| {
+            Some(format!("{:.2}", s.penetration_volume_surface_cm3.mean))
+        }),
+        ("", "Volume, solid (cm³) ↓", |s| {
+            Some(format!("{:.2}", s.penetration_volume_solid_cm3.mean))
+        }),
+        ("Grasp Displace.", "Mean (cm) ↓", |s| {
+            Some(format!("{:.2}", s.simulation_displacement_cm.mean))
+        }),
+        ("", "Variance (cm) ↓", |s| {
+            Some(format!("± {:.2}", s.simulation_displacement_cm.std))
+        }),
+        ("Perceptual Score", "{1, ..., 5} ↑", |_| None),
+        ("Contact", "Ratio (%) ↑", |s| {
+            Some(format!("{:.2}", s.contact_ratio_pct))
+        }),
+    ]
+}
+
+/// Table 1 as Markdown: one column per `(label, summary)`.
+pub fn table1_markdown(columns: &[(String, Summary)]) -> String {
+    let mut out = String::from("| | |");
+    for (label, _) in columns {
+        let _ = write!(out, " {label} |");
+    }
+    out += "\n|---|---|";
+    out += &"---|".repeat(columns.len());
+    out += "\n";
+    for (group, metric, value) in table1_rows() {
+        let _ = write!(out, "| {group} | {metric} |");
+        for (_, s) in columns {
+            let _ = write!(out, " {} |", value(s).unwrap_or_else(|| "–".into()));
+        }
+        out += "\n";
+    }
+    let _ = write!(out, "| | Grasps |");
+    for (_, s) in columns {
+        let _ = write!(out, " {} |", s.grasps);
+    }
+    out + "\n"
+}
+
+/// Table 1 as CSV: a `metric` column, then one column per `(label, summary)`.
+pub fn table1_csv(columns: &[(String, Summary)]) -> String {
+    let mut out = String::from("metric");
+    for (label, _) in columns {
+        out += &format!(",{}", csv_field(label));
+    }
+    out += "\n";
+    let mut current = "";
+    for (group, metric, value) in table1_rows() {
+        if !group.is_empty() {
+            current = group;
+        }
+        out += &csv_field(&format!("{current}: {metric}"));
+        for (_, s) in columns {
+            out += &format!(",{}", value(s).unwrap_or_default());
+        }
+        out += "\n";
+    }
+    out += "Grasps";
+    for (_, s) in columns {
+        out += &format!(",{}", s.grasps);
+    }
+    out + "\n"
+}
+
+/// One set of grasps in the scatter plot: its label and (surface penetration volume cm³,
+/// simulation displacement cm) per grasp.
+pub struct ScatterSet {
+    /// Legend label.
+    pub label: String,
+    /// (volume, displacement) per grasp.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// Colours of the sets, in order (repeated after eight).
+pub const SET_COLOURS: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(23, 190, 207),
+];
+
+/// Registers the bundled font with plotters once (Hack, MIT + Bitstream Vera licence, shipped
+/// by the `epaint_default_fonts` crate): plotters has no font of its own.
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // Registration fails only on an invalid font file, which this one is not.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, epaint_default_fonts::HACK_REGULAR);
+    });
+}
+
+/// The paper's Fig. 9 for `sets`: each grasp a small dot, each set's mean a large disc, axes
+/// from 0 (closer to the origin is better). `width` × `height` pixels.
+pub fn scatter_image(sets: &[ScatterSet], width: u32, height: u32) -> Result<Image, String> {
+    register_font();
+    let mut rgb = vec![255u8; 3 * (width * height) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
+        let all = || sets.iter().flat_map(|s| s.points.iter());
+        let x_max = all().map(|p| p.0).fold(0.0, f64::max).max(1e-3) * 1.08;
+        // Headroom above the data for the legend in the upper right corner.
+        let y_max = all().map(|p| p.1).fold(0.0, f64::max).max(1e-3) * (1.15 + 0.08 * sets.len() as f64);
+        let err = |e: DrawingAreaErrorKind<_>| format!("cannot draw the plot: {e}");
+        let mut chart = ChartBuilder::on(&root)
+            .caption(
+                "Penetration volume against displacement",
+                ("sans-serif", (width / 40).clamp(10, 22)),
+            )
+            .margin(16)
+            .x_label_area_size(44)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0.0..x_max, 0.0..y_max)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("Penetration volume, surface voxels (cm³)")
+            .y_desc("Simulation displacement (cm)")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(err)?;
+        for (i, set) in sets.iter().enumerate() {
+            let colour = SET_COLOURS[i % SET_COLOURS.len()];
+            chart
+                .draw_series(set.points.iter().map(|&p| Circle::new(p, 3, colour.mix(0.45).filled())))
+                .map_err(err)?;
+            if set.points.is_empty() {
+                continue;
+            }
+            let n = set.points.len() as f64;
+            let mean = (
+                set.points.iter().map(|p| p.0).sum::<f64>() / n,
+                set.points.iter().map(|p| p.1).sum::<f64>() / n,
+            );
+            chart
+                .draw_series([Circle::new(mean, 9, colour.filled())])
+                .map_err(err)?
+                .label(format!("{} (mean of {})", set.label, set.points.len()))
+                .legend(move |(x, y)| Circle::new((x + 8, y), 6, colour.filled()));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(err)?;
+        root.present().map_err(err)?;
+    }
+    Ok(Image { width, height, rgb })
+}
+
+/// [`scatter_image`] at 900 × 650, written to `path` as PNG.
+pub fn write_scatter_png(path: &Path, sets: &[ScatterSet]) -> Result<(), GeometryError> {
+    let image = scatter_image(sets, 900, 650).map_err(|reason| GeometryError::Invalid {
+        file: Some(path.to_path_buf()),
+        reason,
+    })?;
+    image.save_png(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::summary::summarize;
+    use crate::PenetrationVolume;
+
+    fn grasp(depth: f64, surface: f64, displacement: f64, contact: bool) -> GraspMetrics {
+        GraspMetrics {
+            penetration_depth_cm: depth,
+            penetration_volume_cm3: PenetrationVolume {
+                surface,
+                solid: surface / 2.0,
+            },
+            simulation_displacement_cm: displacement,
+            contact,
+            object_contact_pct: 10.0,
+            hand_contact_pct: 5.0,
+            fingers_in_contact: Some(2),
+            fingers: Some(vec!["index".into(), "thumb".into()]),
+            cmap_score: 20.0,
+        }
+    }
+
+    #[test]
+    fn table1_holds_each_sets_means_and_std() {
+        // Set A: displacements 1, 2, 6 → mean 3, sample std √7; B: one grasp without contact.
+        let a = [
+            grasp(0.1, 2.0, 1.0, true),
+            grasp(0.3, 4.0, 2.0, true),
+            grasp(0.5, 9.0, 6.0, false),
+        ];
+        let b = [grasp(0.0, 0.0, 10.72, false)];
+        let columns = vec![
+            ("A".to_string(), summarize(&a).unwrap()),
+            ("B, free fall".to_string(), summarize(&b).unwrap()),
+        ];
+        let md = table1_markdown(&columns);
+        let row = |name: &str| -> Vec<String> {
+            let line = md
+                .lines()
+                .find(|l| l.contains(name))
+                .unwrap_or_else(|| panic!("{name} in\n{md}"));
+            line.split('|')
+                .skip(3)
+                .map(|c| c.trim().to_string())
+                .filter(|c| !c.is_empty())
+                .collect()
+        };
+        assert_eq!(row("Depth"), ["0.30", "0.00"]);
+        assert_eq!(row("Volume (cm³)"), ["5.00", "0.00"]);
+        assert_eq!(row("Volume, solid"), ["2.50", "0.00"]);
+        assert_eq!(row("Mean (cm)"), ["3.00", "10.72"]);
+        assert_eq!(row("Variance"), [format!("± {:.2}", 7f64.sqrt()), "± 0.00".into()]);
+        assert_eq!(row("Perceptual"), ["–", "–"]);
+        assert_eq!(row("Ratio"), ["66.67", "0.00"]);
+        assert_eq!(row("Grasps"), ["3", "1"]);
+
+        let csv = table1_csv(&columns);
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines[0], "metric,A,\"B, free fall\"");
+        assert_eq!(lines[1], "Penetration: Depth (cm) ↓,0.30,0.00");
+        assert_eq!(lines[2], "Penetration: Volume (cm³) ↓,5.00,0.00");
+        assert!(lines.contains(&"\"Perceptual Score: {1, ..., 5} ↑\",,"), "{csv}");
+        assert_eq!(lines.len(), 9);
+    }
+
+    #[test]
+    fn grasp_csv_has_a_row_per_grasp_with_the_json_values() {
+        let g = grasp(0.25, 3.5, 1.5, true);
+        let csv = grasps_csv(&[("a,b.obj".into(), g.clone()), ("c.obj".into(), g)]);
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 3);
+        assert_eq!(lines[0].split(',').count(), GRASP_COLUMNS.len());
+        assert_eq!(lines[1], "\"a,b.obj\",0.25,3.5,1.75,1.5,true,10,5,2,index;thumb,20");
+    }
+
+    #[test]
+    fn the_scatter_plot_draws_every_set_in_its_colour() {
+        let sets = vec![
+            ScatterSet {
+                label: "ours".into(),
+                points: vec![(1.0, 2.0), (3.0, 1.0)],
+            },
+            ScatterSet {
+                label: "ground truth".into(),
+                points: vec![(2.0, 4.0)],
+            },
+        ];
+        let image = scatter_image(&sets, 900, 650).unwrap();
+        assert_eq!(image.rgb.len(), 900 * 650 * 3);
+        let count = |c: RGBColor| image.rgb.chunks(3).filter(|p| p == &[c.0, c.1, c.2]).count();
+        // Each mean is a filled disc of radius 9 (≈ 250 pixels) in the set's full colour, and
+        // the legend's marker another of radius 6.
+        assert!(count(SET_COLOURS[0]) > 300, "{}", count(SET_COLOURS[0]));
+        assert!(count(SET_COLOURS[1]) > 300, "{}", count(SET_COLOURS[1]));
+        assert_eq!(count(SET_COLOURS[2]), 0);
+        // The axis text is drawn (dark pixels left of the plot area).
+        let dark = (0..650)
+            .flat_map(|y| (0..40).map(move |x| (x, y)))
+            .filter(|&(x, y)| image.pixel(x, y).iter().all(|&c| c < 100))
+            .count();
+        assert!(dark > 20, "{dark}");
+    }
+}
