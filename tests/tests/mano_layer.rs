@@ -224,3 +224,36 @@ fn a_mismatched_pose_space_is_refused() {
     };
     assert!(ManoLayer::new(&model, bad, DType::F32, &dev).is_err());
 }
+
+#[test]
+fn joints_regressed_from_a_rigidly_posed_mesh_are_the_layers_joints() {
+    // Shape, a global rotation and a translation, fingers flat: the mesh is a rigid motion of
+    // the shaped rest mesh, so regressing its vertices gives the chain's joints.
+    let model = fixture_model();
+    let dev = Device::Cpu;
+    let opts = LayerOptions {
+        pose_space: PoseSpace::AxisAngle,
+        flat_hand_mean: true,
+        ignore_betas: false,
+        with_fingertips: true,
+    };
+    let layer = ManoLayer::new(&model, opts, DType::F64, &dev).unwrap();
+    let p = ManoParams::new(
+        Tensor::randn(0f64, 1.0, (1, 10), &dev).unwrap(),
+        Tensor::new(&[[0.4f64, -1.1, 0.6]], &dev).unwrap(),
+        Tensor::zeros((1, 45), DType::F64, &dev).unwrap(),
+        Tensor::new(&[[0.01f64, -0.2, 0.3]], &dev).unwrap(),
+        PoseSpace::AxisAngle,
+    )
+    .unwrap();
+    let out = layer.forward(&p).unwrap();
+    let mesh = out.to_meshes(layer.faces()).unwrap().remove(0);
+    let joints = model.joints_of(&mesh.vertices);
+    let want: Vec<Vec<f64>> = out.joints.squeeze(0).unwrap().to_vec2().unwrap();
+    assert_eq!(joints.len(), 21);
+    for (j, w) in joints.iter().zip(&want) {
+        for k in 0..3 {
+            assert!((j[k] as f64 - w[k]).abs() < 1e-6, "{j:?} vs {w:?}");
+        }
+    }
+}

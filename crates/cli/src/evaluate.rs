@@ -78,6 +78,9 @@ struct GraspReport {
     file: String,
     #[serde(flatten)]
     metrics: GraspMetrics,
+    /// The 21 joints, m, of a grasp with the hand model's topology (for the diversity).
+    #[serde(skip)]
+    joints: Option<Vec<[f32; 3]>>,
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -103,15 +106,10 @@ impl ReportOutputs {
         Ok(())
     }
 
-    /// Writes the table files and the plot for `sets` (label, grasps); the Markdown table is
-    /// printed when neither is asked for and `print` is set.
-    fn write(&self, sets: &[(String, &[GraspReport])], print: bool) -> Result<()> {
-        let columns: Vec<(String, Summary)> = sets
-            .iter()
-            .filter_map(|(label, grasps)| {
-                summarize(&grasps.iter().map(|g| g.metrics.clone()).collect::<Vec<_>>()).map(|s| (label.clone(), s))
-            })
-            .collect();
+    /// Writes the table files and the plot for `sets` (label, summary, grasps); the Markdown
+    /// table is printed when neither is asked for and `print` is set.
+    fn write(&self, sets: &[(String, &Summary, &[GraspReport])], print: bool) -> Result<()> {
+        let columns: Vec<(String, Summary)> = sets.iter().map(|(l, s, _)| (l.clone(), (*s).clone())).collect();
         for path in &self.table {
             let text = match path.extension().and_then(|e| e.to_str()) {
                 Some("csv") => report::table1_csv(&columns),
@@ -122,7 +120,7 @@ impl ReportOutputs {
         if let Some(path) = &self.plot {
             let scatter: Vec<ScatterSet> = sets
                 .iter()
-                .map(|(label, grasps)| ScatterSet {
+                .map(|(label, _, grasps)| ScatterSet {
                     label: label.clone(),
                     points: grasps
                         .iter()
@@ -166,7 +164,13 @@ pub fn run_report(args: ReportArgs) -> Result<()> {
         });
         reports.push((label, r));
     }
-    let sets: Vec<(String, &[GraspReport])> = reports.iter().map(|(l, r)| (l.clone(), r.grasps.as_slice())).collect();
+    let mut sets = Vec::new();
+    for (label, r) in &reports {
+        match &r.summary {
+            Some(s) => sets.push((label.clone(), s, r.grasps.as_slice())),
+            None => bail!("the result for '{label}' has no grasps"),
+        }
+    }
     args.outputs.write(&sets, true)
 }
 
@@ -230,12 +234,14 @@ pub fn run(args: EvaluateArgs) -> Result<()> {
             Ok(GraspReport {
                 file: f.display().to_string(),
                 metrics,
+                joints: (hand.vertices.len() == model.num_vertices()).then(|| model.joints_of(&hand.vertices)),
             })
         })
         .collect();
     bar.finish_and_clear();
     let grasps: Vec<GraspReport> = results.into_iter().collect::<Result<_>>()?;
-    let summary = summarize(&grasps.iter().map(|g| g.metrics.clone()).collect::<Vec<_>>());
+    let joints: Vec<Vec<[f32; 3]>> = grasps.iter().filter_map(|g| g.joints.clone()).collect();
+    let summary = summarize(&grasps.iter().map(|g| g.metrics.clone()).collect::<Vec<_>>(), &joints);
     let report = Report {
         object: args.object.display().to_string(),
         grasps,
@@ -249,7 +255,9 @@ pub fn run(args: EvaluateArgs) -> Result<()> {
             .collect();
         write_atomic(path, report::grasps_csv(&rows).as_bytes())?;
     }
-    args.outputs.write(&[(args.label.clone(), &report.grasps)], false)?;
+    if let Some(s) = &report.summary {
+        args.outputs.write(&[(args.label.clone(), s, &report.grasps)], false)?;
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -295,5 +303,11 @@ fn print_table(r: &Report) {
             s.fingers_in_contact.map(|f| format!("{:.1}", f.mean)).unwrap_or_else(|| "–".into()),
             s.cmap_score.mean
         );
+        if let Some(d) = &s.diversity {
+            println!(
+                "\nDiversity (k-means on 21 joints, k = {}): entropy {:.2}, cluster size {:.2} cm",
+                d.k, d.entropy, d.cluster_size_cm
+            );
+        }
     }
 }

@@ -170,6 +170,29 @@ impl ManoModel {
             triangles: self.faces.clone(),
         }
     }
+
+    /// The 21 joints of a mesh with this model's topology (metres, the mesh's frame): the joint
+    /// regressor applied to its vertices, then the fingertip vertices (thumb .. pinky), as the
+    /// layer orders them with fingertips. For a posed mesh this is the usual regression of posed
+    /// vertices; the layer's own joints come from the kinematic chain instead.
+    pub fn joints_of(&self, vertices: &[[f32; 3]]) -> Vec<[f32; 3]> {
+        let v = self.num_vertices();
+        let mut joints: Vec<[f32; 3]> = self
+            .j_regressor
+            .chunks_exact(v)
+            .map(|row| {
+                let mut j = [0f64; 3];
+                for (w, p) in row.iter().zip(vertices) {
+                    for k in 0..3 {
+                        j[k] += w * p[k] as f64;
+                    }
+                }
+                j.map(|x| x as f32)
+            })
+            .collect();
+        joints.extend(self.fingertips.iter().map(|&i| vertices[i as usize]));
+        joints
+    }
 }
 
 /// MANO's published vertex sets (contact priors, finger sets, fingertips) for the official

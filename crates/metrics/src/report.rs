@@ -64,7 +64,8 @@ type Table1Row = (&'static str, &'static str, fn(&Summary) -> Option<String>);
 /// The rows of Table 1. The paper's "Variance" row holds standard deviations (its values are in
 /// cm and printed ±), so that is what it gets here. `Volume, solid` is ours, after the
 /// reference's surface-voxel volume; the perceptual score needs people rating renders
-/// (`grasptta hand render`), so its cells are empty.
+/// (`grasptta hand render`), so its cells are empty. The diversity rows come from later work
+/// (k-means on joints, see [`crate::diversity`]); empty for sets without a hand's topology.
 fn table1_rows() -> Vec<Table1Row> {
     vec![
         ("Penetration", "Depth (cm) ↓", |s| {
@@ -85,6 +86,12 @@ fn table1_rows() -> Vec<Table1Row> {
         ("Perceptual Score", "{1, ..., 5} ↑", |_| None),
         ("Contact", "Ratio (%) ↑", |s| {
             Some(format!("{:.2}", s.contact_ratio_pct))
+        }),
+        ("Diversity", "Entropy ↑", |s| {
+            s.diversity.as_ref().map(|d| format!("{:.2}", d.entropy))
+        }),
+        ("", "Cluster size (cm) ↑", |s| {
+            s.diversity.as_ref().map(|d| format!("{:.2}", d.cluster_size_cm))
         }),
     ]
 }
@@ -271,8 +278,8 @@ mod tests {
         ];
         let b = [grasp(0.0, 0.0, 10.72, false)];
         let columns = vec![
-            ("A".to_string(), summarize(&a).unwrap()),
-            ("B, free fall".to_string(), summarize(&b).unwrap()),
+            ("A".to_string(), summarize(&a, &[]).unwrap()),
+            ("B, free fall".to_string(), summarize(&b, &[]).unwrap()),
         ];
         let md = table1_markdown(&columns);
         let row = |name: &str| -> Vec<String> {
@@ -301,7 +308,8 @@ mod tests {
         assert_eq!(lines[1], "Penetration: Depth (cm) ↓,0.30,0.00");
         assert_eq!(lines[2], "Penetration: Volume (cm³) ↓,5.00,0.00");
         assert!(lines.contains(&"\"Perceptual Score: {1, ..., 5} ↑\",,"), "{csv}");
-        assert_eq!(lines.len(), 9);
+        assert!(lines.contains(&"Diversity: Entropy ↑,,"), "{csv}");
+        assert_eq!(lines.len(), 11);
     }
 
     #[test]

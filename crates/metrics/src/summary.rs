@@ -1,5 +1,6 @@
-//! Mean ± standard deviation of every metric over a set of grasps.
+//! Mean ± standard deviation of every metric over a set of grasps, and their diversity.
 
+use crate::diversity::{diversity, Diversity, DEFAULT_K};
 use crate::GraspMetrics;
 
 /// Mean and (sample) standard deviation.
@@ -51,10 +52,15 @@ pub struct Summary {
     pub fingers_in_contact: Option<Stat>,
     /// CMap score.
     pub cmap_score: Stat,
+    /// Diversity of the grasps' joints (two grasps or more with a hand model's topology).
+    #[serde(default)]
+    pub diversity: Option<Diversity>,
 }
 
-/// Summarises `grasps` (None when empty).
-pub fn summarize(grasps: &[GraspMetrics]) -> Option<Summary> {
+/// Summarises `grasps` (None when empty). `joints` are the 21 joints (metres) of those grasps
+/// that have them (see `ManoModel::joints_of`): with two or more, the diversity is computed
+/// (k-means with k = 20 or fewer, seed 0).
+pub fn summarize(grasps: &[GraspMetrics], joints: &[Vec<[f32; 3]>]) -> Option<Summary> {
     let stat = |f: &dyn Fn(&GraspMetrics) -> f64| Stat::of(&grasps.iter().map(f).collect::<Vec<_>>());
     let fingers: Vec<f64> = grasps
         .iter()
@@ -71,6 +77,7 @@ pub fn summarize(grasps: &[GraspMetrics]) -> Option<Summary> {
         hand_contact_pct: stat(&|g| g.hand_contact_pct)?,
         fingers_in_contact: Stat::of(&fingers),
         cmap_score: stat(&|g| g.cmap_score)?,
+        diversity: (joints.len() >= 2).then(|| diversity(joints, DEFAULT_K, 0)),
     })
 }
 
@@ -98,7 +105,7 @@ mod tests {
 
     #[test]
     fn means_and_standard_deviations() {
-        let s = summarize(&[grasp(1.0, true), grasp(2.0, true), grasp(6.0, false)]).unwrap();
+        let s = summarize(&[grasp(1.0, true), grasp(2.0, true), grasp(6.0, false)], &[]).unwrap();
         assert_eq!(s.grasps, 3);
         assert!((s.penetration_depth_cm.mean - 3.0).abs() < 1e-12);
         // Sample variance of (1, 2, 6): ((−2)² + (−1)² + 3²) / 2 = 7.
@@ -107,6 +114,19 @@ mod tests {
         assert_eq!(s.simulation_displacement_cm.std, 0.0);
         assert!((s.contact_ratio_pct - 200.0 / 3.0).abs() < 1e-12);
         assert!(s.fingers_in_contact.is_none());
-        assert!(summarize(&[]).is_none());
+        assert!(s.diversity.is_none());
+        assert!(summarize(&[], &[]).is_none());
+        // Two grasps' joints 1 cm apart everywhere: two clusters of one, entropy ln 2, size 0.
+        let a = vec![[0.0f32; 3]; 21];
+        let b = vec![[0.01f32, 0.0, 0.0]; 21];
+        let d = summarize(&[grasp(1.0, true), grasp(1.0, true)], &[a, b])
+            .unwrap()
+            .diversity
+            .unwrap();
+        assert_eq!(d.k, 2);
+        assert!(
+            (d.entropy - 2f64.ln()).abs() < 1e-9 && d.cluster_size_cm.abs() < 1e-9,
+            "{d:?}"
+        );
     }
 }
