@@ -39,6 +39,14 @@ pub struct EvaluateArgs {
     /// Print JSON (one object per grasp and the summary) instead of a table.
     #[arg(long)]
     json: bool,
+    /// Metric parameters as JSON (fields of `MetricsConfig`, `simulation` those of
+    /// `SimulationConfig`; missing ones keep the reference's values), e.g.
+    /// '{"voxel_pitch_m": 0.0025, "simulation": {"steps": 70}}'. A file name or the JSON itself.
+    #[arg(long)]
+    config: Option<String>,
+    /// Direction of gravity in the object's frame, e.g. 0,1,0 for ObMan's camera frame (y down).
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    gravity: Option<Vec<f32>>,
     #[command(flatten)]
     outputs: ReportOutputs,
     /// Per-grasp CSV file to write.
@@ -86,8 +94,37 @@ struct GraspReport {
 #[derive(serde::Serialize, serde::Deserialize)]
 struct Report {
     object: String,
+    /// The parameters the metrics were computed with.
+    #[serde(default)]
+    config: MetricsConfig,
     grasps: Vec<GraspReport>,
     summary: Option<Summary>,
+}
+
+/// The metric parameters of `--config` (a file or inline JSON) and `--gravity`.
+fn metrics_config(config: Option<&str>, gravity: Option<&[f32]>) -> Result<MetricsConfig> {
+    let mut c = match config {
+        None => MetricsConfig::default(),
+        Some(text) => {
+            let (json, from) = if Path::new(text).is_file() {
+                (
+                    std::fs::read_to_string(text).with_context(|| format!("cannot read '{text}'"))?,
+                    format!("'{text}'"),
+                )
+            } else {
+                (text.to_string(), "--config".to_string())
+            };
+            serde_json::from_str(&json).with_context(|| format!("{from} is not a metrics configuration"))?
+        }
+    };
+    if let Some(g) = gravity {
+        if g.len() != 3 || g.iter().all(|&x| x == 0.0) || g.iter().any(|x| !x.is_finite()) {
+            bail!("--gravity needs a finite, non-zero direction X,Y,Z, got {g:?}");
+        }
+        c.simulation.gravity_direction = [g[0], g[1], g[2]];
+    }
+    c.check().map_err(|e| anyhow::anyhow!("metrics configuration: {e}"))?;
+    Ok(c)
 }
 
 impl ReportOutputs {
@@ -188,6 +225,7 @@ fn hand_from(path: &Path, model: &ManoModel) -> Result<Mesh> {
 /// Runs the command.
 pub fn run(args: EvaluateArgs) -> Result<()> {
     args.outputs.check()?;
+    let config = metrics_config(args.config.as_deref(), args.gravity.as_deref())?;
     let model = crate::hand::load_hand(args.hand.as_deref())?;
     let mut object = read_mesh(&args.object)?;
     check_metres(&mut object, &args.object, args.scale)?;
@@ -213,7 +251,7 @@ pub fn run(args: EvaluateArgs) -> Result<()> {
         }
         _ => bail!("give one of --hand-mesh, --params or --dir"),
     };
-    let ctx = ObjectContext::new(&object, MetricsConfig::default())?;
+    let ctx = ObjectContext::new(&object, config.clone())?;
     let bar = if args.json {
         indicatif::ProgressBar::hidden()
     } else {
@@ -244,6 +282,7 @@ pub fn run(args: EvaluateArgs) -> Result<()> {
     let summary = summarize(&grasps.iter().map(|g| g.metrics.clone()).collect::<Vec<_>>(), &joints);
     let report = Report {
         object: args.object.display().to_string(),
+        config,
         grasps,
         summary,
     };

@@ -289,3 +289,61 @@ fn evaluate_and_report_write_table1_the_csv_and_the_plot() {
     let out = grasptta(&["report", results[0].to_str().unwrap(), "--table", "t.txt"]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains(".md or .csv"));
 }
+
+#[test]
+fn gravity_and_config_override_the_simulation() {
+    use grasptta_geometry::{io::write_mesh, shapes};
+    let dir = tmp("gravity");
+    let object = dir.join("cube.obj");
+    let floor = dir.join("floor.obj");
+    write_mesh(&object, &shapes::cuboid([-0.02; 3], [0.02; 3]), None).unwrap();
+    // A fixed slab 0.5 mm under the cube.
+    write_mesh(&floor, &shapes::cuboid([-0.1, -0.1, -0.04], [0.1, 0.1, -0.0205]), None).unwrap();
+    let displacement = |extra: &[&str]| -> f64 {
+        let mut args = vec![
+            "evaluate",
+            "--object",
+            object.to_str().unwrap(),
+            "--hand-mesh",
+            floor.to_str().unwrap(),
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        let out = grasptta(&args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        report["grasps"][0]["simulation_displacement_cm"].as_f64().unwrap()
+    };
+    // Semi-implicit Euler free fall over n steps of 1/240 s: 9.8 · dt² · n(n + 1)/2.
+    let fall = |n: f64| 100.0 * 9.8 / 240f64.powi(2) * n * (n + 1.0) / 2.0;
+    assert!(displacement(&[]) < 0.1, "resting on the floor");
+    let up = displacement(&["--gravity", "0,0,1"]);
+    assert!((up - fall(35.0)).abs() < 0.01, "{up}");
+    let longer = displacement(&["--gravity", "0,0,1", "--config", r#"{"simulation": {"steps": 70}}"#]);
+    assert!((longer - fall(70.0)).abs() < 0.02, "{longer}");
+    let out = grasptta(&[
+        "evaluate",
+        "--object",
+        object.to_str().unwrap(),
+        "--hand-mesh",
+        floor.to_str().unwrap(),
+        "--config",
+        r#"{"simulation": {"stpes": 70}}"#,
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("stpes"), "{err}");
+    let out = grasptta(&[
+        "evaluate",
+        "--object",
+        object.to_str().unwrap(),
+        "--hand-mesh",
+        floor.to_str().unwrap(),
+        "--config",
+        r#"{"voxel_pitch_m": 0}"#,
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("voxel_pitch_m must be a positive"),
+        "{err}"
+    );
+}

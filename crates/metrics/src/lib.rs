@@ -21,8 +21,10 @@ use grasptta_geometry::neighbours::PointCloud;
 use grasptta_geometry::query::MeshQuery;
 use grasptta_geometry::{sampling, voxels, GeometryError, Mesh};
 
-/// Parameters of the metrics, with the reference's values as defaults.
+/// Parameters of the metrics, with the reference's values as defaults. As JSON, missing fields
+/// keep their defaults and unknown ones are refused.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct MetricsConfig {
     /// Voxel pitch of the penetration volume, metres (0.5 cm).
     pub voxel_pitch_m: f32,
@@ -48,6 +50,36 @@ impl Default for MetricsConfig {
             seed: 0,
             simulation: simulation::SimulationConfig::default(),
         }
+    }
+}
+
+impl MetricsConfig {
+    /// Refuses values no metric can work with (a zero pitch would never finish voxelising).
+    pub fn check(&self) -> Result<(), String> {
+        let s = &self.simulation;
+        let positive = [
+            ("voxel_pitch_m", self.voxel_pitch_m),
+            ("contact_threshold_m", self.contact_threshold_m),
+            ("finger_threshold_m", self.finger_threshold_m),
+            ("simulation.dt", s.dt),
+            ("simulation.contact_prediction_m", s.contact_prediction_m),
+        ];
+        if let Some((name, v)) = positive.iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
+            return Err(format!("{name} must be a positive number, got {v}"));
+        }
+        if self.object_points == 0 {
+            return Err("object_points must be at least 1".into());
+        }
+        if s.max_hull_vertices < 4 || s.max_convex_hulls == 0 || s.vhacd_resolution == 0 {
+            return Err(
+                "the decomposition needs max_hull_vertices ≥ 4, max_convex_hulls ≥ 1 and vhacd_resolution ≥ 1".into(),
+            );
+        }
+        let g = s.gravity_direction;
+        if !s.gravity_m_s2.is_finite() || g.iter().any(|x| !x.is_finite()) || g == [0.0; 3] {
+            return Err("gravity needs a finite magnitude and a non-zero direction".into());
+        }
+        Ok(())
     }
 }
 
@@ -183,6 +215,10 @@ pub struct ObjectContext {
 impl ObjectContext {
     /// Prepares `object` (metres) for evaluating grasps.
     pub fn new(object: &Mesh, config: MetricsConfig) -> Result<Self, GeometryError> {
+        config.check().map_err(|reason| GeometryError::Invalid {
+            file: None,
+            reason: format!("metrics configuration: {reason}"),
+        })?;
         let query = MeshQuery::new(object)?;
         let solid = SolidGrid::new(&query, config.voxel_pitch_m);
         let surface_voxels = voxels::surface(object, config.voxel_pitch_m);

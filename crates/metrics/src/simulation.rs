@@ -27,8 +27,10 @@ use rapier3d::prelude::*;
 
 use grasptta_geometry::Mesh;
 
-/// Every parameter of the simulation, with the reference's values as defaults.
+/// Every parameter of the simulation, with the reference's values as defaults (as JSON, missing
+/// fields keep them).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct SimulationConfig {
     /// Gravity magnitude, m/s².
     pub gravity_m_s2: f32,
