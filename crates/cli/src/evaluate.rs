@@ -55,6 +55,34 @@ pub struct EvaluateArgs {
     /// Name of this set of grasps in the table and the plot.
     #[arg(long, default_value = "grasps")]
     label: String,
+    /// Evaluate only part I of N of the folder (I from 0; every N-th file of the sorted list),
+    /// e.g. as a Slurm array task; `grasptta merge` joins the parts' JSON.
+    #[arg(long, value_parser = parse_shard)]
+    shard: Option<(usize, usize)>,
+}
+
+/// Parses `I/N` with I < N.
+fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+    let (i, n) = s.split_once('/').ok_or("give the shard as I/N, e.g. 0/4")?;
+    let (i, n): (usize, usize) = (
+        i.trim().parse().map_err(|_| format!("'{i}' is not a shard index"))?,
+        n.trim().parse().map_err(|_| format!("'{n}' is not a shard count"))?,
+    );
+    if n == 0 || i >= n {
+        return Err(format!("shard {i}/{n}: need 0 ≤ I < N"));
+    }
+    Ok((i, n))
+}
+
+/// Options of `grasptta merge`.
+#[derive(Args)]
+pub struct MergeArgs {
+    /// `grasptta evaluate --json` results of the same object (e.g. the parts of `--shard`).
+    #[arg(required = true)]
+    results: Vec<PathBuf>,
+    /// The merged result, in the same format.
+    #[arg(short, long)]
+    out: PathBuf,
 }
 
 /// The files of the paper-style report, shared by `evaluate` and `report`.
@@ -87,7 +115,7 @@ struct GraspReport {
     #[serde(flatten)]
     metrics: GraspMetrics,
     /// The 21 joints, m, of a grasp with the hand model's topology (for the diversity).
-    #[serde(skip)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     joints: Option<Vec<[f32; 3]>>,
 }
 
@@ -99,6 +127,49 @@ struct Report {
     config: MetricsConfig,
     grasps: Vec<GraspReport>,
     summary: Option<Summary>,
+}
+
+impl Report {
+    fn new(object: String, config: MetricsConfig, grasps: Vec<GraspReport>) -> Self {
+        let joints: Vec<Vec<[f32; 3]>> = grasps.iter().filter_map(|g| g.joints.clone()).collect();
+        let summary = summarize(&grasps.iter().map(|g| g.metrics.clone()).collect::<Vec<_>>(), &joints);
+        Report {
+            object,
+            config,
+            grasps,
+            summary,
+        }
+    }
+
+    fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read '{}'", path.display()))?;
+        serde_json::from_str(&text)
+            .with_context(|| format!("'{}' is not the JSON of `grasptta evaluate --json`", path.display()))
+    }
+}
+
+/// Runs `grasptta merge`: the parts must share the object and the configuration.
+pub fn run_merge(args: MergeArgs) -> Result<()> {
+    let first_path = &args.results[0];
+    let first = Report::read(first_path)?;
+    let (object, config, mut grasps) = (first.object, first.config, first.grasps);
+    for path in &args.results[1..] {
+        let r = Report::read(path)?;
+        if r.object != object || r.config != config {
+            bail!(
+                "'{}' evaluated {} with other settings than '{}' ({}): merge parts of one run",
+                path.display(),
+                r.object,
+                first_path.display(),
+                object
+            );
+        }
+        grasps.extend(r.grasps);
+    }
+    grasps.sort_by(|a, b| a.file.cmp(&b.file));
+    let merged = Report::new(object, config, grasps);
+    write_atomic(&args.out, serde_json::to_string_pretty(&merged)?.as_bytes())?;
+    Ok(())
 }
 
 /// The metric parameters of `--config` (a file or inline JSON) and `--gravity`.
@@ -191,9 +262,7 @@ pub fn run_report(args: ReportArgs) -> Result<()> {
     }
     let mut reports = Vec::new();
     for (i, path) in args.results.iter().enumerate() {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read '{}'", path.display()))?;
-        let r: Report = serde_json::from_str(&text)
-            .with_context(|| format!("'{}' is not the JSON of `grasptta evaluate --json`", path.display()))?;
+        let r = Report::read(path)?;
         let label = args.label.get(i).cloned().unwrap_or_else(|| {
             path.file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
@@ -247,10 +316,19 @@ pub fn run(args: EvaluateArgs) -> Result<()> {
             if f.is_empty() {
                 bail!("no grasps (.obj, .ply, .stl, .off or .json) in '{}'", d.display());
             }
+            if let Some((i, n)) = args.shard {
+                f = f.into_iter().skip(i).step_by(n).collect();
+                if f.is_empty() {
+                    bail!("shard {i}/{n} of '{}' has no grasps", d.display());
+                }
+            }
             f
         }
         _ => bail!("give one of --hand-mesh, --params or --dir"),
     };
+    if args.shard.is_some() && args.dir.is_none() {
+        bail!("--shard splits a --dir of grasps");
+    }
     let ctx = ObjectContext::new(&object, config.clone())?;
     let bar = if args.json {
         indicatif::ProgressBar::hidden()
@@ -278,14 +356,7 @@ pub fn run(args: EvaluateArgs) -> Result<()> {
         .collect();
     bar.finish_and_clear();
     let grasps: Vec<GraspReport> = results.into_iter().collect::<Result<_>>()?;
-    let joints: Vec<Vec<[f32; 3]>> = grasps.iter().filter_map(|g| g.joints.clone()).collect();
-    let summary = summarize(&grasps.iter().map(|g| g.metrics.clone()).collect::<Vec<_>>(), &joints);
-    let report = Report {
-        object: args.object.display().to_string(),
-        config,
-        grasps,
-        summary,
-    };
+    let report = Report::new(args.object.display().to_string(), config, grasps);
     if let Some(path) = &args.csv {
         let rows: Vec<(String, GraspMetrics)> = report
             .grasps

@@ -21,9 +21,11 @@ enum Command {
     /// Runs the bundled demo on the default hand and writes its outputs to `out/`.
     Demo(hand::DemoArgs),
     /// Grasp metrics of one grasp or a folder of grasps of one object.
-    Evaluate(evaluate::EvaluateArgs),
+    Evaluate(Box<evaluate::EvaluateArgs>),
     /// The paper's Table 1 and Fig. 9 from several `evaluate --json` results.
     Report(evaluate::ReportArgs),
+    /// Joins `evaluate --json` results of one object (the parts of `evaluate --shard`).
+    Merge(evaluate::MergeArgs),
 }
 
 fn main() {
@@ -31,8 +33,9 @@ fn main() {
     let result = match cli.command {
         Command::Hand(cmd) => hand::run(cmd),
         Command::Demo(args) => hand::demo(args),
-        Command::Evaluate(args) => evaluate::run(args),
+        Command::Evaluate(args) => evaluate::run(*args),
         Command::Report(args) => evaluate::run_report(args),
+        Command::Merge(args) => evaluate::run_merge(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -347,3 +347,79 @@ fn gravity_and_config_override_the_simulation() {
         "{err}"
     );
 }
+
+#[test]
+fn shards_of_a_folder_merge_into_the_whole() {
+    use grasptta_geometry::{io::write_mesh, shapes};
+    let dir = tmp("shards");
+    let grasps = dir.join("grasps");
+    std::fs::create_dir_all(&grasps).unwrap();
+    let object = dir.join("box.obj");
+    write_mesh(&object, &shapes::cuboid([-0.03, -0.03, -0.06], [0.03, 0.03, 0.0]), None).unwrap();
+    for (i, d) in [0.001f32, 0.002, 0.003, 0.004, 0.005].iter().enumerate() {
+        let sphere = shapes::uv_sphere([0.0, 0.0, 0.02 - d], 0.02, 16, 32);
+        write_mesh(&grasps.join(format!("{i}.obj")), &sphere, None).unwrap();
+    }
+    let mut parts = Vec::new();
+    for (shard, expect) in [("0/2", 3), ("1/2", 2)] {
+        let out = grasptta(&[
+            "evaluate",
+            "--object",
+            object.to_str().unwrap(),
+            "--dir",
+            grasps.to_str().unwrap(),
+            "--shard",
+            shard,
+            "--json",
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(r["grasps"].as_array().unwrap().len(), expect, "shard {shard}");
+        let path = dir.join(format!("part{}.json", parts.len()));
+        std::fs::write(&path, &out.stdout).unwrap();
+        parts.push(path);
+    }
+    let merged = dir.join("all.json");
+    let out = grasptta(&[
+        "merge",
+        parts[0].to_str().unwrap(),
+        parts[1].to_str().unwrap(),
+        "-o",
+        merged.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&merged).unwrap()).unwrap();
+    let depths: Vec<f64> = r["grasps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| g["penetration_depth_cm"].as_f64().unwrap())
+        .collect();
+    // All five, in file order: 1 … 5 mm, mean 0.3 cm.
+    assert_eq!(depths.len(), 5);
+    for (d, want) in depths.iter().zip([0.1, 0.2, 0.3, 0.4, 0.5]) {
+        assert!((d - want).abs() < 1e-3, "{depths:?}");
+    }
+    assert!((r["summary"]["penetration_depth_cm"]["mean"].as_f64().unwrap() - 0.3).abs() < 1e-3);
+    // Parts computed with other settings do not merge.
+    let other = dir.join("other.json");
+    let out = grasptta(&[
+        "evaluate",
+        "--object",
+        object.to_str().unwrap(),
+        "--dir",
+        grasps.to_str().unwrap(),
+        "--gravity",
+        "0,1,0",
+        "--json",
+    ]);
+    std::fs::write(&other, &out.stdout).unwrap();
+    let out = grasptta(&[
+        "merge",
+        parts[0].to_str().unwrap(),
+        other.to_str().unwrap(),
+        "-o",
+        "x.json",
+    ]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("other settings"));
+}
