@@ -1,0 +1,670 @@
+//! The grasp data set on disk: safetensors shards plus `manifest.json` at the set's root.
+//!
+//! A shard `{split}-{k:05}.safetensors` holds G grasps of one split, each tensor stacked on a
+//! first axis of G (metres, the object's frame):
+//!
+//! | tensor | shape | dtype | meaning |
+//! |---|---|---|---|
+//! | `object_points` | [G, N, 3] | f32 | N area-weighted surface points of the object |
+//! | `object_scale` | [G] | f32 | the object's bounding-box diagonal, m |
+//! | `object_id` | [G] | i64 | index of the object in the manifest's `objects` (its mesh path) |
+//! | `mano_params` | [G, 61] | f32 | β 0:10, global_orient 10:13, 45 PCA coefficients 13:58 (flat hand mean), transl 58:61 |
+//! | `hand_vertices` | [G, 778, 3] | f32 | the hand those parameters give |
+//! | `contact_map` | [G, N] | f32 | the pseudo contact map Ω of the object points from those vertices |
+//! | `metric.<name>` | [G] | f32 | each numeric metric of `GraspMetrics` (`penetration_volume_surface_cm3`, …) |
+//! | `metric.contact` | [G] | u8 | 1 when in contact |
+//! | `metric.fingers` | [G] | u8 | bit i set when finger i (thumb .. pinky) touches |
+//!
+//! The manifest names the format and its version, the hand model (by the SHA-256 of its
+//! canonical file bytes), the generator's settings and seed, every object (mesh path relative to
+//! the root, family, split), every shard, and counts per split and family.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use grasptta_geometry::io::write_atomic;
+use grasptta_mano::model::FINGER_NAMES;
+use grasptta_metrics::{GraspMetrics, PenetrationVolume};
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::objects::Split;
+
+/// The `format` field of a manifest.
+pub const FORMAT: &str = "grasptta-grasps";
+/// The version this code writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+/// Length of the reference parameter vector.
+pub const PARAMS: usize = 61;
+
+/// Errors reading or writing a set.
+#[derive(Debug, thiserror::Error)]
+pub enum DataError {
+    /// A file could not be read or written.
+    #[error("{file}: {cause}")]
+    Io {
+        /// The file.
+        file: PathBuf,
+        /// What went wrong.
+        cause: String,
+    },
+    /// A file is not what it should be.
+    #[error("{file}: {reason}")]
+    Invalid {
+        /// The file.
+        file: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+fn invalid(file: &Path, reason: impl Into<String>) -> DataError {
+    DataError::Invalid {
+        file: file.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
+/// One grasp of one object (see the module docs for units and layouts).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Grasp {
+    /// Index into the manifest's objects.
+    pub object_id: u32,
+    /// Object surface points, [N], metres.
+    pub object_points: Vec<[f32; 3]>,
+    /// Bounding-box diagonal of the object, metres.
+    pub object_scale: f32,
+    /// MANO parameters in the reference's 61-D layout.
+    pub mano_params: [f32; PARAMS],
+    /// Hand vertices, [778], metres.
+    pub hand_vertices: Vec<[f32; 3]>,
+    /// Pseudo contact map of the object points, [N], in (0, 1].
+    pub contact_map: Vec<f32>,
+    /// The grasp's metrics.
+    pub metrics: GraspMetrics,
+}
+
+/// The hand model a set was made with.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct HandRef {
+    /// The model's name.
+    pub name: String,
+    /// SHA-256 of its canonical file bytes (`grasptta_mano::format::to_bytes`), hex.
+    pub sha256: String,
+}
+
+impl HandRef {
+    /// The reference to `model`.
+    pub fn of(model: &grasptta_mano::ManoModel) -> Result<Self, grasptta_mano::ManoError> {
+        let bytes = grasptta_mano::format::to_bytes(model)?;
+        Ok(HandRef {
+            name: model.name.clone(),
+            sha256: Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect(),
+        })
+    }
+}
+
+/// One object of a set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObjectEntry {
+    /// Mesh path relative to the set's root (or as given, for meshes outside it).
+    pub path: String,
+    /// Procedural family, if it has one.
+    pub family: Option<String>,
+    /// Its split.
+    pub split: Split,
+}
+
+/// One shard file of a set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShardEntry {
+    /// File name relative to the root.
+    pub file: String,
+    /// The split of its grasps.
+    pub split: Split,
+    /// Number of grasps in it.
+    pub grasps: usize,
+}
+
+/// Objects and grasps of one family.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Counts {
+    /// Objects.
+    pub objects: usize,
+    /// Grasps.
+    pub grasps: usize,
+}
+
+/// `manifest.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// [`FORMAT_VERSION`] when written.
+    pub format_version: u32,
+    /// The hand model.
+    pub hand: HandRef,
+    /// Object points per grasp (N).
+    pub points_per_object: usize,
+    /// The generator's settings (free-form JSON) and its seed.
+    pub generator: serde_json::Value,
+    /// The seed.
+    pub seed: u64,
+    /// Every object, indexed by `object_id`.
+    pub objects: Vec<ObjectEntry>,
+    /// Every shard.
+    pub shards: Vec<ShardEntry>,
+    /// Grasps per split.
+    pub splits: BTreeMap<String, usize>,
+    /// Objects and grasps per family (`"none"` for meshes without one).
+    pub families: BTreeMap<String, Counts>,
+}
+
+fn split_name(s: Split) -> &'static str {
+    match s {
+        Split::Train => "train",
+        Split::Val => "val",
+        Split::Test => "test",
+        Split::OutOfDomain => "out_of_domain",
+    }
+}
+
+/// Writes a set: objects first, then their grasps, which go into shards of their object's split.
+pub struct SetWriter {
+    root: PathBuf,
+    manifest: Manifest,
+    per_shard: usize,
+    pending: BTreeMap<String, Vec<Grasp>>,
+}
+
+impl SetWriter {
+    /// Starts a set in `root` (created if missing) with shards of at most `per_shard` grasps.
+    pub fn create(
+        root: &Path,
+        hand: HandRef,
+        points_per_object: usize,
+        generator: serde_json::Value,
+        seed: u64,
+        per_shard: usize,
+    ) -> Result<Self, DataError> {
+        std::fs::create_dir_all(root).map_err(|e| DataError::Io {
+            file: root.to_path_buf(),
+            cause: e.to_string(),
+        })?;
+        Ok(SetWriter {
+            root: root.to_path_buf(),
+            manifest: Manifest {
+                format: FORMAT.into(),
+                format_version: FORMAT_VERSION,
+                hand,
+                points_per_object,
+                generator,
+                seed,
+                objects: Vec::new(),
+                shards: Vec::new(),
+                splits: BTreeMap::new(),
+                families: BTreeMap::new(),
+            },
+            per_shard: per_shard.max(1),
+            pending: BTreeMap::new(),
+        })
+    }
+
+    /// Registers an object; returns its id.
+    pub fn add_object(&mut self, path: String, family: Option<String>, split: Split) -> u32 {
+        let name = family.clone().unwrap_or_else(|| "none".into());
+        self.manifest.families.entry(name).or_default().objects += 1;
+        self.manifest.objects.push(ObjectEntry { path, family, split });
+        (self.manifest.objects.len() - 1) as u32
+    }
+
+    /// Adds a grasp of a registered object, writing a shard when one is full.
+    pub fn add_grasp(&mut self, grasp: Grasp) -> Result<(), DataError> {
+        let n = self.manifest.points_per_object;
+        let object = self
+            .manifest
+            .objects
+            .get(grasp.object_id as usize)
+            .ok_or_else(|| invalid(&self.root, format!("grasp of unknown object {}", grasp.object_id)))?
+            .clone();
+        if grasp.object_points.len() != n || grasp.contact_map.len() != n {
+            return Err(invalid(
+                &self.root,
+                format!(
+                    "grasp with {} points / {} contact values, the set has {n}",
+                    grasp.object_points.len(),
+                    grasp.contact_map.len()
+                ),
+            ));
+        }
+        let family = object.family.unwrap_or_else(|| "none".into());
+        self.manifest.families.entry(family).or_default().grasps += 1;
+        let split = split_name(object.split).to_string();
+        *self.manifest.splits.entry(split.clone()).or_default() += 1;
+        let buffer = self.pending.entry(split.clone()).or_default();
+        buffer.push(grasp);
+        if buffer.len() >= self.per_shard {
+            let full = std::mem::take(buffer);
+            self.write_shard(object.split, &full)?;
+        }
+        Ok(())
+    }
+
+    fn write_shard(&mut self, split: Split, grasps: &[Grasp]) -> Result<(), DataError> {
+        let name = split_name(split);
+        let k = self.manifest.shards.iter().filter(|s| s.split == split).count();
+        let file = format!("{name}-{k:05}.safetensors");
+        let path = self.root.join(&file);
+        write_atomic(&path, &shard_bytes(grasps, &path)?).map_err(|e| DataError::Io {
+            file: path.clone(),
+            cause: e.to_string(),
+        })?;
+        self.manifest.shards.push(ShardEntry {
+            file,
+            split,
+            grasps: grasps.len(),
+        });
+        Ok(())
+    }
+
+    /// Writes the last shards and the manifest; returns the manifest.
+    pub fn finish(mut self) -> Result<Manifest, DataError> {
+        let splits: Vec<Split> = [Split::Train, Split::Val, Split::Test, Split::OutOfDomain].into();
+        for split in splits {
+            if let Some(rest) = self.pending.remove(split_name(split)) {
+                if !rest.is_empty() {
+                    self.write_shard(split, &rest)?;
+                }
+            }
+        }
+        let path = self.root.join("manifest.json");
+        let text = serde_json::to_string_pretty(&self.manifest).expect("a manifest serialises");
+        write_atomic(&path, text.as_bytes()).map_err(|e| DataError::Io {
+            file: path,
+            cause: e.to_string(),
+        })?;
+        Ok(self.manifest)
+    }
+}
+
+/// The f32 metrics stored per grasp, as (tensor name, getter).
+type MetricField = (&'static str, fn(&GraspMetrics) -> f64);
+
+const METRIC_FIELDS: [MetricField; 7] = [
+    ("metric.penetration_depth_cm", |m| m.penetration_depth_cm),
+    ("metric.penetration_volume_surface_cm3", |m| {
+        m.penetration_volume_cm3.surface
+    }),
+    ("metric.penetration_volume_solid_cm3", |m| {
+        m.penetration_volume_cm3.solid
+    }),
+    ("metric.simulation_displacement_cm", |m| m.simulation_displacement_cm),
+    ("metric.object_contact_pct", |m| m.object_contact_pct),
+    ("metric.hand_contact_pct", |m| m.hand_contact_pct),
+    ("metric.cmap_score", |m| m.cmap_score),
+];
+
+fn f32_bytes(values: impl Iterator<Item = f32>) -> Vec<u8> {
+    values.flat_map(f32::to_le_bytes).collect()
+}
+
+fn shard_bytes(grasps: &[Grasp], path: &Path) -> Result<Vec<u8>, DataError> {
+    let g = grasps.len();
+    let n = grasps[0].object_points.len();
+    let v = grasps[0].hand_vertices.len();
+    if grasps
+        .iter()
+        .any(|x| x.object_points.len() != n || x.hand_vertices.len() != v)
+    {
+        return Err(invalid(path, "grasps of one shard differ in point or vertex counts"));
+    }
+    let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = vec![
+        (
+            "object_points".into(),
+            Dtype::F32,
+            vec![g, n, 3],
+            f32_bytes(grasps.iter().flat_map(|x| x.object_points.iter().flatten().copied())),
+        ),
+        (
+            "object_scale".into(),
+            Dtype::F32,
+            vec![g],
+            f32_bytes(grasps.iter().map(|x| x.object_scale)),
+        ),
+        (
+            "object_id".into(),
+            Dtype::I64,
+            vec![g],
+            grasps.iter().flat_map(|x| (x.object_id as i64).to_le_bytes()).collect(),
+        ),
+        (
+            "mano_params".into(),
+            Dtype::F32,
+            vec![g, PARAMS],
+            f32_bytes(grasps.iter().flat_map(|x| x.mano_params)),
+        ),
+        (
+            "hand_vertices".into(),
+            Dtype::F32,
+            vec![g, v, 3],
+            f32_bytes(grasps.iter().flat_map(|x| x.hand_vertices.iter().flatten().copied())),
+        ),
+        (
+            "contact_map".into(),
+            Dtype::F32,
+            vec![g, n],
+            f32_bytes(grasps.iter().flat_map(|x| x.contact_map.iter().copied())),
+        ),
+        (
+            "metric.contact".into(),
+            Dtype::U8,
+            vec![g],
+            grasps.iter().map(|x| x.metrics.contact as u8).collect(),
+        ),
+        (
+            "metric.fingers".into(),
+            Dtype::U8,
+            vec![g],
+            grasps.iter().map(|x| fingers_mask(&x.metrics)).collect(),
+        ),
+    ];
+    for (name, get) in METRIC_FIELDS {
+        tensors.push((
+            name.into(),
+            Dtype::F32,
+            vec![g],
+            f32_bytes(grasps.iter().map(|x| get(&x.metrics) as f32)),
+        ));
+    }
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
+    let views: Vec<(String, TensorView)> = tensors
+        .iter()
+        .map(|(name, dtype, shape, bytes)| {
+            TensorView::new(*dtype, shape.clone(), bytes)
+                .map(|t| (name.clone(), t))
+                .map_err(|e| invalid(path, e.to_string()))
+        })
+        .collect::<Result<_, _>>()?;
+    let meta = std::collections::HashMap::from([("format".to_string(), FORMAT.to_string())]);
+    safetensors::serialize(views, Some(meta)).map_err(|e| invalid(path, e.to_string()))
+}
+
+fn fingers_mask(m: &GraspMetrics) -> u8 {
+    let names = m.fingers.as_deref().unwrap_or(&[]);
+    FINGER_NAMES
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| names.iter().any(|n| n == *f))
+        .fold(0, |mask, (i, _)| mask | (1 << i))
+}
+
+/// A set opened for reading.
+pub struct GraspSet {
+    root: PathBuf,
+    /// Its manifest.
+    pub manifest: Manifest,
+}
+
+impl GraspSet {
+    /// Opens the set at `root` (its `manifest.json`), refusing other formats and versions.
+    pub fn open(root: &Path) -> Result<Self, DataError> {
+        let path = root.join("manifest.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| DataError::Io {
+            file: path.clone(),
+            cause: e.to_string(),
+        })?;
+        let manifest: Manifest =
+            serde_json::from_str(&text).map_err(|e| invalid(&path, format!("not a grasp-set manifest: {e}")))?;
+        if manifest.format != FORMAT || manifest.format_version != FORMAT_VERSION {
+            return Err(invalid(
+                &path,
+                format!(
+                    "format {} version {}; this grasptta reads {FORMAT} version {FORMAT_VERSION}",
+                    manifest.format, manifest.format_version
+                ),
+            ));
+        }
+        Ok(GraspSet {
+            root: root.to_path_buf(),
+            manifest,
+        })
+    }
+
+    /// Every grasp of `split`, in shard order.
+    pub fn read_split(&self, split: Split) -> Result<Vec<Grasp>, DataError> {
+        let mut out = Vec::new();
+        for shard in self.manifest.shards.iter().filter(|s| s.split == split) {
+            let grasps = read_shard(&self.root.join(&shard.file))?;
+            if grasps.len() != shard.grasps {
+                return Err(invalid(
+                    &self.root.join(&shard.file),
+                    format!("{} grasps, the manifest says {}", grasps.len(), shard.grasps),
+                ));
+            }
+            out.extend(grasps);
+        }
+        Ok(out)
+    }
+
+    /// The mesh path of object `id`, resolved against the root.
+    pub fn object_path(&self, id: u32) -> Option<PathBuf> {
+        self.manifest.objects.get(id as usize).map(|o| self.root.join(&o.path))
+    }
+}
+
+/// Reads one shard file.
+pub fn read_shard(path: &Path) -> Result<Vec<Grasp>, DataError> {
+    let bytes = std::fs::read(path).map_err(|e| DataError::Io {
+        file: path.to_path_buf(),
+        cause: e.to_string(),
+    })?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| invalid(path, format!("not a safetensors file: {e}")))?;
+    let get = |name: &str, dtype: Dtype| -> Result<(Vec<usize>, &[u8]), DataError> {
+        let t = st
+            .tensor(name)
+            .map_err(|_| invalid(path, format!("no tensor '{name}'")))?;
+        if t.dtype() != dtype {
+            return Err(invalid(
+                path,
+                format!("'{name}' is {:?}, expected {dtype:?}", t.dtype()),
+            ));
+        }
+        Ok((t.shape().to_vec(), t.data()))
+    };
+    let f32s = |b: &[u8]| -> Vec<f32> {
+        b.chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect()
+    };
+    let (shape, points) = get("object_points", Dtype::F32)?;
+    let [g, n, 3] = shape[..] else {
+        return Err(invalid(
+            path,
+            format!("object_points has shape {shape:?}, expected [G, N, 3]"),
+        ));
+    };
+    let (vshape, verts) = get("hand_vertices", Dtype::F32)?;
+    let [_, v, 3] = vshape[..] else {
+        return Err(invalid(
+            path,
+            format!("hand_vertices has shape {vshape:?}, expected [G, V, 3]"),
+        ));
+    };
+    let expect = |name: &str, dtype: Dtype, want: &[usize]| -> Result<&[u8], DataError> {
+        let (s, b) = get(name, dtype)?;
+        if s != want {
+            return Err(invalid(path, format!("'{name}' has shape {s:?}, expected {want:?}")));
+        }
+        Ok(b)
+    };
+    let points = f32s(points);
+    let verts = f32s(verts);
+    expect("hand_vertices", Dtype::F32, &[g, v, 3])?;
+    let scale = f32s(expect("object_scale", Dtype::F32, &[g])?);
+    let ids: Vec<i64> = expect("object_id", Dtype::I64, &[g])?
+        .chunks_exact(8)
+        .map(|c| i64::from_le_bytes(c.try_into().expect("8 bytes")))
+        .collect();
+    let params = f32s(expect("mano_params", Dtype::F32, &[g, PARAMS])?);
+    let cmap = f32s(expect("contact_map", Dtype::F32, &[g, n])?);
+    let contact = expect("metric.contact", Dtype::U8, &[g])?;
+    let fingers = expect("metric.fingers", Dtype::U8, &[g])?;
+    let mut metric = BTreeMap::new();
+    for (name, _) in METRIC_FIELDS {
+        metric.insert(name, f32s(expect(name, Dtype::F32, &[g])?));
+    }
+    let triples = |flat: &[f32]| -> Vec<[f32; 3]> { flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() };
+    (0..g)
+        .map(|i| {
+            let m = |name: &str| metric[name][i] as f64;
+            let names: Vec<String> = FINGER_NAMES
+                .iter()
+                .enumerate()
+                .filter(|(b, _)| fingers[i] >> b & 1 == 1)
+                .map(|(_, f)| f.to_string())
+                .collect();
+            Ok(Grasp {
+                object_id: u32::try_from(ids[i])
+                    .map_err(|_| invalid(path, format!("object_id {} out of range", ids[i])))?,
+                object_points: triples(&points[i * n * 3..(i + 1) * n * 3]),
+                object_scale: scale[i],
+                mano_params: params[i * PARAMS..(i + 1) * PARAMS].try_into().expect("61 values"),
+                hand_vertices: triples(&verts[i * v * 3..(i + 1) * v * 3]),
+                contact_map: cmap[i * n..(i + 1) * n].to_vec(),
+                metrics: GraspMetrics {
+                    penetration_depth_cm: m("metric.penetration_depth_cm"),
+                    penetration_volume_cm3: PenetrationVolume {
+                        surface: m("metric.penetration_volume_surface_cm3"),
+                        solid: m("metric.penetration_volume_solid_cm3"),
+                    },
+                    simulation_displacement_cm: m("metric.simulation_displacement_cm"),
+                    contact: contact[i] == 1,
+                    object_contact_pct: m("metric.object_contact_pct"),
+                    hand_contact_pct: m("metric.hand_contact_pct"),
+                    fingers_in_contact: Some(names.len()),
+                    fingers: Some(names),
+                    cmap_score: m("metric.cmap_score"),
+                },
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn grasp(object_id: u32, n: usize, seed: u64) -> Grasp {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut p3 =
+            |k: usize| -> Vec<[f32; 3]> { (0..k).map(|_| [0; 3].map(|_| rng.random_range(-0.1..0.1))).collect() };
+        let (object_points, hand_vertices) = (p3(n), p3(778));
+        // Metrics already at f32 precision, since that is what a shard keeps.
+        let r = |x: f32| x as f64;
+        Grasp {
+            object_id,
+            object_points,
+            object_scale: 0.1 + seed as f32 * 1e-3,
+            mano_params: std::array::from_fn(|i| i as f32 * 0.01 - seed as f32),
+            hand_vertices,
+            contact_map: (0..n).map(|i| (i as f32 / n as f32).max(1e-3)).collect(),
+            metrics: GraspMetrics {
+                penetration_depth_cm: r(0.25),
+                penetration_volume_cm3: PenetrationVolume {
+                    surface: r(1.5),
+                    solid: r(0.75 + seed as f32),
+                },
+                simulation_displacement_cm: r(1.1),
+                contact: seed.is_multiple_of(2),
+                object_contact_pct: r(12.5),
+                hand_contact_pct: r(3.25),
+                fingers_in_contact: Some(2),
+                fingers: Some(vec!["thumb".into(), "ring".into()]),
+                cmap_score: r(20.0),
+            },
+        }
+    }
+
+    fn hand() -> HandRef {
+        HandRef {
+            name: "test_hand".into(),
+            sha256: "00".repeat(32),
+        }
+    }
+
+    #[test]
+    fn a_set_reads_back_exactly_with_its_manifest() {
+        let root = std::env::temp_dir().join(format!("grasptta-shards-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let n = 50;
+        let mut w = SetWriter::create(&root, hand(), n, serde_json::json!({"k": 3}), 7, 2).unwrap();
+        let a = w.add_object("objects/a.obj".into(), Some("box".into()), Split::Train);
+        let b = w.add_object("objects/b.obj".into(), Some("torus".into()), Split::OutOfDomain);
+        let c = w.add_object("real/c.ply".into(), None, Split::Val);
+        let grasps: Vec<Grasp> = [(a, 0), (a, 1), (b, 2), (a, 3), (c, 4), (b, 5), (a, 6)]
+            .iter()
+            .map(|&(o, s)| grasp(o, n, s))
+            .collect();
+        for g in &grasps {
+            w.add_grasp(g.clone()).unwrap();
+        }
+        let manifest = w.finish().unwrap();
+        // Train: 4 grasps in 2 shards; out-of-domain 2 in 1; val 1 in 1.
+        let files: Vec<&str> = manifest.shards.iter().map(|s| s.file.as_str()).collect();
+        assert_eq!(
+            files,
+            [
+                "train-00000.safetensors",
+                "out_of_domain-00000.safetensors",
+                "train-00001.safetensors",
+                "val-00000.safetensors"
+            ]
+        );
+        assert_eq!(manifest.splits["train"], 4);
+        assert_eq!(manifest.families["box"], Counts { objects: 1, grasps: 4 });
+        assert_eq!(manifest.families["none"], Counts { objects: 1, grasps: 1 });
+
+        let set = GraspSet::open(&root).unwrap();
+        assert_eq!(set.manifest, manifest);
+        let train = set.read_split(Split::Train).unwrap();
+        let want: Vec<&Grasp> = grasps.iter().filter(|g| g.object_id == a).collect();
+        assert_eq!(train.iter().collect::<Vec<_>>(), want);
+        assert_eq!(set.read_split(Split::Val).unwrap(), vec![grasps[4].clone()]);
+        assert_eq!(set.object_path(c).unwrap(), root.join("real/c.ply"));
+        assert!(set.read_split(Split::Test).unwrap().is_empty());
+
+        // Another format version is refused, naming the file.
+        let text = std::fs::read_to_string(root.join("manifest.json")).unwrap();
+        std::fs::write(
+            root.join("manifest.json"),
+            text.replace("\"format_version\": 1", "\"format_version\": 9"),
+        )
+        .unwrap();
+        let err = GraspSet::open(&root).err().unwrap().to_string();
+        assert!(err.contains("manifest.json") && err.contains("version 9"), "{err}");
+        // A shard without a tensor says which.
+        std::fs::write(
+            root.join("val-00000.safetensors"),
+            safetensors::serialize(Vec::<(String, TensorView)>::new(), None).unwrap(),
+        )
+        .unwrap();
+        let err = read_shard(&root.join("val-00000.safetensors"))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("no tensor 'object_points'"), "{err}");
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
+    fn grasps_with_the_wrong_point_count_are_refused() {
+        let root = std::env::temp_dir().join(format!("grasptta-shards-bad-{}", std::process::id()));
+        let mut w = SetWriter::create(&root, hand(), 50, serde_json::json!({}), 0, 8).unwrap();
+        let a = w.add_object("a.obj".into(), None, Split::Train);
+        assert!(w.add_grasp(grasp(a, 40, 0)).is_err());
+        assert!(w.add_grasp(grasp(a + 1, 50, 0)).is_err());
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+}

@@ -1,0 +1,104 @@
+//! Grasp-set pieces that need a hand model: moving a grasp keeps its MANO parameters true.
+
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor};
+use grasptta_dataset::batches::{random_motion, transform};
+use grasptta_dataset::shards::{Grasp, HandRef};
+use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams};
+use grasptta_metrics::{GraspMetrics, PenetrationVolume};
+use rand::{Rng, SeedableRng};
+
+fn hand() -> ManoModel {
+    grasptta_mano::format::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/hands/procedural_right.safetensors"),
+    )
+    .unwrap()
+}
+
+fn vertices(layer: &ManoLayer, params: &[f32; 61]) -> Vec<[f32; 3]> {
+    let v = Tensor::from_slice(params, (1, 61), &Device::Cpu)
+        .unwrap()
+        .to_dtype(DType::F64)
+        .unwrap();
+    let out = layer.forward(&ManoParams::from_reference_vector(&v).unwrap()).unwrap();
+    out.to_meshes(layer.faces()).unwrap().remove(0).vertices
+}
+
+#[test]
+fn a_moved_grasp_keeps_parameters_that_give_its_hand() {
+    let model = hand();
+    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F64, &Device::Cpu).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    for full in [true, false] {
+        let mut params = [0f32; 61];
+        for p in params.iter_mut() {
+            *p = rng.random_range(-0.8..0.8);
+        }
+        for t in &mut params[58..61] {
+            *t *= 0.1;
+        }
+        let hand_vertices = vertices(&layer, &params);
+        let mut grasp = Grasp {
+            object_id: 0,
+            object_points: vec![[0.01, 0.02, 0.03]; 4],
+            object_scale: 0.1,
+            mano_params: params,
+            hand_vertices,
+            contact_map: vec![0.5; 4],
+            metrics: GraspMetrics {
+                penetration_depth_cm: 0.0,
+                penetration_volume_cm3: PenetrationVolume {
+                    surface: 0.0,
+                    solid: 0.0,
+                },
+                simulation_displacement_cm: 0.0,
+                contact: true,
+                object_contact_pct: 0.0,
+                hand_contact_pct: 0.0,
+                fingers_in_contact: None,
+                fingers: None,
+                cmap_score: 0.0,
+            },
+        };
+        let (rotation, translation) = random_motion(&mut rng, full, 0.05);
+        let before = grasp.clone();
+        transform(&mut grasp, &model, rotation, translation);
+        let again = vertices(&layer, &grasp.mano_params);
+        let moved = |p: [f32; 3]| -> [f32; 3] {
+            [0, 1, 2]
+                .map(|r| (0..3).map(|c| rotation[3 * r + c] * p[c] as f64).sum::<f64>() as f32 + translation[r] as f32)
+        };
+        for ((a, b), c) in again.iter().zip(&grasp.hand_vertices).zip(&before.hand_vertices) {
+            let m = moved(*c);
+            for k in 0..3 {
+                assert!((a[k] - b[k]).abs() < 2e-5, "parameters give {a:?}, moved vertex {b:?}");
+                assert!((b[k] - m[k]).abs() < 1e-6);
+            }
+        }
+        let (p, m) = (grasp.object_points[0], moved(before.object_points[0]));
+        assert!((0..3).all(|k| (p[k] - m[k]).abs() < 1e-6), "{p:?} vs {m:?}");
+        assert_eq!(grasp.contact_map, before.contact_map);
+        assert_eq!(
+            &grasp.mano_params[13..58],
+            &before.mano_params[13..58],
+            "finger pose unchanged"
+        );
+    }
+}
+
+#[test]
+fn the_hand_reference_is_the_sha256_of_the_bundled_file() {
+    // The committed file is the model's canonical bytes, so a set made with the default hand
+    // names it by the digest `sha256sum data/hands/procedural_right.safetensors` prints.
+    use sha2::Digest;
+    let bytes = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/hands/procedural_right.safetensors"))
+        .unwrap();
+    let r = HandRef::of(&grasptta_mano::format::from_bytes(&bytes).unwrap()).unwrap();
+    let digest: String = sha2::Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    assert_eq!(r.name, "procedural_right");
+    assert_eq!(r.sha256, digest);
+}
