@@ -102,3 +102,64 @@ fn the_hand_reference_is_the_sha256_of_the_bundled_file() {
     assert_eq!(r.name, "procedural_right");
     assert_eq!(r.sha256, digest);
 }
+
+#[test]
+fn synthesised_grasps_pass_the_filter_and_their_parameters_give_their_hands() {
+    use grasptta_dataset::objects::{generate, Family};
+    use grasptta_dataset::synth::{synthesize, SynthConfig};
+    use grasptta_metrics::{MetricsConfig, ObjectContext};
+    let model = hand();
+    let object = generate(Family::Cylinder, 3);
+    let ctx = ObjectContext::new(&object, MetricsConfig::default()).unwrap();
+    let config = SynthConfig {
+        candidates: 8,
+        iterations: 80,
+        ..SynthConfig::default()
+    };
+    let r = synthesize(&object, &ctx, &model, &config, 5).unwrap();
+    assert!(!r.grasps.is_empty(), "no grasp of {} candidates passed", r.candidates);
+    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F64, &Device::Cpu).unwrap();
+    // A separately built context (other surface sample seed) re-measures each grasp.
+    let check = ObjectContext::new(
+        &object,
+        MetricsConfig {
+            seed: 9,
+            ..MetricsConfig::default()
+        },
+    )
+    .unwrap();
+    for g in &r.grasps {
+        let again = vertices(&layer, &g.mano_params);
+        for (a, b) in again.iter().zip(&g.hand.vertices) {
+            assert!((0..3).all(|k| (a[k] - b[k]).abs() < 1e-4), "{a:?} vs {b:?}");
+        }
+        let m = check.evaluate(&g.hand, Some(&model.fingers)).unwrap();
+        let fingers = m.fingers.clone().unwrap();
+        assert!(
+            fingers.len() >= 3 && fingers.iter().any(|f| f == "thumb"),
+            "{fingers:?}"
+        );
+        assert!(
+            m.penetration_depth_cm < 0.5 && m.penetration_volume_cm3.solid < 2.0,
+            "{m:?}"
+        );
+        assert!(m.simulation_displacement_cm < 2.0, "{m:?}");
+    }
+    // Kept grasps are distinct: joint RMS distance of at least 1.5 cm between any two.
+    for (i, a) in r.grasps.iter().enumerate() {
+        for b in &r.grasps[i + 1..] {
+            let (ja, jb) = (model.joints_of(&a.hand.vertices), model.joints_of(&b.hand.vertices));
+            let ms: f32 = ja
+                .iter()
+                .zip(&jb)
+                .map(|(p, q)| (0..3).map(|k| (100.0 * (p[k] - q[k])).powi(2)).sum::<f32>())
+                .sum::<f32>()
+                / 21.0;
+            assert!(ms.sqrt() >= 1.5, "{}", ms.sqrt());
+        }
+    }
+    // The same seed plans the same grasps.
+    let again = synthesize(&object, &ctx, &model, &config, 5).unwrap();
+    assert_eq!(again.grasps.len(), r.grasps.len());
+    assert_eq!(again.grasps[0].mano_params, r.grasps[0].mano_params);
+}

@@ -2,6 +2,7 @@
 
 mod evaluate;
 mod hand;
+mod synth;
 
 use clap::{Parser, Subcommand};
 
@@ -26,6 +27,8 @@ enum Command {
     Report(evaluate::ReportArgs),
     /// Joins `evaluate --json` results of one object (the parts of `evaluate --shard`).
     Merge(evaluate::MergeArgs),
+    /// Plans grasps on procedural objects or a folder of meshes and writes a grasp set.
+    Synth(Box<synth::SynthArgs>),
 }
 
 fn main() {
@@ -36,6 +39,7 @@ fn main() {
         Command::Evaluate(args) => evaluate::run(*args),
         Command::Report(args) => evaluate::run_report(args),
         Command::Merge(args) => evaluate::run_merge(args),
+        Command::Synth(args) => synth::run(*args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -423,3 +423,56 @@ fn shards_of_a_folder_merge_into_the_whole() {
     ]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("other settings"));
 }
+
+#[test]
+fn synth_writes_a_grasp_set_whose_contact_maps_and_scales_check_out() {
+    use grasptta_dataset::objects::Split;
+    use grasptta_dataset::shards::GraspSet;
+    let dir = tmp("synth");
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = grasptta(&[
+        "synth",
+        "--objects",
+        "3",
+        "--grasps-per-object",
+        "2",
+        "--points",
+        "400",
+        "--seed",
+        "4",
+        "--out",
+        dir.to_str().unwrap(),
+        "--config",
+        r#"{"candidates": 6, "iterations": 60}"#,
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let set = GraspSet::open(&dir).unwrap();
+    assert_eq!(set.manifest.objects.len(), 3);
+    assert_eq!(set.manifest.points_per_object, 400);
+    let mut grasps = Vec::new();
+    for split in [Split::Train, Split::Val, Split::Test, Split::OutOfDomain] {
+        grasps.extend(set.read_split(split).unwrap());
+    }
+    assert!(!grasps.is_empty() && grasps.len() <= 6, "{}", grasps.len());
+    for g in &grasps {
+        let mesh = grasptta_geometry::io::read_mesh(&set.object_path(g.object_id).unwrap()).unwrap();
+        let (lo, hi) = mesh.bounds();
+        let diagonal = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt();
+        assert!((g.object_scale - diagonal).abs() < 1e-6);
+        // Ω of a few object points from their nearest hand vertex, by brute force.
+        for (p, &omega) in g.object_points.iter().zip(&g.contact_map).step_by(37) {
+            let d2 = g
+                .hand_vertices
+                .iter()
+                .map(|v| (0..3).map(|k| (v[k] - p[k]).powi(2)).sum::<f32>())
+                .fold(f32::MAX, f32::min);
+            let d_cm = 100.0 * (d2 as f64).sqrt();
+            let want = 2.0 / (1.0 + (2.0 * d_cm).exp());
+            assert!((omega as f64 - want).abs() < 1e-5, "{omega} vs {want}");
+        }
+        assert!(g.metrics.fingers_in_contact.unwrap() >= 3);
+    }
+    for file in ["summary.json", "summary.md", "sheet.png"] {
+        assert!(dir.join(file).is_file(), "{file}");
+    }
+}

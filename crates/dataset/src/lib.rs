@@ -7,3 +7,4 @@
 pub mod batches;
 pub mod objects;
 pub mod shards;
+pub mod synth;

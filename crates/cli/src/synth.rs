@@ -1,0 +1,296 @@
+//! `grasptta synth`: planned grasps on procedural objects or on a folder of meshes, written as a
+//! grasp set (shards + manifest) with a summary and a sheet of renders.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use grasptta_dataset::objects::{generate, split, Family, Split, FAMILIES};
+use grasptta_dataset::shards::{Grasp, HandRef, SetWriter};
+use grasptta_dataset::synth::{synthesize, SynthConfig, SynthGrasp};
+use grasptta_geometry::io::{read_mesh, write_atomic, write_mesh};
+use grasptta_geometry::neighbours::PointCloud;
+use grasptta_geometry::render::{render_views, Image, RenderItem, View};
+use grasptta_geometry::{sampling, units::check_metres, Mesh};
+use grasptta_metrics::summary::summarize;
+use grasptta_metrics::{report, MetricsConfig, ObjectContext};
+use rayon::prelude::*;
+
+/// Options of `grasptta synth`.
+#[derive(Args)]
+pub struct SynthArgs {
+    /// Procedural objects to make (families in turn: box, cylinder, …, blob).
+    #[arg(long, conflicts_with = "meshes")]
+    objects: Option<usize>,
+    /// A folder of object meshes (OBJ, PLY, STL, OFF) in metres to plan grasps on instead.
+    #[arg(long)]
+    meshes: Option<PathBuf>,
+    /// Scale applied to every mesh of --meshes (e.g. 0.001 for millimetres).
+    #[arg(long, requires = "meshes")]
+    scale: Option<f32>,
+    /// Grasps kept per object at most.
+    #[arg(long, default_value_t = 8)]
+    grasps_per_object: usize,
+    /// Seed of everything random.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The set's folder (created; its objects go to objects/).
+    #[arg(long)]
+    out: PathBuf,
+    /// Hand model (default: the bundled procedural hand).
+    #[arg(long)]
+    hand: Option<PathBuf>,
+    /// Object points per grasp in the shards.
+    #[arg(long, default_value_t = 3000)]
+    points: usize,
+    /// Grasps per shard file.
+    #[arg(long, default_value_t = 512)]
+    per_shard: usize,
+    /// Synthesiser settings as JSON (fields of `SynthConfig`), a file or inline.
+    #[arg(long)]
+    config: Option<String>,
+}
+
+/// One object to plan on: its mesh, its path in the manifest, family and split.
+struct Job {
+    mesh: Mesh,
+    path: String,
+    family: Option<Family>,
+    split: Split,
+    seed: u64,
+}
+
+/// Ω = 2 / (1 + e^(2·d_cm)) of each object point from its nearest hand vertex.
+fn contact_map(points: &[[f32; 3]], hand: &Mesh) -> Vec<f32> {
+    let cloud = PointCloud::new(&hand.vertices);
+    points
+        .iter()
+        .map(|p| {
+            let d_cm = 100.0 * (cloud.nearest(p).1 as f64).sqrt();
+            (2.0 / (1.0 + (2.0 * d_cm.min(50.0)).exp())) as f32
+        })
+        .collect()
+}
+
+fn jobs(args: &SynthArgs) -> Result<Vec<Job>> {
+    match (&args.objects, &args.meshes) {
+        (Some(n), None) => Ok((0..*n)
+            .map(|i| {
+                let family = FAMILIES[i % FAMILIES.len()];
+                let seed = args.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
+                Job {
+                    mesh: generate(family, seed),
+                    path: format!("objects/{}_{i:05}.obj", family.name()),
+                    family: Some(family),
+                    split: split(family, seed),
+                    seed,
+                }
+            })
+            .collect()),
+        (None, Some(dir)) => {
+            let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+                .with_context(|| format!("cannot read the folder '{}'", dir.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    matches!(
+                        p.extension().and_then(|e| e.to_str()),
+                        Some("obj" | "ply" | "stl" | "off")
+                    )
+                })
+                .collect();
+            files.sort();
+            if files.is_empty() {
+                bail!("no meshes (.obj, .ply, .stl, .off) in '{}'", dir.display());
+            }
+            files
+                .iter()
+                .enumerate()
+                .map(|(i, f)| {
+                    let mut mesh = read_mesh(f)?;
+                    check_metres(&mut mesh, f, args.scale)?;
+                    // Real meshes are split by their index, 80/10/10 as the procedural ones.
+                    let seed = args.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
+                    Ok(Job {
+                        mesh,
+                        path: format!(
+                            "objects/{}",
+                            f.file_name().and_then(|n| n.to_str()).unwrap_or("mesh.obj")
+                        ),
+                        family: None,
+                        split: split(Family::Box, seed),
+                        seed,
+                    })
+                })
+                .collect()
+        }
+        _ => bail!("give --objects N or --meshes DIR"),
+    }
+}
+
+/// Runs the command.
+pub fn run(args: SynthArgs) -> Result<()> {
+    let model = crate::hand::load_hand(args.hand.as_deref())?;
+    let config: SynthConfig = match &args.config {
+        None => SynthConfig::default(),
+        Some(text) => {
+            let json = if Path::new(text).is_file() {
+                std::fs::read_to_string(text)?
+            } else {
+                text.clone()
+            };
+            serde_json::from_str(&json).context("--config is not a synthesiser configuration")?
+        }
+    };
+    if args.points == 0 || args.grasps_per_object == 0 {
+        bail!("--points and --grasps-per-object must be at least 1");
+    }
+    let jobs = jobs(&args)?;
+    std::fs::create_dir_all(args.out.join("objects"))
+        .with_context(|| format!("cannot create '{}'", args.out.display()))?;
+    let settings = serde_json::json!({
+        "synthesiser": config,
+        "grasps_per_object": args.grasps_per_object,
+        "source": if args.objects.is_some() { "procedural" } else { "meshes" },
+    });
+    let mut writer = SetWriter::create(
+        &args.out,
+        HandRef::of(&model)?,
+        args.points,
+        settings,
+        args.seed,
+        args.per_shard,
+    )?;
+    let bar = indicatif::ProgressBar::new(jobs.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} objects, {msg}, ETA {eta}")
+            .expect("valid template"),
+    );
+    let start = std::time::Instant::now();
+    let (mut kept_total, mut candidates, mut passed) = (0usize, 0usize, 0usize);
+    let mut all_metrics = Vec::new();
+    let mut sheet: Vec<(Mesh, Mesh)> = Vec::new();
+    // Objects in chunks: planned in parallel, written in order (the same seed, the same set).
+    for chunk in jobs.chunks(16) {
+        let results: Vec<Result<(Vec<SynthGrasp>, usize, usize)>> = chunk
+            .par_iter()
+            .map(|job| {
+                let ctx = ObjectContext::new(&job.mesh, MetricsConfig::default())?;
+                let r = synthesize(&job.mesh, &ctx, &model, &config, job.seed)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", job.path))?;
+                let mut grasps = r.grasps;
+                grasps.truncate(args.grasps_per_object);
+                Ok((grasps, r.candidates, r.passed))
+            })
+            .collect();
+        for (job, result) in chunk.iter().zip(results) {
+            let (grasps, tried, ok) = result?;
+            candidates += tried;
+            passed += ok;
+            write_mesh(&args.out.join(&job.path), &job.mesh, None)?;
+            let id = writer.add_object(job.path.clone(), job.family.map(|f| f.name().to_string()), job.split);
+            let points = sampling::sample_surface(&job.mesh, args.points, job.seed).points;
+            let (lo, hi) = job.mesh.bounds();
+            let scale = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt();
+            for g in grasps {
+                all_metrics.push(g.metrics.clone());
+                if sheet.len() < 16 && (kept_total % 3 == 0) {
+                    sheet.push((job.mesh.clone(), g.hand.clone()));
+                }
+                kept_total += 1;
+                writer.add_grasp(Grasp {
+                    object_id: id,
+                    contact_map: contact_map(&points, &g.hand),
+                    object_points: points.clone(),
+                    object_scale: scale,
+                    mano_params: g.mano_params,
+                    hand_vertices: g.hand.vertices,
+                    metrics: g.metrics,
+                })?;
+            }
+            bar.inc(1);
+            bar.set_message(format!(
+                "{kept_total} grasps, {:.2}/s",
+                kept_total as f64 / start.elapsed().as_secs_f64()
+            ));
+        }
+    }
+    bar.finish_and_clear();
+    let manifest = writer.finish()?;
+    let seconds = start.elapsed().as_secs_f64();
+    let summary = serde_json::json!({
+        "objects": jobs.len(),
+        "grasps": kept_total,
+        "candidates": candidates,
+        "passed_filter": passed,
+        "acceptance_rate": if candidates > 0 { passed as f64 / candidates as f64 } else { 0.0 },
+        "seconds": seconds,
+        "grasps_per_second": kept_total as f64 / seconds.max(1e-9),
+        "splits": manifest.splits,
+        "families": manifest.families,
+        "metrics": summarize(&all_metrics, &[]),
+    });
+    write_atomic(
+        &args.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    if let Some(s) = summarize(&all_metrics, &[]) {
+        write_atomic(
+            &args.out.join("summary.md"),
+            report::table1_markdown(&[("synth".into(), s)]).as_bytes(),
+        )?;
+    }
+    if !sheet.is_empty() {
+        write_sheet(&args.out.join("sheet.png"), &sheet)?;
+    }
+    println!(
+        "{kept_total} grasps of {} objects in {seconds:.1} s ({:.2} grasps/s; {passed} of {candidates} candidates passed the filter) → {}",
+        jobs.len(),
+        kept_total as f64 / seconds.max(1e-9),
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// A 4-column sheet of grasps, each from the first of the hand views (object blue).
+fn write_sheet(path: &Path, grasps: &[(Mesh, Mesh)]) -> Result<()> {
+    let view = &View::hand_views()[..1];
+    let tiles: Vec<Image> = grasps
+        .iter()
+        .map(|(object, hand)| {
+            let blue = vec![[90u8, 140, 220]; object.vertices.len()];
+            render_views(
+                &[
+                    RenderItem {
+                        mesh: object,
+                        colours: Some(&blue),
+                    },
+                    RenderItem {
+                        mesh: hand,
+                        colours: None,
+                    },
+                ],
+                view,
+                240,
+            )
+        })
+        .collect();
+    let (w, h) = (tiles[0].width, tiles[0].height);
+    let cols = 4.min(tiles.len()) as u32;
+    let rows = (tiles.len() as u32).div_ceil(cols);
+    let mut rgb = vec![255u8; (3 * w * cols * h * rows) as usize];
+    for (i, t) in tiles.iter().enumerate() {
+        let (cx, cy) = (i as u32 % cols, i as u32 / cols);
+        for y in 0..h {
+            let dst = (3 * ((cy * h + y) * w * cols + cx * w)) as usize;
+            let src = (3 * y * w) as usize;
+            rgb[dst..dst + 3 * w as usize].copy_from_slice(&t.rgb[src..src + 3 * w as usize]);
+        }
+    }
+    Image {
+        width: w * cols,
+        height: h * rows,
+        rgb,
+    }
+    .save_png(path)?;
+    Ok(())
+}
