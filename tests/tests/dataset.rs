@@ -163,3 +163,45 @@ fn synthesised_grasps_pass_the_filter_and_their_parameters_give_their_hands() {
     assert_eq!(again.grasps.len(), r.grasps.len());
     assert_eq!(again.grasps[0].mano_params, r.grasps[0].mano_params);
 }
+
+#[test]
+fn the_bundled_grasp_set_is_what_its_manifest_says() {
+    use grasptta_dataset::objects::Split;
+    use grasptta_dataset::shards::GraspSet;
+    use grasptta_dataset::synth::Acceptance;
+    let model = hand();
+    let set = GraspSet::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/grasps")).unwrap();
+    assert_eq!(
+        set.manifest.hand,
+        HandRef::of(&model).unwrap(),
+        "made with the bundled hand"
+    );
+    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F64, &Device::Cpu).unwrap();
+    let accept = Acceptance::default();
+    let mut total = 0;
+    for split in [Split::Train, Split::Val, Split::Test, Split::OutOfDomain] {
+        let grasps = set.read_split(split).unwrap();
+        let name = serde_json::to_value(split).unwrap();
+        let listed = set.manifest.splits.get(name.as_str().unwrap()).copied().unwrap_or(0);
+        assert_eq!(grasps.len(), listed, "{split:?}");
+        for (i, g) in grasps.iter().enumerate() {
+            assert_eq!(set.manifest.objects[g.object_id as usize].split, split);
+            assert!(accept.accepts(&g.metrics), "{:?}", g.metrics);
+            if i % 10 == 0 {
+                let v = vertices(&layer, &g.mano_params);
+                assert!(v
+                    .iter()
+                    .zip(&g.hand_vertices)
+                    .all(|(a, b)| (0..3).all(|k| (a[k] - b[k]).abs() < 1e-4)));
+            }
+        }
+        total += grasps.len();
+    }
+    assert!(total >= 200, "{total} grasps");
+    // No training object is of the held-out family.
+    assert!(set
+        .manifest
+        .objects
+        .iter()
+        .all(|o| (o.family.as_deref() == Some("torus")) == (o.split == Split::OutOfDomain)));
+}

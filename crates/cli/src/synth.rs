@@ -80,7 +80,7 @@ fn jobs(args: &SynthArgs) -> Result<Vec<Job>> {
                 let seed = args.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
                 Job {
                     mesh: generate(family, seed),
-                    path: format!("objects/{}_{i:05}.obj", family.name()),
+                    path: format!("objects/{}_{i:05}.ply", family.name()),
                     family: Some(family),
                     split: split(family, seed),
                     seed,
@@ -168,6 +168,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
     let start = std::time::Instant::now();
     let (mut kept_total, mut candidates, mut passed) = (0usize, 0usize, 0usize);
     let mut all_metrics = Vec::new();
+    let mut all_joints = Vec::new();
     let mut sheet: Vec<(Mesh, Mesh)> = Vec::new();
     // Objects in chunks: planned in parallel, written in order (the same seed, the same set).
     for chunk in jobs.chunks(16) {
@@ -193,6 +194,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
             let scale = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt();
             for g in grasps {
                 all_metrics.push(g.metrics.clone());
+                all_joints.push(model.joints_of(&g.hand.vertices));
                 if sheet.len() < 16 && (kept_total % 3 == 0) {
                     sheet.push((job.mesh.clone(), g.hand.clone()));
                 }
@@ -227,13 +229,13 @@ pub fn run(args: SynthArgs) -> Result<()> {
         "grasps_per_second": kept_total as f64 / seconds.max(1e-9),
         "splits": manifest.splits,
         "families": manifest.families,
-        "metrics": summarize(&all_metrics, &[]),
+        "metrics": summarize(&all_metrics, &all_joints),
     });
     write_atomic(
         &args.out.join("summary.json"),
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
-    if let Some(s) = summarize(&all_metrics, &[]) {
+    if let Some(s) = summarize(&all_metrics, &all_joints) {
         write_atomic(
             &args.out.join("summary.md"),
             report::table1_markdown(&[("synth".into(), s)]).as_bytes(),
