@@ -205,3 +205,50 @@ fn the_bundled_grasp_set_is_what_its_manifest_says() {
         .iter()
         .all(|o| (o.family.as_deref() == Some("torus")) == (o.split == Split::OutOfDomain)));
 }
+
+#[test]
+fn ho3d_frames_convert_to_the_numpy_hands_in_the_object_frame() {
+    use grasptta_dataset::ho3d::{convert, Ho3dOptions};
+    use grasptta_dataset::objects::Split;
+    use grasptta_dataset::shards::GraspSet;
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
+    let model = grasptta_mano::import::import_pickle(&fixtures.join("mano/fake_MANO_RIGHT.pkl"), None).unwrap();
+    let root = fixtures.join("ho3d/root");
+    let out = std::env::temp_dir().join(format!("grasptta-ho3d-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let options = Ho3dOptions {
+        split: "train".into(),
+        every: 1,
+        points: 300,
+        per_shard: 2,
+    };
+    let manifest = convert(&root, &root.join("models"), &model, &out, &options, &|_, _| {}).unwrap();
+    assert_eq!(manifest.splits["test"], 3, "the frame without a hand is skipped");
+    assert_eq!(manifest.objects.len(), 2);
+    let set = GraspSet::open(&out).unwrap();
+    let grasps = set.read_split(Split::Test).unwrap();
+    let expected = Tensor::read_npy(fixtures.join("ho3d/expected_vertices.npy")).unwrap();
+    let expected: Vec<Vec<Vec<f64>>> = expected.to_vec3().unwrap();
+    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F64, &Device::Cpu).unwrap();
+    for (g, want) in grasps.iter().zip(&expected) {
+        let again = vertices(&layer, &g.mano_params);
+        for ((v, w), a) in g.hand_vertices.iter().zip(want).zip(&again) {
+            for k in 0..3 {
+                assert!((v[k] as f64 - w[k]).abs() < 2e-5, "stored {v:?} vs numpy {w:?}");
+                assert!((a[k] - v[k]).abs() < 5e-5, "parameters give {a:?}, stored {v:?}");
+            }
+        }
+        assert_eq!(g.object_points.len(), 300);
+    }
+    assert_eq!(
+        set.manifest.objects[grasps[2].object_id as usize].family.as_deref(),
+        Some("011_banana")
+    );
+    // The procedural hand cannot express MANO poses in its PCA space: refused with the fix.
+    let err = convert(&root, &root.join("models"), &hand(), &out, &options, &|_, _| {})
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("grasptta hand import"), "{err}");
+    std::fs::remove_dir_all(&out).unwrap();
+}

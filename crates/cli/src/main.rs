@@ -1,5 +1,6 @@
 //! `grasptta`: the command-line tool.
 
+mod convert;
 mod evaluate;
 mod hand;
 mod synth;
@@ -29,6 +30,9 @@ enum Command {
     Merge(evaluate::MergeArgs),
     /// Plans grasps on procedural objects or a folder of meshes and writes a grasp set.
     Synth(Box<synth::SynthArgs>),
+    /// Converts real hand–object data sets (HO-3D) into grasp sets.
+    #[command(subcommand)]
+    Convert(convert::ConvertCommand),
 }
 
 fn main() {
@@ -40,6 +44,7 @@ fn main() {
         Command::Report(args) => evaluate::run_report(args),
         Command::Merge(args) => evaluate::run_merge(args),
         Command::Synth(args) => synth::run(*args),
+        Command::Convert(cmd) => convert::run(cmd),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

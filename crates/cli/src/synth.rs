@@ -6,10 +6,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use grasptta_dataset::objects::{generate, split, Family, Split, FAMILIES};
-use grasptta_dataset::shards::{Grasp, HandRef, SetWriter};
+use grasptta_dataset::shards::{contact_map, Grasp, HandRef, SetWriter};
 use grasptta_dataset::synth::{synthesize, SynthConfig, SynthGrasp};
 use grasptta_geometry::io::{read_mesh, write_atomic, write_mesh};
-use grasptta_geometry::neighbours::PointCloud;
 use grasptta_geometry::render::{render_views, Image, RenderItem, View};
 use grasptta_geometry::{sampling, units::check_metres, Mesh};
 use grasptta_metrics::summary::summarize;
@@ -58,18 +57,6 @@ struct Job {
     family: Option<Family>,
     split: Split,
     seed: u64,
-}
-
-/// Ω = 2 / (1 + e^(2·d_cm)) of each object point from its nearest hand vertex.
-fn contact_map(points: &[[f32; 3]], hand: &Mesh) -> Vec<f32> {
-    let cloud = PointCloud::new(&hand.vertices);
-    points
-        .iter()
-        .map(|p| {
-            let d_cm = 100.0 * (cloud.nearest(p).1 as f64).sqrt();
-            (2.0 / (1.0 + (2.0 * d_cm.min(50.0)).exp())) as f32
-        })
-        .collect()
 }
 
 fn jobs(args: &SynthArgs) -> Result<Vec<Job>> {
@@ -201,7 +188,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
                 kept_total += 1;
                 writer.add_grasp(Grasp {
                     object_id: id,
-                    contact_map: contact_map(&points, &g.hand),
+                    contact_map: contact_map(&points, &g.hand.vertices),
                     object_points: points.clone(),
                     object_scale: scale,
                     mano_params: g.mano_params,

@@ -288,6 +288,19 @@ impl SetWriter {
     }
 }
 
+/// The pseudo contact map of SPEC, Ω = 2 / (1 + e^(2·d_cm)), of each object point from its
+/// nearest hand vertex (d clamped at 50 cm), as the sets store it.
+pub fn contact_map(points: &[[f32; 3]], hand: &[[f32; 3]]) -> Vec<f32> {
+    let cloud = grasptta_geometry::neighbours::PointCloud::new(hand);
+    points
+        .iter()
+        .map(|p| {
+            let d_cm = 100.0 * (cloud.nearest(p).1 as f64).sqrt();
+            (2.0 / (1.0 + (2.0 * d_cm.min(50.0)).exp())) as f32
+        })
+        .collect()
+}
+
 /// The f32 metrics stored per grasp, as (tensor name, getter).
 type MetricField = (&'static str, fn(&GraspMetrics) -> f64);
 

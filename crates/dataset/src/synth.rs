@@ -156,18 +156,6 @@ fn normalise(a: [f64; 3]) -> [f64; 3] {
     a.map(|x| x / n)
 }
 
-/// Whitened PCA coefficients of a 45-D axis-angle pose: the least-squares solution of
-/// c·components = pose with a small ridge, since a hand's pose space can have fewer than 45
-/// directions (the procedural hand's has about 20; the rest of its components are zero).
-fn pca_coefficients(model: &ManoModel, pose: &[f64; 45]) -> Vec<f64> {
-    use faer::linalg::solvers::Solve;
-    let c = faer::Mat::<f64>::from_fn(45, 45, |i, j| model.hands_components[i * 45 + j]);
-    let p = faer::Mat::<f64>::from_fn(45, 1, |i, _| pose[i]);
-    let normal = &c * c.transpose() + faer::Mat::<f64>::identity(45, 45) * 1e-8;
-    let x = normal.partial_piv_lu().solve(&c * &p);
-    (0..45).map(|i| x[(i, 0)]).collect()
-}
-
 /// Synthesises grasps of `object` (metres, closed or open) with `model`; `seed` fixes every
 /// random choice.
 pub fn synthesize(
@@ -249,7 +237,7 @@ pub fn synthesize(
         let (name, _, _) = TYPES[(i + rng.random_range(0..TYPES.len())) % TYPES.len()];
         let posture = &types.iter().find(|(n, _)| *n == name).expect("a grasp type").1;
         let pose = posture_to_hand_pose(posture).map(|x| x / 3.0);
-        init_pca.extend(pca_coefficients(model, &pose).iter().map(|&x| x as f32));
+        init_pca.extend(model.pca_coefficients(&pose).iter().map(|&x| x as f32));
         kinds.push(name);
     }
     let global = Var::from_tensor(&Tensor::from_vec(init_global, (b, 3), &dev)?)?;

@@ -171,6 +171,31 @@ impl ManoModel {
         }
     }
 
+    /// PCA coefficients c (flat hand mean) of a 45-D axis-angle finger pose: the minimum-norm
+    /// least-squares solution of c · `hands_components` = pose (singular values below 1e-10 of
+    /// the largest ignored), since a pose space can have fewer than 45 directions (the
+    /// procedural hand's has about 20). MANO's components span all 45, so there the pose comes
+    /// back exactly.
+    pub fn pca_coefficients(&self, pose: &[f64; HAND_POSE_DIM]) -> Vec<f64> {
+        let n = HAND_POSE_DIM;
+        // A = componentsᵀ, so that A c = pose; c = V Σ⁺ Uᵀ pose.
+        let a = faer::Mat::<f64>::from_fn(n, n, |i, j| self.hands_components[j * n + i]);
+        let svd = a.thin_svd().expect("SVD of a 45 × 45 matrix");
+        let (u, sv, v) = (svd.U(), svd.S().column_vector(), svd.V());
+        let largest = (0..n).map(|i| sv[i]).fold(0.0, f64::max);
+        let mut c = vec![0.0; n];
+        for k in 0..n {
+            if sv[k] <= 1e-10 * largest {
+                continue;
+            }
+            let coeff = (0..n).map(|i| u[(i, k)] * pose[i]).sum::<f64>() / sv[k];
+            for (j, cj) in c.iter_mut().enumerate() {
+                *cj += v[(j, k)] * coeff;
+            }
+        }
+        c
+    }
+
     /// The 21 joints of a mesh with this model's topology (metres, the mesh's frame): the joint
     /// regressor applied to its vertices, then the fingertip vertices (thumb .. pinky), as the
     /// layer orders them with fingertips. For a posed mesh this is the usual regression of posed
