@@ -62,7 +62,7 @@ pub struct EvaluateArgs {
 }
 
 /// Parses `I/N` with I < N.
-fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+pub fn parse_shard(s: &str) -> Result<(usize, usize), String> {
     let (i, n) = s.split_once('/').ok_or("give the shard as I/N, e.g. 0/4")?;
     let (i, n): (usize, usize) = (
         i.trim().parse().map_err(|_| format!("'{i}' is not a shard index"))?,
@@ -77,10 +77,11 @@ fn parse_shard(s: &str) -> Result<(usize, usize), String> {
 /// Options of `grasptta merge`.
 #[derive(Args)]
 pub struct MergeArgs {
-    /// `grasptta evaluate --json` results of the same object (e.g. the parts of `--shard`).
+    /// The parts of a `--shard` run: `evaluate --json` results of one object, or grasp-set
+    /// folders written by `synth`.
     #[arg(required = true)]
     results: Vec<PathBuf>,
-    /// The merged result, in the same format.
+    /// The merged result (a JSON file, or a set folder), in the parts' format.
     #[arg(short, long)]
     out: PathBuf,
 }
@@ -150,6 +151,16 @@ impl Report {
 
 /// Runs `grasptta merge`: the parts must share the object and the configuration.
 pub fn run_merge(args: MergeArgs) -> Result<()> {
+    if args.results.iter().all(|p| p.join("manifest.json").is_file()) {
+        let m = grasptta_dataset::shards::merge_sets(&args.results, &args.out, 512)?;
+        println!(
+            "{} grasps of {} objects → {}",
+            m.splits.values().sum::<usize>(),
+            m.objects.len(),
+            args.out.display()
+        );
+        return Ok(());
+    }
     let first_path = &args.results[0];
     let first = Report::read(first_path)?;
     let (object, config, mut grasps) = (first.object, first.config, first.grasps);

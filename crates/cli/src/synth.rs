@@ -48,6 +48,10 @@ pub struct SynthArgs {
     /// Synthesiser settings as JSON (fields of `SynthConfig`), a file or inline.
     #[arg(long)]
     config: Option<String>,
+    /// Plan only part I of N of the objects (every N-th from I, 0-based), e.g. one Slurm array
+    /// task each into its own --out; `grasptta merge PART… -o SET` joins them.
+    #[arg(long, value_parser = crate::evaluate::parse_shard)]
+    shard: Option<(usize, usize)>,
 }
 
 /// One object to plan on: its mesh, its path in the manifest, family and split.
@@ -131,7 +135,13 @@ pub fn run(args: SynthArgs) -> Result<()> {
     if args.points == 0 || args.grasps_per_object == 0 {
         bail!("--points and --grasps-per-object must be at least 1");
     }
-    let jobs = jobs(&args)?;
+    let mut jobs = jobs(&args)?;
+    if let Some((i, n)) = args.shard {
+        jobs = jobs.into_iter().skip(i).step_by(n).collect();
+        if jobs.is_empty() {
+            bail!("shard {i}/{n} has no objects");
+        }
+    }
     std::fs::create_dir_all(args.out.join("objects"))
         .with_context(|| format!("cannot create '{}'", args.out.display()))?;
     let settings = serde_json::json!({

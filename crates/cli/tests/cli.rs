@@ -476,3 +476,63 @@ fn synth_writes_a_grasp_set_whose_contact_maps_and_scales_check_out() {
         assert!(dir.join(file).is_file(), "{file}");
     }
 }
+
+#[test]
+fn synth_shards_merge_into_the_single_run() {
+    use grasptta_dataset::objects::Split;
+    use grasptta_dataset::shards::GraspSet;
+    let dir = tmp("synth_shards");
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = |out: &Path, shard: Option<&str>| {
+        let mut args = vec![
+            "synth",
+            "--objects",
+            "4",
+            "--grasps-per-object",
+            "2",
+            "--points",
+            "200",
+            "--seed",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+            "--config",
+            r#"{"candidates": 4, "iterations": 40}"#,
+        ];
+        if let Some(s) = shard {
+            args.extend(["--shard", s]);
+        }
+        let o = grasptta(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    run(&dir.join("whole"), None);
+    run(&dir.join("part0"), Some("0/2"));
+    run(&dir.join("part1"), Some("1/2"));
+    let merged = dir.join("merged");
+    let o = grasptta(&[
+        "merge",
+        dir.join("part0").to_str().unwrap(),
+        dir.join("part1").to_str().unwrap(),
+        "-o",
+        merged.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // The same grasps of the same objects (by mesh path), in another order.
+    let grasps = |root: &Path| {
+        let set = GraspSet::open(root).unwrap();
+        let mut all: Vec<(String, Vec<u32>)> = [Split::Train, Split::Val, Split::Test, Split::OutOfDomain]
+            .iter()
+            .flat_map(|&s| set.read_split(s).unwrap())
+            .map(|g| {
+                let path = set.manifest.objects[g.object_id as usize].path.clone();
+                assert!(root.join(&path).is_file(), "{path}");
+                (path, g.mano_params.iter().map(|x| x.to_bits()).collect())
+            })
+            .collect();
+        all.sort();
+        all
+    };
+    let whole = grasps(&dir.join("whole"));
+    assert!(!whole.is_empty());
+    assert_eq!(grasps(&merged), whole);
+}

@@ -466,6 +466,61 @@ impl GraspSet {
     }
 }
 
+/// Joins grasp sets made with the same hand and settings (the parts of `synth --shard`) into
+/// one at `out`: objects are renumbered and their meshes copied to `out`, grasps rewritten into
+/// new shards of `per_shard`.
+pub fn merge_sets(parts: &[PathBuf], out: &Path, per_shard: usize) -> Result<Manifest, DataError> {
+    let sets: Vec<GraspSet> = parts.iter().map(|p| GraspSet::open(p)).collect::<Result<_, _>>()?;
+    let first = sets.first().ok_or_else(|| invalid(out, "no sets to merge"))?;
+    for (set, path) in sets.iter().zip(parts) {
+        let m = &set.manifest;
+        if m.hand != first.manifest.hand
+            || m.generator != first.manifest.generator
+            || m.points_per_object != first.manifest.points_per_object
+        {
+            return Err(invalid(
+                path,
+                "made with another hand, settings or point count than the first part: merge parts of one run",
+            ));
+        }
+    }
+    let fm = &first.manifest;
+    let mut writer = SetWriter::create(
+        out,
+        fm.hand.clone(),
+        fm.points_per_object,
+        fm.generator.clone(),
+        fm.seed,
+        per_shard,
+    )?;
+    for set in &sets {
+        let mut ids = Vec::new();
+        for (i, o) in set.manifest.objects.iter().enumerate() {
+            let (from, to) = (set.object_path(i as u32).expect("listed"), out.join(&o.path));
+            if from != to {
+                if let Some(dir) = to.parent() {
+                    std::fs::create_dir_all(dir).map_err(|e| DataError::Io {
+                        file: dir.to_path_buf(),
+                        cause: e.to_string(),
+                    })?;
+                }
+                std::fs::copy(&from, &to).map_err(|e| DataError::Io {
+                    file: from.clone(),
+                    cause: e.to_string(),
+                })?;
+            }
+            ids.push(writer.add_object(o.path.clone(), o.family.clone(), o.split));
+        }
+        for split in [Split::Train, Split::Val, Split::Test, Split::OutOfDomain] {
+            for mut g in set.read_split(split)? {
+                g.object_id = ids[g.object_id as usize];
+                writer.add_grasp(g)?;
+            }
+        }
+    }
+    writer.finish()
+}
+
 /// Reads one shard file.
 pub fn read_shard(path: &Path) -> Result<Vec<Grasp>, DataError> {
     let bytes = std::fs::read(path).map_err(|e| DataError::Io {
