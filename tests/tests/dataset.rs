@@ -252,3 +252,62 @@ fn ho3d_frames_convert_to_the_numpy_hands_in_the_object_frame() {
     assert!(err.contains("grasptta hand import"), "{err}");
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn obman_samples_convert_with_the_mano_parameters_that_made_them() {
+    use grasptta_dataset::objects::Split;
+    use grasptta_dataset::obman::{convert, ObmanOptions};
+    use grasptta_dataset::shards::GraspSet;
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
+    let model = grasptta_mano::import::import_pickle(&fixtures.join("mano/fake_MANO_RIGHT.pkl"), None).unwrap();
+    let root = fixtures.join("obman/root");
+    let out = std::env::temp_dir().join(format!("grasptta-obman-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let options = ObmanOptions {
+        split: "train".into(),
+        every: 1,
+        points: 300,
+        per_shard: 8,
+    };
+    let manifest = convert(&root, &root.join("shapenet"), &model, &out, &options, &|_, _| {}).unwrap();
+    assert_eq!(manifest.splits["train"], 4);
+    // Two ShapeNet models, each met at two scales: four objects.
+    assert_eq!(manifest.objects.len(), 4);
+    let set = GraspSet::open(&out).unwrap();
+    let grasps = set.read_split(Split::Train).unwrap();
+    let npz: std::collections::HashMap<String, Tensor> = Tensor::read_npz(fixtures.join("obman/expected.npz"))
+        .unwrap()
+        .into_iter()
+        .collect();
+    let want_v: Vec<Vec<Vec<f64>>> = npz["vertices"].to_vec3().unwrap();
+    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F64, &Device::Cpu).unwrap();
+    for (i, g) in grasps.iter().enumerate() {
+        for (v, w) in g.hand_vertices.iter().zip(&want_v[i]) {
+            assert!((0..3).all(|k| (v[k] as f64 - w[k]).abs() < 1e-5), "{v:?} vs {w:?}");
+        }
+        // The fitted parameters give the hand back (the object frame).
+        let again = vertices(&layer, &g.mano_params);
+        for (a, v) in again.iter().zip(&g.hand_vertices) {
+            assert!((0..3).all(|k| (a[k] - v[k]).abs() < 1e-4), "{a:?} vs {v:?}");
+        }
+        // And the shape is the one that made it (vertices were stored as float32).
+        let betas: Vec<Vec<f64>> = npz["betas"].to_vec2().unwrap();
+        for (got, want) in g.mano_params[..10].iter().zip(&betas[i]) {
+            assert!((*got as f64 - want).abs() < 1e-3, "β {got} vs {want}");
+        }
+        let mesh = grasptta_geometry::io::read_mesh(&set.object_path(g.object_id).unwrap()).unwrap();
+        assert!(
+            mesh.extent().iter().all(|&e| e < 0.25),
+            "scaled to metres: {:?}",
+            mesh.extent()
+        );
+    }
+    assert_eq!(set.manifest.objects[0].family.as_deref(), Some("02876657"));
+    // The procedural hand does not fit MANO's vertices: refused, saying what to pass.
+    let err = convert(&root, &root.join("shapenet"), &hand(), &out, &options, &|_, _| {})
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("grasptta hand import"), "{err}");
+    std::fs::remove_dir_all(&out).unwrap();
+}

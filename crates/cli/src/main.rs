@@ -30,7 +30,7 @@ enum Command {
     Merge(evaluate::MergeArgs),
     /// Plans grasps on procedural objects or a folder of meshes and writes a grasp set.
     Synth(Box<synth::SynthArgs>),
-    /// Converts real hand–object data sets (HO-3D) into grasp sets.
+    /// Converts real hand–object data sets (HO-3D, ObMan) into grasp sets.
     #[command(subcommand)]
     Convert(convert::ConvertCommand),
 }

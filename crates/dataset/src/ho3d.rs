@@ -15,16 +15,14 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
 use grasptta_geometry::io::read_mesh;
-use grasptta_geometry::sampling;
 use grasptta_mano::import::to_array;
 use grasptta_mano::pickle::{parse, Value};
 use grasptta_mano::rodrigues::axis_angle_to_matrix;
 use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams, PoseSpace};
-use grasptta_metrics::{MetricsConfig, ObjectContext};
 
 use crate::batches::transform;
 use crate::objects::Split;
-use crate::shards::{contact_map, DataError, Grasp, HandRef, Manifest, SetWriter};
+use crate::shards::{contact_map, reference_params, DataError, Grasp, HandRef, Manifest, PreparedObject, SetWriter};
 
 /// One annotated frame, camera frame, metres and radians.
 #[derive(Debug, Clone, PartialEq)]
@@ -116,14 +114,6 @@ pub fn meta_files(root: &Path, split: &str) -> Result<Vec<PathBuf>, DataError> {
     Ok(files)
 }
 
-/// A YCB object met in the frames: its id in the set, surface sample, scale, metrics context.
-struct Object {
-    id: u32,
-    points: Vec<[f32; 3]>,
-    scale: f32,
-    ctx: ObjectContext,
-}
-
 /// Options of [`convert`].
 pub struct Ho3dOptions {
     /// The split folder to read (`train`, `evaluation`).
@@ -165,7 +155,7 @@ pub fn convert(
     let hand = HandRef::of(model).map_err(|e| err(&e))?;
     let settings = serde_json::json!({"source": "ho3d", "split": options.split, "every": options.every});
     let mut writer = SetWriter::create(out, hand, options.points, settings, 0, options.per_shard)?;
-    let mut objects: BTreeMap<String, Object> = BTreeMap::new();
+    let mut objects: BTreeMap<String, PreparedObject> = BTreeMap::new();
     let mut annotated = 0usize;
     for (i, file) in files.iter().enumerate() {
         progress(i, files.len());
@@ -177,15 +167,11 @@ pub fn convert(
         if !objects.contains_key(&frame.obj_name) {
             let mesh_path = models.join(&frame.obj_name).join("textured_simple.obj");
             let mesh = read_mesh(&mesh_path).map_err(|e| err(&e))?;
-            let ctx = ObjectContext::new(&mesh, MetricsConfig::default()).map_err(|e| err(&e))?;
-            let points = sampling::sample_surface(&mesh, options.points, 0).points;
-            let (lo, hi) = mesh.bounds();
-            let scale = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt();
-            let path = pathdiff(&mesh_path, out);
-            let id = writer.add_object(path, Some(frame.obj_name.clone()), Split::Test);
-            objects.insert(frame.obj_name.clone(), Object { id, points, scale, ctx });
+            let id = writer.add_object(pathdiff(&mesh_path, out), Some(frame.obj_name.clone()), Split::Test);
+            let prepared = PreparedObject::new(&mesh, id, options.points).map_err(|e| err(&e))?;
+            objects.insert(frame.obj_name.clone(), prepared);
         }
-        let Object { id, points, scale, ctx } = &objects[&frame.obj_name];
+        let PreparedObject { id, points, scale, ctx } = &objects[&frame.obj_name];
         let mut grasp = camera_grasp(&frame, model, &layer, *id, *scale, file)?;
         // Into the object's frame: R = R_objᵀ, d = −R_objᵀ t_obj.
         let r = axis_angle_to_matrix(frame.obj_rot);
@@ -262,17 +248,8 @@ fn camera_grasp(
             ),
         ));
     }
-    let mut mano_params = [0f32; 61];
-    for (k, b) in frame.hand_beta.iter().enumerate() {
-        mano_params[k] = *b as f32;
-    }
-    for k in 0..3 {
-        mano_params[10 + k] = frame.hand_pose[k] as f32;
-        mano_params[58 + k] = frame.hand_trans[k] as f32;
-    }
-    for (k, c) in pca.iter().enumerate() {
-        mano_params[13 + k] = *c as f32;
-    }
+    let global: [f64; 3] = frame.hand_pose[..3].try_into().expect("3 values");
+    let mano_params = reference_params(&frame.hand_beta, &global, &pca, &frame.hand_trans);
     Ok(Grasp {
         object_id,
         object_points: Vec::new(),

@@ -301,6 +301,47 @@ pub fn contact_map(points: &[[f32; 3]], hand: &[[f32; 3]]) -> Vec<f32> {
         .collect()
 }
 
+/// The reference 61-D vector from its parts: β (10), global rotation (axis-angle), 45 PCA
+/// coefficients (flat hand mean), translation (m).
+pub fn reference_params(betas: &[f64; 10], global_orient: &[f64; 3], pca: &[f64], transl: &[f64; 3]) -> [f32; PARAMS] {
+    let mut p = [0f32; PARAMS];
+    let parts = betas
+        .iter()
+        .chain(global_orient)
+        .chain(pca.iter().take(45))
+        .chain(transl);
+    for (slot, v) in p.iter_mut().zip(parts) {
+        *slot = *v as f32;
+    }
+    p
+}
+
+/// An object of a set being written by a converter: its id, surface sample, scale (bounding-box
+/// diagonal, m) and metrics context.
+pub(crate) struct PreparedObject {
+    pub id: u32,
+    pub points: Vec<[f32; 3]>,
+    pub scale: f32,
+    pub ctx: grasptta_metrics::ObjectContext,
+}
+
+impl PreparedObject {
+    /// Prepares `mesh` (metres), registered as object `id`, with `points` surface points.
+    pub fn new(
+        mesh: &grasptta_geometry::Mesh,
+        id: u32,
+        points: usize,
+    ) -> Result<Self, grasptta_geometry::GeometryError> {
+        let (lo, hi) = mesh.bounds();
+        Ok(PreparedObject {
+            id,
+            points: grasptta_geometry::sampling::sample_surface(mesh, points, 0).points,
+            scale: (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt(),
+            ctx: grasptta_metrics::ObjectContext::new(mesh, grasptta_metrics::MetricsConfig::default())?,
+        })
+    }
+}
+
 /// The f32 metrics stored per grasp, as (tensor name, getter).
 type MetricField = (&'static str, fn(&GraspMetrics) -> f64);
 
