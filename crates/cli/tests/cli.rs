@@ -536,3 +536,41 @@ fn synth_shards_merge_into_the_single_run() {
     assert!(!whole.is_empty());
     assert_eq!(grasps(&merged), whole);
 }
+
+#[test]
+fn synth_plans_on_a_folder_of_real_open_and_split_meshes() {
+    use grasptta_dataset::objects::Split;
+    use grasptta_dataset::shards::GraspSet;
+    use grasptta_dataset::synth::Acceptance;
+    let dir = tmp("synth_meshes");
+    let _ = std::fs::remove_dir_all(&dir);
+    let meshes = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/objects");
+    let out = grasptta(&[
+        "synth",
+        "--meshes",
+        meshes.to_str().unwrap(),
+        "--grasps-per-object",
+        "2",
+        "--points",
+        "200",
+        "--out",
+        dir.to_str().unwrap(),
+        "--config",
+        r#"{"candidates": 6, "iterations": 60}"#,
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let set = GraspSet::open(&dir).unwrap();
+    // The mug (open), the can (separate parts) and the lemon, copied into the set.
+    let mut names: Vec<&str> = set.manifest.objects.iter().map(|o| o.path.as_str()).collect();
+    names.sort();
+    assert_eq!(
+        names,
+        ["objects/lemon.obj", "objects/pybullet_mug.obj", "objects/soda_can.obj"]
+    );
+    let grasps: Vec<_> = [Split::Train, Split::Val, Split::Test]
+        .iter()
+        .flat_map(|&s| set.read_split(s).unwrap())
+        .collect();
+    assert!(!grasps.is_empty());
+    assert!(grasps.iter().all(|g| Acceptance::default().accepts(&g.metrics)));
+}
