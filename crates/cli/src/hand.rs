@@ -362,5 +362,6 @@ pub fn demo(args: DemoArgs) -> Result<()> {
         write_mesh(&args.out.join(format!("hand_{name}.obj")), &mesh, None)?;
         println!("wrote {} and hand_{name}.obj", png.display());
     }
-    Ok(())
+    // Until the networks land, the grasps come from the synthesiser.
+    crate::synth::demo(&model, &args.out)
 }

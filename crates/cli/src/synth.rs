@@ -250,6 +250,44 @@ pub fn run(args: SynthArgs) -> Result<()> {
     Ok(())
 }
 
+/// The demo's grasp part: grasps of a procedural bottle and mug with the default hand, their
+/// meshes, a sheet of renders each, their metrics (JSON) and Table 1 of the two (printed).
+pub fn demo(model: &grasptta_mano::ManoModel, out: &Path) -> Result<()> {
+    let mut columns = Vec::new();
+    let mut records = Vec::new();
+    for family in [Family::Bottle, Family::Mug] {
+        let name = family.name();
+        let object = generate(family, 0);
+        let ctx = ObjectContext::new(&object, MetricsConfig::default())?;
+        let r =
+            synthesize(&object, &ctx, model, &SynthConfig::default(), 0).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+        let grasps: Vec<&SynthGrasp> = r.grasps.iter().take(4).collect();
+        write_mesh(&out.join(format!("{name}.ply")), &object, None)?;
+        for (k, g) in grasps.iter().enumerate() {
+            write_mesh(&out.join(format!("{name}_grasp_{k}.ply")), &g.hand, None)?;
+            records.push(serde_json::json!({
+                "object": format!("{name}.ply"), "hand": format!("{name}_grasp_{k}.ply"),
+                "grasp_type": g.grasp_type, "mano_params": g.mano_params.to_vec(), "metrics": g.metrics,
+            }));
+        }
+        if !grasps.is_empty() {
+            let pairs: Vec<(Mesh, Mesh)> = grasps.iter().map(|g| (object.clone(), g.hand.clone())).collect();
+            write_sheet(&out.join(format!("{name}_grasps.png")), &pairs)?;
+        }
+        let metrics: Vec<_> = grasps.iter().map(|g| g.metrics.clone()).collect();
+        if let Some(s) = summarize(&metrics, &[]) {
+            columns.push((format!("{name} ({} of {} planned)", grasps.len(), r.candidates), s));
+        }
+        println!("wrote {name}.ply, {} grasps of it and {name}_grasps.png", grasps.len());
+    }
+    write_atomic(
+        &out.join("grasps.json"),
+        serde_json::to_string_pretty(&records)?.as_bytes(),
+    )?;
+    println!("\n{}", report::table1_markdown(&columns));
+    Ok(())
+}
+
 /// A 4-column sheet of grasps, each from the first of the hand views (object blue).
 fn write_sheet(path: &Path, grasps: &[(Mesh, Mesh)]) -> Result<()> {
     let view = &View::hand_views()[..1];

@@ -574,3 +574,26 @@ fn synth_plans_on_a_folder_of_real_open_and_split_meshes() {
     assert!(!grasps.is_empty());
     assert!(grasps.iter().all(|g| Acceptance::default().accepts(&g.metrics)));
 }
+
+#[test]
+fn the_demo_plans_and_measures_grasps_of_two_objects() {
+    let dir = tmp("demo");
+    let out = grasptta(&["demo", "--out", dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("| Penetration | Depth (cm) ↓ |"), "{stdout}");
+    let records: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("grasps.json")).unwrap()).unwrap();
+    assert!(!records.is_empty());
+    for r in &records {
+        let hand = grasptta_geometry::io::read_mesh(&dir.join(r["hand"].as_str().unwrap())).unwrap();
+        assert_eq!(hand.vertices.len(), 778);
+        let m = &r["metrics"];
+        assert!(m["penetration_depth_cm"].as_f64().unwrap() < 0.5);
+        assert!(m["simulation_displacement_cm"].as_f64().unwrap() < 2.0);
+        assert!(m["fingers_in_contact"].as_u64().unwrap() >= 3);
+    }
+    for f in ["bottle.ply", "mug.ply", "hand_pinch.png"] {
+        assert!(dir.join(f).is_file(), "{f}");
+    }
+}
