@@ -6,7 +6,7 @@ use candle_core::{DType, Device, Tensor};
 use grasptta_dataset::batches::{random_motion, transform};
 use grasptta_dataset::shards::{Grasp, HandRef};
 use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams};
-use grasptta_metrics::{GraspMetrics, PenetrationVolume};
+use grasptta_metrics::GraspMetrics;
 use rand::{Rng, SeedableRng};
 
 fn hand() -> ManoModel {
@@ -47,18 +47,8 @@ fn a_moved_grasp_keeps_parameters_that_give_its_hand() {
             hand_vertices,
             contact_map: vec![0.5; 4],
             metrics: GraspMetrics {
-                penetration_depth_cm: 0.0,
-                penetration_volume_cm3: PenetrationVolume {
-                    surface: 0.0,
-                    solid: 0.0,
-                },
-                simulation_displacement_cm: 0.0,
                 contact: true,
-                object_contact_pct: 0.0,
-                hand_contact_pct: 0.0,
-                fingers_in_contact: None,
-                fingers: None,
-                cmap_score: 0.0,
+                ..GraspMetrics::default()
             },
         };
         let (rotation, translation) = random_motion(&mut rng, full, 0.05);
@@ -208,15 +198,16 @@ fn the_bundled_grasp_set_is_what_its_manifest_says() {
 
 #[test]
 fn ho3d_frames_convert_to_the_numpy_hands_in_the_object_frame() {
-    use grasptta_dataset::ho3d::{convert, Ho3dOptions};
+    use grasptta_dataset::ho3d::convert;
     use grasptta_dataset::objects::Split;
+    use grasptta_dataset::shards::ConvertOptions;
     use grasptta_dataset::shards::GraspSet;
     let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
     let model = grasptta_mano::import::import_pickle(&fixtures.join("mano/fake_MANO_RIGHT.pkl"), None).unwrap();
     let root = fixtures.join("ho3d/root");
     let out = std::env::temp_dir().join(format!("grasptta-ho3d-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let options = Ho3dOptions {
+    let options = ConvertOptions {
         split: "train".into(),
         every: 1,
         points: 300,
@@ -256,14 +247,15 @@ fn ho3d_frames_convert_to_the_numpy_hands_in_the_object_frame() {
 #[test]
 fn obman_samples_convert_with_the_mano_parameters_that_made_them() {
     use grasptta_dataset::objects::Split;
-    use grasptta_dataset::obman::{convert, ObmanOptions};
+    use grasptta_dataset::obman::convert;
+    use grasptta_dataset::shards::ConvertOptions;
     use grasptta_dataset::shards::GraspSet;
     let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
     let model = grasptta_mano::import::import_pickle(&fixtures.join("mano/fake_MANO_RIGHT.pkl"), None).unwrap();
     let root = fixtures.join("obman/root");
     let out = std::env::temp_dir().join(format!("grasptta-obman-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let options = ObmanOptions {
+    let options = ConvertOptions {
         split: "train".into(),
         every: 1,
         points: 300,

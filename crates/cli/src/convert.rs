@@ -1,11 +1,12 @@
 //! `grasptta convert`: real hand–object data sets into grasp sets.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use clap::{Args, Subcommand};
-use grasptta_dataset::ho3d::{self, Ho3dOptions};
-use grasptta_dataset::obman::{self, ObmanOptions};
+use grasptta_dataset::shards::{ConvertOptions, DataError, Manifest};
+use grasptta_dataset::{ho3d, obman};
+use grasptta_mano::ManoModel;
 
 /// The data sets `convert` reads.
 #[derive(Subcommand)]
@@ -16,18 +17,16 @@ pub enum ConvertCommand {
     Obman(ObmanArgs),
 }
 
-/// Options of `grasptta convert obman`.
+/// The options every converter takes.
 #[derive(Args)]
-pub struct ObmanArgs {
-    /// ObMan's root folder.
+pub struct CommonArgs {
+    /// The data set's root folder.
     root: PathBuf,
-    /// The ShapeNetCore.v2 folder (`<synset>/<id>/models/model_normalized.obj`).
-    #[arg(long)]
-    shapenet: PathBuf,
-    /// The MANO model ObMan was made with (`grasptta hand import MANO_RIGHT.pkl`).
+    /// The MANO model the data set was made with (`grasptta hand import MANO_RIGHT.pkl`).
     #[arg(long)]
     hand: PathBuf,
-    /// The split folder to read (train, val, test); also the grasps' split.
+    /// The split folder to read (HO-3D: train, evaluation; ObMan: train, val, test, which is
+    /// also the grasps' split).
     #[arg(long, default_value = "train")]
     split: String,
     /// Keep every k-th sample.
@@ -44,74 +43,58 @@ pub struct ObmanArgs {
 /// Options of `grasptta convert ho3d`.
 #[derive(Args)]
 pub struct Ho3dArgs {
-    /// HO-3D's root folder.
-    root: PathBuf,
+    #[command(flatten)]
+    common: CommonArgs,
     /// The YCB models folder (default: ROOT/models).
     #[arg(long)]
     models: Option<PathBuf>,
-    /// The MANO model HO-3D was annotated with (`grasptta hand import MANO_RIGHT.pkl`).
+}
+
+/// Options of `grasptta convert obman`.
+#[derive(Args)]
+pub struct ObmanArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// The ShapeNetCore.v2 folder (`<synset>/<id>/models/model_normalized.obj`).
     #[arg(long)]
-    hand: PathBuf,
-    /// The split folder to read.
-    #[arg(long, default_value = "train")]
-    split: String,
-    /// Keep every k-th annotated frame.
-    #[arg(long, default_value_t = 1)]
-    every: usize,
-    /// Object points per grasp.
-    #[arg(long, default_value_t = 3000)]
-    points: usize,
-    /// The grasp set to write.
-    #[arg(short, long)]
-    out: PathBuf,
+    shapenet: PathBuf,
+}
+
+/// The signature both converters share: root, meshes folder, model, output, options, progress.
+type Converter =
+    fn(&Path, &Path, &ManoModel, &Path, &ConvertOptions, &dyn Fn(usize, usize)) -> Result<Manifest, DataError>;
+
+/// Loads the hand, runs `convert` with a progress bar and says what it wrote.
+fn run_with(common: &CommonArgs, meshes: &Path, convert: Converter) -> Result<()> {
+    let model = crate::hand::load_hand(Some(&common.hand))?;
+    let bar = indicatif::ProgressBar::new(0);
+    let options = ConvertOptions {
+        split: common.split.clone(),
+        every: common.every,
+        points: common.points,
+        per_shard: 512,
+    };
+    let manifest = convert(&common.root, meshes, &model, &common.out, &options, &|i, n| {
+        bar.set_length(n as u64);
+        bar.set_position(i as u64);
+    })?;
+    bar.finish_and_clear();
+    println!(
+        "{} grasps of {} objects → {}",
+        manifest.splits.values().sum::<usize>(),
+        manifest.objects.len(),
+        common.out.display()
+    );
+    Ok(())
 }
 
 /// Runs the command.
 pub fn run(cmd: ConvertCommand) -> Result<()> {
     match cmd {
         ConvertCommand::Ho3d(a) => {
-            let model = crate::hand::load_hand(Some(&a.hand))?;
-            let models = a.models.clone().unwrap_or_else(|| a.root.join("models"));
-            let bar = indicatif::ProgressBar::new(0);
-            let options = Ho3dOptions {
-                split: a.split.clone(),
-                every: a.every,
-                points: a.points,
-                per_shard: 512,
-            };
-            let manifest = ho3d::convert(&a.root, &models, &model, &a.out, &options, &|i, n| {
-                bar.set_length(n as u64);
-                bar.set_position(i as u64);
-            })?;
-            bar.finish_and_clear();
-            report(&manifest, &a.out);
-            Ok(())
+            let models = a.models.clone().unwrap_or_else(|| a.common.root.join("models"));
+            run_with(&a.common, &models, ho3d::convert)
         }
-        ConvertCommand::Obman(a) => {
-            let model = crate::hand::load_hand(Some(&a.hand))?;
-            let bar = indicatif::ProgressBar::new(0);
-            let options = ObmanOptions {
-                split: a.split.clone(),
-                every: a.every,
-                points: a.points,
-                per_shard: 512,
-            };
-            let manifest = obman::convert(&a.root, &a.shapenet, &model, &a.out, &options, &|i, n| {
-                bar.set_length(n as u64);
-                bar.set_position(i as u64);
-            })?;
-            bar.finish_and_clear();
-            report(&manifest, &a.out);
-            Ok(())
-        }
+        ConvertCommand::Obman(a) => run_with(&a.common, &a.shapenet, obman::convert),
     }
-}
-
-fn report(manifest: &grasptta_dataset::shards::Manifest, out: &std::path::Path) {
-    println!(
-        "{} grasps of {} objects → {}",
-        manifest.splits.values().sum::<usize>(),
-        manifest.objects.len(),
-        out.display()
-    );
 }

@@ -57,21 +57,8 @@ pub struct EvaluateArgs {
     label: String,
     /// Evaluate only part I of N of the folder (I from 0; every N-th file of the sorted list),
     /// e.g. as a Slurm array task; `grasptta merge` joins the parts' JSON.
-    #[arg(long, value_parser = parse_shard)]
+    #[arg(long, value_parser = crate::args::parse_shard)]
     shard: Option<(usize, usize)>,
-}
-
-/// Parses `I/N` with I < N.
-pub fn parse_shard(s: &str) -> Result<(usize, usize), String> {
-    let (i, n) = s.split_once('/').ok_or("give the shard as I/N, e.g. 0/4")?;
-    let (i, n): (usize, usize) = (
-        i.trim().parse().map_err(|_| format!("'{i}' is not a shard index"))?,
-        n.trim().parse().map_err(|_| format!("'{n}' is not a shard count"))?,
-    );
-    if n == 0 || i >= n {
-        return Err(format!("shard {i}/{n}: need 0 ≤ I < N"));
-    }
-    Ok((i, n))
 }
 
 /// Options of `grasptta merge`.
@@ -185,19 +172,9 @@ pub fn run_merge(args: MergeArgs) -> Result<()> {
 
 /// The metric parameters of `--config` (a file or inline JSON) and `--gravity`.
 fn metrics_config(config: Option<&str>, gravity: Option<&[f32]>) -> Result<MetricsConfig> {
-    let mut c = match config {
+    let mut c: MetricsConfig = match config {
         None => MetricsConfig::default(),
-        Some(text) => {
-            let (json, from) = if Path::new(text).is_file() {
-                (
-                    std::fs::read_to_string(text).with_context(|| format!("cannot read '{text}'"))?,
-                    format!("'{text}'"),
-                )
-            } else {
-                (text.to_string(), "--config".to_string())
-            };
-            serde_json::from_str(&json).with_context(|| format!("{from} is not a metrics configuration"))?
-        }
+        Some(text) => crate::args::json_arg(text, "metrics configuration")?,
     };
     if let Some(g) = gravity {
         if g.len() != 3 || g.iter().all(|&x| x == 0.0) || g.iter().any(|x| !x.is_finite()) {
@@ -313,20 +290,7 @@ pub fn run(args: EvaluateArgs) -> Result<()> {
         (Some(m), None, None) => vec![m.clone()],
         (None, Some(p), None) => vec![p.clone()],
         (None, None, Some(d)) => {
-            let mut f: Vec<PathBuf> = std::fs::read_dir(d)
-                .with_context(|| format!("cannot read the folder '{}'", d.display()))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| {
-                    matches!(
-                        p.extension().and_then(|e| e.to_str()),
-                        Some("obj" | "ply" | "stl" | "off" | "json")
-                    )
-                })
-                .collect();
-            f.sort();
-            if f.is_empty() {
-                bail!("no grasps (.obj, .ply, .stl, .off or .json) in '{}'", d.display());
-            }
+            let mut f = crate::args::files_in(d, &["obj", "ply", "stl", "off", "json"], "grasps")?;
             if let Some((i, n)) = args.shard {
                 f = f.into_iter().skip(i).step_by(n).collect();
                 if f.is_empty() {

@@ -1,5 +1,6 @@
 //! `grasptta`: the command-line tool.
 
+mod args;
 mod convert;
 mod evaluate;
 mod hand;

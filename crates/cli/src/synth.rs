@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use grasptta_dataset::objects::{generate, split, Family, Split, FAMILIES};
-use grasptta_dataset::shards::{contact_map, Grasp, HandRef, SetWriter};
+use grasptta_dataset::shards::{contact_map, object_scale, Grasp, HandRef, SetWriter};
 use grasptta_dataset::synth::{synthesize, SynthConfig, SynthGrasp};
 use grasptta_geometry::io::{read_mesh, write_atomic, write_mesh};
 use grasptta_geometry::render::{render_views, Image, RenderItem, View};
@@ -50,7 +50,7 @@ pub struct SynthArgs {
     config: Option<String>,
     /// Plan only part I of N of the objects (every N-th from I, 0-based), e.g. one Slurm array
     /// task each into its own --out; `grasptta merge PART… -o SET` joins them.
-    #[arg(long, value_parser = crate::evaluate::parse_shard)]
+    #[arg(long, value_parser = crate::args::parse_shard)]
     shard: Option<(usize, usize)>,
 }
 
@@ -79,20 +79,7 @@ fn jobs(args: &SynthArgs) -> Result<Vec<Job>> {
             })
             .collect()),
         (None, Some(dir)) => {
-            let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-                .with_context(|| format!("cannot read the folder '{}'", dir.display()))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| {
-                    matches!(
-                        p.extension().and_then(|e| e.to_str()),
-                        Some("obj" | "ply" | "stl" | "off")
-                    )
-                })
-                .collect();
-            files.sort();
-            if files.is_empty() {
-                bail!("no meshes (.obj, .ply, .stl, .off) in '{}'", dir.display());
-            }
+            let files = crate::args::files_in(dir, &["obj", "ply", "stl", "off"], "meshes")?;
             files
                 .iter()
                 .enumerate()
@@ -123,14 +110,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
     let model = crate::hand::load_hand(args.hand.as_deref())?;
     let config: SynthConfig = match &args.config {
         None => SynthConfig::default(),
-        Some(text) => {
-            let json = if Path::new(text).is_file() {
-                std::fs::read_to_string(text)?
-            } else {
-                text.clone()
-            };
-            serde_json::from_str(&json).context("--config is not a synthesiser configuration")?
-        }
+        Some(text) => crate::args::json_arg(text, "synthesiser configuration")?,
     };
     if args.points == 0 || args.grasps_per_object == 0 {
         bail!("--points and --grasps-per-object must be at least 1");
@@ -187,8 +167,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
             write_mesh(&args.out.join(&job.path), &job.mesh, None)?;
             let id = writer.add_object(job.path.clone(), job.family.map(|f| f.name().to_string()), job.split);
             let points = sampling::sample_surface(&job.mesh, args.points, job.seed).points;
-            let (lo, hi) = job.mesh.bounds();
-            let scale = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt();
+            let scale = object_scale(&job.mesh);
             for g in grasps {
                 all_metrics.push(g.metrics.clone());
                 all_joints.push(model.joints_of(&g.hand.vertices));

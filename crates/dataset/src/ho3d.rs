@@ -13,16 +13,19 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{Device, Tensor};
 use grasptta_geometry::io::read_mesh;
 use grasptta_mano::import::to_array;
 use grasptta_mano::pickle::{parse, Value};
 use grasptta_mano::rodrigues::axis_angle_to_matrix;
-use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams, PoseSpace};
+use grasptta_mano::{ManoLayer, ManoModel, ManoParams, PoseSpace};
 
 use crate::batches::transform;
 use crate::objects::Split;
-use crate::shards::{contact_map, reference_params, DataError, Grasp, HandRef, Manifest, PreparedObject, SetWriter};
+use crate::shards::{
+    annotation_layer, contact_map, invalid, reference_params, ConvertOptions, DataError, Grasp, HandRef, Manifest,
+    PreparedObject, SetWriter,
+};
 
 /// One annotated frame, camera frame, metres and radians.
 #[derive(Debug, Clone, PartialEq)]
@@ -41,22 +44,15 @@ pub struct Frame {
     pub obj_name: String,
 }
 
-fn bad(path: &Path, reason: impl Into<String>) -> DataError {
-    DataError::Invalid {
-        file: path.to_path_buf(),
-        reason: reason.into(),
-    }
-}
-
 fn fixed<const N: usize>(meta: &Value, key: &str, path: &Path) -> Result<[f64; N], DataError> {
     let v = meta
         .dict_get(key)
-        .ok_or_else(|| bad(path, format!("no '{key}': not an HO-3D meta file")))?;
-    let a = to_array(&v, key).map_err(|e| bad(path, e.to_string()))?;
+        .ok_or_else(|| invalid(path, format!("no '{key}': not an HO-3D meta file")))?;
+    let a = to_array(&v, key).map_err(|e| invalid(path, e.to_string()))?;
     a.data
         .as_slice()
         .try_into()
-        .map_err(|_| bad(path, format!("'{key}' has shape {:?}, expected {N} values", a.shape)))
+        .map_err(|_| invalid(path, format!("'{key}' has shape {:?}, expected {N} values", a.shape)))
 }
 
 /// Reads one meta pickle; `None` for a frame without a hand annotation.
@@ -65,9 +61,9 @@ pub fn read_meta(path: &Path) -> Result<Option<Frame>, DataError> {
         file: path.to_path_buf(),
         cause: e.to_string(),
     })?;
-    let meta = parse(&bytes).map_err(|e| bad(path, e.to_string()))?;
+    let meta = parse(&bytes).map_err(|e| invalid(path, e.to_string()))?;
     if !matches!(meta, Value::Dict(_)) {
-        return Err(bad(path, format!("a {}, not an HO-3D meta dict", meta.kind())));
+        return Err(invalid(path, format!("a {}, not an HO-3D meta dict", meta.kind())));
     }
     if matches!(meta.dict_get("handPose"), None | Some(Value::None)) {
         return Ok(None);
@@ -75,7 +71,7 @@ pub fn read_meta(path: &Path) -> Result<Option<Frame>, DataError> {
     let obj_name = meta
         .dict_get("objName")
         .and_then(|v| v.as_text())
-        .ok_or_else(|| bad(path, "no 'objName' text"))?;
+        .ok_or_else(|| invalid(path, "no 'objName' text"))?;
     Ok(Some(Frame {
         hand_pose: fixed(&meta, "handPose", path)?,
         hand_trans: fixed(&meta, "handTrans", path)?,
@@ -94,7 +90,7 @@ pub fn meta_files(root: &Path, split: &str) -> Result<Vec<PathBuf>, DataError> {
         cause: e.to_string(),
     };
     if !dir.is_dir() {
-        return Err(bad(root, format!("no '{split}' folder here: not an HO-3D root")));
+        return Err(invalid(root, format!("no '{split}' folder here: not an HO-3D root")));
     }
     let mut files = Vec::new();
     for seq in std::fs::read_dir(&dir).map_err(|e| io(e, &dir))? {
@@ -109,21 +105,9 @@ pub fn meta_files(root: &Path, split: &str) -> Result<Vec<PathBuf>, DataError> {
     }
     files.sort();
     if files.is_empty() {
-        return Err(bad(&dir, "no <sequence>/meta/*.pkl here: not an HO-3D split"));
+        return Err(invalid(&dir, "no <sequence>/meta/*.pkl here: not an HO-3D split"));
     }
     Ok(files)
-}
-
-/// Options of [`convert`].
-pub struct Ho3dOptions {
-    /// The split folder to read (`train`, `evaluation`).
-    pub split: String,
-    /// Every k-th annotated frame (1: all).
-    pub every: usize,
-    /// Object points per grasp.
-    pub points: usize,
-    /// Grasps per shard.
-    pub per_shard: usize,
 }
 
 /// Converts HO-3D at `root` (YCB meshes under `models`) into a grasp set at `out`, with `model`
@@ -134,24 +118,12 @@ pub fn convert(
     models: &Path,
     model: &ManoModel,
     out: &Path,
-    options: &Ho3dOptions,
+    options: &ConvertOptions,
     progress: &dyn Fn(usize, usize),
 ) -> Result<Manifest, DataError> {
     let files = meta_files(root, &options.split)?;
-    let dev = Device::Cpu;
-    let err = |e: &dyn std::fmt::Display| bad(out, e.to_string());
-    let layer = ManoLayer::new(
-        model,
-        LayerOptions {
-            pose_space: PoseSpace::AxisAngle,
-            flat_hand_mean: true,
-            ignore_betas: false,
-            with_fingertips: true,
-        },
-        DType::F64,
-        &dev,
-    )
-    .map_err(|e| err(&e))?;
+    let err = |e: &dyn std::fmt::Display| invalid(out, e.to_string());
+    let layer = annotation_layer(model).map_err(|e| err(&e))?;
     let hand = HandRef::of(model).map_err(|e| err(&e))?;
     let settings = serde_json::json!({"source": "ho3d", "split": options.split, "every": options.every});
     let mut writer = SetWriter::create(out, hand, options.points, settings, 0, options.per_shard)?;
@@ -213,7 +185,7 @@ fn camera_grasp(
 ) -> Result<Grasp, DataError> {
     let dev = Device::Cpu;
     let t = |v: &[f64], n: usize| Tensor::from_slice(v, (1, n), &dev);
-    let tensor_err = |e: candle_core::Error| bad(file, e.to_string());
+    let tensor_err = |e: candle_core::Error| invalid(file, e.to_string());
     let params = ManoParams::new(
         t(&frame.hand_beta, 10).map_err(tensor_err)?,
         t(&frame.hand_pose[..3], 3).map_err(tensor_err)?,
@@ -221,11 +193,11 @@ fn camera_grasp(
         t(&frame.hand_trans, 3).map_err(tensor_err)?,
         PoseSpace::AxisAngle,
     )
-    .map_err(|e| bad(file, e.to_string()))?;
-    let out = layer.forward(&params).map_err(|e| bad(file, e.to_string()))?;
+    .map_err(|e| invalid(file, e.to_string()))?;
+    let out = layer.forward(&params).map_err(|e| invalid(file, e.to_string()))?;
     let vertices = out
         .to_meshes(layer.faces())
-        .map_err(|e| bad(file, e.to_string()))?
+        .map_err(|e| invalid(file, e.to_string()))?
         .remove(0)
         .vertices;
     let finger_pose: [f64; 45] = frame.hand_pose[3..].try_into().expect("45 values");
@@ -240,7 +212,7 @@ fn camera_grasp(
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f64::max);
     if worst > 1e-6 {
-        return Err(bad(
+        return Err(invalid(
             file,
             format!(
                 "the hand model '{}' cannot express this pose in its PCA space (off by {worst:.2e} rad): pass the MANO model HO-3D was annotated with (`grasptta hand import MANO_RIGHT.pkl`)",
@@ -257,19 +229,7 @@ fn camera_grasp(
         mano_params,
         hand_vertices: vertices,
         contact_map: Vec::new(),
-        metrics: grasptta_metrics::GraspMetrics {
-            penetration_depth_cm: 0.0,
-            penetration_volume_cm3: grasptta_metrics::PenetrationVolume {
-                surface: 0.0,
-                solid: 0.0,
-            },
-            simulation_displacement_cm: 0.0,
-            contact: false,
-            object_contact_pct: 0.0,
-            hand_contact_pct: 0.0,
-            fingers_in_contact: None,
-            fingers: None,
-            cmap_score: 0.0,
-        },
+        // Measured once the hand is in the object's frame.
+        metrics: grasptta_metrics::GraspMetrics::default(),
     })
 }

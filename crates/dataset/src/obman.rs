@@ -21,10 +21,13 @@ use grasptta_geometry::Mesh;
 use grasptta_mano::import::to_array;
 use grasptta_mano::pickle::{parse, Value};
 use grasptta_mano::rodrigues::matrix_to_axis_angle;
-use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams, PoseSpace};
+use grasptta_mano::{ManoLayer, ManoModel, ManoParams, PoseSpace};
 
 use crate::objects::Split;
-use crate::shards::{contact_map, reference_params, DataError, Grasp, HandRef, Manifest, PreparedObject, SetWriter};
+use crate::shards::{
+    annotation_layer, contact_map, invalid, reference_params, ConvertOptions, DataError, Grasp, HandRef, Manifest,
+    PreparedObject, SetWriter,
+};
 
 /// One sample of ObMan, as read.
 #[derive(Debug, Clone, PartialEq)]
@@ -43,28 +46,21 @@ pub struct Sample {
     pub side: Option<String>,
 }
 
-fn bad(path: &Path, reason: impl Into<String>) -> DataError {
-    DataError::Invalid {
-        file: path.to_path_buf(),
-        reason: reason.into(),
-    }
-}
-
 /// Reads one meta pickle.
 pub fn read_meta(path: &Path) -> Result<Sample, DataError> {
     let bytes = std::fs::read(path).map_err(|e| DataError::Io {
         file: path.to_path_buf(),
         cause: e.to_string(),
     })?;
-    let meta = parse(&bytes).map_err(|e| bad(path, e.to_string()))?;
+    let meta = parse(&bytes).map_err(|e| invalid(path, e.to_string()))?;
     let get = |key: &str| {
         meta.dict_get(key)
-            .ok_or_else(|| bad(path, format!("no '{key}': not an ObMan meta file")))
+            .ok_or_else(|| invalid(path, format!("no '{key}': not an ObMan meta file")))
     };
     let array = |key: &str, n: usize| -> Result<Vec<f64>, DataError> {
-        let a = to_array(&get(key)?, key).map_err(|e| bad(path, e.to_string()))?;
+        let a = to_array(&get(key)?, key).map_err(|e| invalid(path, e.to_string()))?;
         if a.data.len() != n {
-            return Err(bad(
+            return Err(invalid(
                 path,
                 format!("'{key}' has shape {:?}, expected {n} values", a.shape),
             ));
@@ -78,14 +74,14 @@ pub fn read_meta(path: &Path) -> Result<Sample, DataError> {
         other => to_array(&other, "obj_scale")
             .ok()
             .and_then(|a| a.data.first().copied())
-            .ok_or_else(|| bad(path, "'obj_scale' is not a number"))?,
+            .ok_or_else(|| invalid(path, "'obj_scale' is not a number"))?,
     };
     Ok(Sample {
         vertices: verts.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
         hand_pose: array("hand_pose", 45)?.try_into().expect("45 values"),
         obj_path: get("obj_path")?
             .as_text()
-            .ok_or_else(|| bad(path, "'obj_path' is not text"))?,
+            .ok_or_else(|| invalid(path, "'obj_path' is not text"))?,
         obj_scale,
         affine: array("affine_transform", 16)?.try_into().expect("16 values"),
         side: meta.dict_get("side").and_then(|v| v.as_text()),
@@ -249,18 +245,6 @@ pub fn fit_hand(layer: &ManoLayer, hand_pose: &[f64; 45], target: &[[f64; 3]]) -
     })
 }
 
-/// Options of [`convert`].
-pub struct ObmanOptions {
-    /// The split folder (`train`, `val`, `test`), also the split of the grasps.
-    pub split: String,
-    /// Every k-th sample.
-    pub every: usize,
-    /// Object points per grasp.
-    pub points: usize,
-    /// Grasps per shard.
-    pub per_shard: usize,
-}
-
 /// Converts ObMan at `root` (ShapeNetCore.v2 under `shapenet`) into a grasp set at `out`. The
 /// scaled object meshes are written to `out/objects/` (PLY, metres).
 pub fn convert(
@@ -268,12 +252,12 @@ pub fn convert(
     shapenet: &Path,
     model: &ManoModel,
     out: &Path,
-    options: &ObmanOptions,
+    options: &ConvertOptions,
     progress: &dyn Fn(usize, usize),
 ) -> Result<Manifest, DataError> {
     let dir = root.join(&options.split).join("meta");
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .map_err(|e| bad(&dir, format!("{e}: not an ObMan split (expected <split>/meta/*.pkl)")))?
+        .map_err(|e| invalid(&dir, format!("{e}: not an ObMan split (expected <split>/meta/*.pkl)")))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().and_then(|e| e.to_str()) == Some("pkl"))
         .collect();
@@ -283,15 +267,8 @@ pub fn convert(
         "val" => Split::Val,
         _ => Split::Test,
     };
-    let dev = Device::Cpu;
-    let err = |e: &dyn std::fmt::Display| bad(out, e.to_string());
-    let opts = LayerOptions {
-        pose_space: PoseSpace::AxisAngle,
-        flat_hand_mean: true,
-        ignore_betas: false,
-        with_fingertips: true,
-    };
-    let layer = ManoLayer::new(model, opts, DType::F64, &dev).map_err(|e| err(&e))?;
+    let err = |e: &dyn std::fmt::Display| invalid(out, e.to_string());
+    let layer = annotation_layer(model).map_err(|e| err(&e))?;
     let settings = serde_json::json!({"source": "obman", "split": options.split, "every": options.every});
     let mut writer = SetWriter::create(
         out,
@@ -308,7 +285,7 @@ pub fn convert(
         let s = read_meta(file)?;
         if let Some(side) = &s.side {
             if side != model.side.as_str() {
-                return Err(bad(
+                return Err(invalid(
                     file,
                     format!("a {side} hand; the hand model is {}", model.side.as_str()),
                 ));
@@ -345,9 +322,9 @@ pub fn convert(
                 [0, 1, 2].map(|c| a[c] * d[0] + a[4 + c] * d[1] + a[8 + c] * d[2])
             })
             .collect();
-        let fit = fit_hand(&layer, &s.hand_pose, &target).map_err(|e| bad(file, e.to_string()))?;
+        let fit = fit_hand(&layer, &s.hand_pose, &target).map_err(|e| invalid(file, e.to_string()))?;
         if fit.rms_m > 1e-3 {
-            return Err(bad(
+            return Err(invalid(
                 file,
                 format!("the hand model '{}' fits these vertices only to {:.1} mm RMS: pass the MANO model ObMan was made with (`grasptta hand import MANO_RIGHT.pkl`)", model.name, fit.rms_m * 1e3),
             ));

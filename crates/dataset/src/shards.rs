@@ -22,6 +22,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use grasptta_geometry::contact::{contact_value, CONTACT_FAR_CM};
 use grasptta_geometry::io::write_atomic;
 use grasptta_mano::model::FINGER_NAMES;
 use grasptta_metrics::{GraspMetrics, PenetrationVolume};
@@ -59,7 +60,7 @@ pub enum DataError {
     },
 }
 
-fn invalid(file: &Path, reason: impl Into<String>) -> DataError {
+pub(crate) fn invalid(file: &Path, reason: impl Into<String>) -> DataError {
     DataError::Invalid {
         file: file.to_path_buf(),
         reason: reason.into(),
@@ -289,14 +290,15 @@ impl SetWriter {
 }
 
 /// The pseudo contact map of SPEC, Ω = 2 / (1 + e^(2·d_cm)), of each object point from its
-/// nearest hand vertex (d clamped at 50 cm), as the sets store it.
+/// nearest hand vertex (d clamped at `CONTACT_FAR_CM`, 50 cm, as the differentiable form does),
+/// as the sets store it.
 pub fn contact_map(points: &[[f32; 3]], hand: &[[f32; 3]]) -> Vec<f32> {
     let cloud = grasptta_geometry::neighbours::PointCloud::new(hand);
     points
         .iter()
         .map(|p| {
             let d_cm = 100.0 * (cloud.nearest(p).1 as f64).sqrt();
-            (2.0 / (1.0 + (2.0 * d_cm.min(50.0)).exp())) as f32
+            contact_value(d_cm.min(CONTACT_FAR_CM)) as f32
         })
         .collect()
 }
@@ -316,6 +318,38 @@ pub fn reference_params(betas: &[f64; 10], global_orient: &[f64; 3], pca: &[f64]
     p
 }
 
+/// An object's scale as the sets store it: its bounding-box diagonal, m.
+pub fn object_scale(mesh: &grasptta_geometry::Mesh) -> f32 {
+    let (lo, hi) = mesh.bounds();
+    (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt()
+}
+
+/// What the converters of real data sets (`ho3d`, `obman`) share.
+pub struct ConvertOptions {
+    /// The split folder to read.
+    pub split: String,
+    /// Keep every k-th sample (1: all).
+    pub every: usize,
+    /// Object points per grasp.
+    pub points: usize,
+    /// Grasps per shard.
+    pub per_shard: usize,
+}
+
+/// The MANO layer the real data sets' annotations are posed with: axis-angle finger poses with
+/// the flat hand mean, shape used, 21 joints.
+pub(crate) fn annotation_layer(
+    model: &grasptta_mano::ManoModel,
+) -> Result<grasptta_mano::ManoLayer, grasptta_mano::ManoError> {
+    let options = grasptta_mano::LayerOptions {
+        pose_space: grasptta_mano::PoseSpace::AxisAngle,
+        flat_hand_mean: true,
+        ignore_betas: false,
+        with_fingertips: true,
+    };
+    grasptta_mano::ManoLayer::new(model, options, candle_core::DType::F64, &candle_core::Device::Cpu)
+}
+
 /// An object of a set being written by a converter: its id, surface sample, scale (bounding-box
 /// diagonal, m) and metrics context.
 pub(crate) struct PreparedObject {
@@ -332,11 +366,10 @@ impl PreparedObject {
         id: u32,
         points: usize,
     ) -> Result<Self, grasptta_geometry::GeometryError> {
-        let (lo, hi) = mesh.bounds();
         Ok(PreparedObject {
             id,
             points: grasptta_geometry::sampling::sample_surface(mesh, points, 0).points,
-            scale: (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt(),
+            scale: object_scale(mesh),
             ctx: grasptta_metrics::ObjectContext::new(mesh, grasptta_metrics::MetricsConfig::default())?,
         })
     }

@@ -272,6 +272,7 @@ pub fn synthesize(
         ManoParams::new(betas.clone(), g.clone(), p.clone(), t.clone(), PoseSpace::Pca(45))
     };
 
+    let o = Tensor::new(&[centre.map(|x| x as f32)], &dev)?;
     for _ in 0..config.iterations {
         let out = layer.forward(&params(global.as_tensor(), transl.as_tensor(), pca.as_tensor())?)?;
         let v = &out.vertices; // [B, 778, 3]
@@ -292,37 +293,35 @@ pub fn synthesize(
         let signed = (&diff * &n_nn)?.sum(D::Minus1)?; // [B, V] cm
         let penetration = signed.neg()?.relu()?.sqr()?.sum(D::Minus1)?; // [B]
         let dist2 = diff.sqr()?.sum(D::Minus1)?; // [B, V] cm²
-                                                 // Contact: per candidate and required set, the closest vertex of the set (chosen here).
+                                                 // Per candidate and required set, the closest vertex of the set (chosen here), as an
+                                                 // index into the flattened [B·V].
         let d2: Vec<Vec<f32>> = dist2.to_vec2()?;
-        let mut pick = Vec::new();
-        for (c, sets) in required.iter().enumerate() {
-            for set in sets {
-                let best = set
-                    .iter()
-                    .copied()
-                    .min_by(|&x, &y| d2[c][x as usize].total_cmp(&d2[c][y as usize]))
-                    .expect("a non-empty region");
-                pick.push((c * nv) as u32 + best);
-            }
-        }
+        let closest: Vec<Vec<u32>> = required
+            .iter()
+            .enumerate()
+            .map(|(c, sets)| {
+                sets.iter()
+                    .map(|set| {
+                        let best = set
+                            .iter()
+                            .copied()
+                            .min_by(|&x, &y| d2[c][x as usize].total_cmp(&d2[c][y as usize]))
+                            .expect("a non-empty region");
+                        (c * nv) as u32 + best
+                    })
+                    .collect()
+            })
+            .collect();
+        let pick: Vec<u32> = closest.iter().flatten().copied().collect();
         let picked = dist2
             .flatten_all()?
             .index_select(&Tensor::new(pick.as_slice(), &dev)?, 0)?;
         let contact_total = picked.sum_all()?;
         // Opposition of the thumb's and the index finger's closest prior vertices (the first
         // two required sets) about the object's centre.
-        let closest = |c: usize, set: &[u32]| {
-            (c * nv) as u32
-                + set
-                    .iter()
-                    .copied()
-                    .min_by(|&x, &y| d2[c][x as usize].total_cmp(&d2[c][y as usize]))
-                    .expect("a non-empty region")
-        };
-        let thumb: Vec<u32> = required.iter().enumerate().map(|(c, s)| closest(c, &s[0])).collect();
-        let index: Vec<u32> = required.iter().enumerate().map(|(c, s)| closest(c, &s[1])).collect();
+        let thumb: Vec<u32> = closest.iter().map(|c| c[0]).collect();
+        let index: Vec<u32> = closest.iter().map(|c| c[1]).collect();
         let flat_v = v.reshape((b * nv, 3))?;
-        let o = Tensor::new(&[centre.map(|x| x as f32)], &dev)?;
         let towards = |ids: &[u32]| -> candle_core::Result<Tensor> {
             let x = flat_v.index_select(&Tensor::new(ids, &dev)?, 0)?.broadcast_sub(&o)?;
             let len = (x.sqr()?.sum_keepdim(1)? + 1e-12)?.sqrt()?;

@@ -50,6 +50,11 @@ pub fn contact_map(sq: &Tensor) -> Result<Tensor> {
     ((d_cm * 2.0)?.exp()? + 1.0)?.recip()? * 2.0
 }
 
+/// Ω of one distance `d_cm` (centimetres), on the CPU: 2 / (1 + e^(2·d_cm)).
+pub fn contact_value(d_cm: f64) -> f64 {
+    2.0 / (1.0 + (2.0 * d_cm).exp())
+}
+
 /// Interior test (SPEC): an object point p is inside the hand when (V_nn(p) − p) · n_nn(p) > 0,
 /// with V_nn its nearest hand vertex and n that vertex's normal. `object` [B, N, 3], `hand`
 /// [B, V, 3], `hand_normals` [B, V, 3], `indices` [B, N] → [B, N] u8 (1 inside).

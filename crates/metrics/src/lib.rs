@@ -87,7 +87,7 @@ impl MetricsConfig {
 /// is inside the hand (the reference's number, an underestimate); `solid` is the volume of the
 /// filled object inside the filled hand, from voxels at the pitch refined near either surface
 /// (see [`SolidGrid`]).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct PenetrationVolume {
     /// Surface-voxel volume, cm³.
     pub surface: f64,
@@ -96,7 +96,7 @@ pub struct PenetrationVolume {
 }
 
 /// The metrics of one grasp.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct GraspMetrics {
     /// Largest distance to the object surface of a hand vertex inside the object, cm.
     pub penetration_depth_cm: f64,
@@ -278,8 +278,7 @@ impl ObjectContext {
                 object_in_contact += 1;
             }
             // SPEC: Ω = 1 − 2(σ(2·d_cm) − 0.5) = 2 / (1 + e^(2·d_cm)).
-            let d_cm = 100.0 * (d2 as f64).sqrt();
-            omega += 2.0 / (1.0 + (2.0 * d_cm).exp());
+            omega += grasptta_geometry::contact::contact_value(100.0 * (d2 as f64).sqrt());
         }
         let hand_in_contact = hand
             .vertices
