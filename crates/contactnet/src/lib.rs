@@ -1,0 +1,288 @@
+//! ContactNet (SPEC "Networks"): object and hand PointNets, fused features, four point-wise
+//! layers and a sigmoid: the contact map Ω^c ∈ (0, 1) of each object point. Four variants:
+//! [`Variant::Paper`], [`Variant::Reference`] (the released checkpoint), and the paper's
+//! Table 3 ablations [`Variant::ObjectOnly`] and [`Variant::GlobalOnly`].
+//!
+//! The fused features repeat a global feature over all points, so its share of the next dense
+//! map is the same for every point (rank one): it is computed once per object, which is exact.
+
+use std::collections::HashMap;
+
+use candle_core::{Device, Result, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use grasptta_pointnet::{BatchNorm, Checkpoint, CheckpointError, Dense, PointNetConfig, PointNetEncoder};
+use serde::{Deserialize, Serialize};
+
+/// How hand and object features are fused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Variant {
+    /// Per point [add(F_h, F_o,global) ; F_o,local] (the paper's Table A.2): any N.
+    Paper,
+    /// Both encoders' [global ; local] rows stacked along the points (N + 778), a dense map
+    /// across that axis to N rows (`convfuse`, BN, ReLU), then the head: only the N of the
+    /// checkpoint (3000).
+    Reference,
+    /// Per point [F_o,global ; F_o,local]: no hand (Table 3 "object-only").
+    ObjectOnly,
+    /// Per point add(F_h, F_o,global) only: no local feature, so one value per object
+    /// (Table 3 "h-o global").
+    GlobalOnly,
+}
+
+impl Variant {
+    /// The name used on the command line and in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Paper => "paper",
+            Variant::Reference => "reference",
+            Variant::ObjectOnly => "object-only",
+            Variant::GlobalOnly => "global-only",
+        }
+    }
+
+    /// Parses [`Variant::name`].
+    pub fn parse(s: &str) -> Option<Self> {
+        [Variant::Paper, Variant::Reference, Variant::ObjectOnly, Variant::GlobalOnly]
+            .into_iter()
+            .find(|v| v.name() == s)
+    }
+}
+
+/// Widths and variant of a ContactNet.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContactNetConfig {
+    /// How features are fused.
+    pub variant: Variant,
+    /// Object encoder (`feat_o`).
+    pub object: PointNetConfig,
+    /// Hand encoder (`feat_h`); `None` for object-only.
+    pub hand: Option<PointNetConfig>,
+    /// Hidden widths of the head (reference 512, 256, 128), then one output.
+    pub head: Vec<usize>,
+    /// Object points N (only the reference variant is tied to it).
+    pub object_points: usize,
+    /// Hand points (778; only the reference variant uses it).
+    pub hand_points: usize,
+}
+
+impl ContactNetConfig {
+    /// The paper's widths for `variant` with N = 3000.
+    pub fn reference(variant: Variant) -> Self {
+        ContactNetConfig {
+            variant,
+            object: PointNetConfig::reference(4),
+            hand: (variant != Variant::ObjectOnly).then(|| PointNetConfig::reference(3)),
+            head: vec![512, 256, 128],
+            object_points: 3000,
+            hand_points: 778,
+        }
+    }
+
+    /// Width of the head's input.
+    fn head_input(&self) -> usize {
+        match self.variant {
+            Variant::GlobalOnly => self.object.global(),
+            _ => self.object.global() + self.object.local(),
+        }
+    }
+
+    /// Reads the architecture from a state dict: widths from tensor shapes, the variant from
+    /// the keys (`convfuse` → reference; no `feat_h` → object-only; a head input as wide as
+    /// the global feature → global-only; else paper). `None` if it is not a ContactNet.
+    pub fn infer(tensors: &HashMap<String, Tensor>) -> Option<Self> {
+        let object = PointNetConfig::infer(tensors, "feat_o.")?;
+        let hand = PointNetConfig::infer(tensors, "feat_h.");
+        let dims = |name: &str| tensors.get(name).map(|t| t.dims().to_vec());
+        let head: Vec<usize> = (1..).map_while(|i| dims(&format!("conv{i}.weight")).map(|d| d[0])).collect();
+        let head_in = dims("conv1.weight")?[1];
+        let (variant, object_points, hand_points) = if let Some(fuse) = dims("convfuse.weight") {
+            // [N, N + hand points, 1]: the fused rows become the N object points.
+            (Variant::Reference, fuse[0], fuse[1].checked_sub(fuse[0])?)
+        } else if hand.is_none() {
+            (Variant::ObjectOnly, 3000, 778)
+        } else if head_in == object.global() {
+            (Variant::GlobalOnly, 3000, 778)
+        } else {
+            (Variant::Paper, 3000, 778)
+        };
+        let (&1, head) = head.split_last()? else {
+            return None;
+        };
+        Some(ContactNetConfig {
+            variant,
+            object,
+            hand,
+            head: head.to_vec(),
+            object_points,
+            hand_points,
+        })
+    }
+}
+
+/// The ContactNet, with the reference's key names (`feat_o.*`, `feat_h.*`, `convfuse`,
+/// `bnfuse`, `conv1..4`, `bn1..3`).
+#[derive(Debug, Clone)]
+pub struct ContactNet {
+    config: ContactNetConfig,
+    feat_o: PointNetEncoder,
+    feat_h: Option<PointNetEncoder>,
+    fuse: Option<(Dense, BatchNorm)>,
+    head: Vec<Dense>,
+    bns: Vec<BatchNorm>,
+}
+
+impl ContactNet {
+    /// Builds the network under `vb`.
+    pub fn new(vb: VarBuilder, config: &ContactNetConfig) -> Result<Self> {
+        let c = config;
+        if c.head.is_empty() {
+            candle_core::bail!("a ContactNet head needs at least one hidden layer");
+        }
+        let hand = match (c.variant, &c.hand) {
+            (Variant::ObjectOnly, _) => None,
+            (_, Some(h)) if h.global() == c.object.global() && h.local() == c.object.local() => Some(h),
+            _ => candle_core::bail!("the {} ContactNet needs a hand encoder as wide as the object's", c.variant.name()),
+        };
+        let fuse = if c.variant == Variant::Reference {
+            let (n, all) = (c.object_points, c.object_points + c.hand_points);
+            Some((Dense::conv(vb.pp("convfuse"), all, n)?, BatchNorm::new(vb.pp("bnfuse"), n)?))
+        } else {
+            None
+        };
+        let mut head = Vec::new();
+        let mut bns = Vec::new();
+        let mut width = c.head_input();
+        for (i, &w) in c.head.iter().chain(std::iter::once(&1)).enumerate() {
+            head.push(Dense::conv(vb.pp(format!("conv{}", i + 1)), width, w)?);
+            if i < c.head.len() {
+                bns.push(BatchNorm::new(vb.pp(format!("bn{}", i + 1)), w)?);
+            }
+            width = w;
+        }
+        Ok(ContactNet {
+            config: c.clone(),
+            feat_o: PointNetEncoder::new(vb.pp("feat_o"), &c.object)?,
+            feat_h: hand.map(|h| PointNetEncoder::new(vb.pp("feat_h"), h)).transpose()?,
+            fuse,
+            head,
+            bns,
+        })
+    }
+
+    /// The network stored in `checkpoint` (architecture and variant read from its tensors),
+    /// on `device`, with the `VarMap` holding its weights.
+    pub fn from_checkpoint(checkpoint: &Checkpoint, device: &Device) -> std::result::Result<(Self, VarMap), CheckpointError> {
+        let config = ContactNetConfig::infer(&checkpoint.tensors).ok_or_else(|| CheckpointError::Mismatch {
+            file: checkpoint.path.clone(),
+            reason: "not a ContactNet checkpoint (no feat_o.* and conv1.. tensors)".into(),
+        })?;
+        grasptta_pointnet::checkpoint::build(checkpoint, device, |vb| ContactNet::new(vb, &config))
+    }
+
+    /// Its widths and variant.
+    pub fn config(&self) -> &ContactNetConfig {
+        &self.config
+    }
+
+    /// The contact map Ω^c ∈ (0, 1), [B, N], of `object` [B, N, channels] (xyz metres, then
+    /// the scale channel) given `hand` vertices [B, 778, 3] (metres, same frame; not used by
+    /// object-only). `train` selects BatchNorm's mode.
+    pub fn forward_t(&self, object: &Tensor, hand: Option<&Tensor>, train: bool) -> Result<Tensor> {
+        let (b, n, _) = object.dims3()?;
+        let fo = self.feat_o.forward_t(object, train)?;
+        let fh = match (&self.feat_h, hand) {
+            (Some(net), Some(h)) => Some(net.forward_t(h, train)?),
+            (Some(_), None) => candle_core::bail!("this ContactNet ({}) needs the hand", self.config.variant.name()),
+            (None, _) => None,
+        };
+        let summed = || -> Result<Tensor> {
+            let fh = fh.as_ref().expect("hand features");
+            &fh.global + &fo.global
+        };
+        let mut x = match self.config.variant {
+            Variant::Paper => self.first_layer(&summed()?, Some(&fo.local), train)?,
+            Variant::ObjectOnly => self.first_layer(&fo.global, Some(&fo.local), train)?,
+            Variant::GlobalOnly => self.first_layer(&summed()?, None, train)?,
+            Variant::Reference => {
+                let fh = fh.as_ref().expect("hand features");
+                let fused = self.fuse(&fo.global, &fo.local, &fh.global, &fh.local, train)?;
+                self.head[0].forward_bn(&fused, &self.bns[0], train)?.relu()?
+            }
+        };
+        for (dense, bn) in self.head[1..].iter().zip(&self.bns[1..]) {
+            x = dense.forward_bn(&x, bn, train)?.relu()?;
+        }
+        let out = candle_nn::ops::sigmoid(&self.head[self.head.len() - 1].forward(&x)?)?.squeeze(2)?;
+        // Global-only gives one value per object: the same for every point.
+        out.broadcast_as((b, n))?.contiguous()
+    }
+
+    /// The head's first layer (with its BN and ReLU) on per-point features [global repeated ;
+    /// local]: the global share g·W_gᵀ is computed once per object and added to every point.
+    /// `global` [B, G], `local` [B, N, L] → [B, N, C]; without `local` → [B, 1, C].
+    fn first_layer(&self, global: &Tensor, local: Option<&Tensor>, train: bool) -> Result<Tensor> {
+        let (dense, bn) = (&self.head[0], &self.bns[0]);
+        let (w, bias) = if train {
+            (dense.weight().clone(), dense.bias().clone())
+        } else {
+            let (s, t) = bn.scale_shift()?;
+            (dense.weight().broadcast_mul(&s.unsqueeze(1)?)?, ((dense.bias() * &s)? + t)?)
+        };
+        let g = global.dims()[1];
+        let shared = global.matmul(&w.narrow(1, 0, g)?.contiguous()?.t()?)?.unsqueeze(1)?;
+        let pre = match local {
+            Some(l) => {
+                let wl = w.narrow(1, g, l.dims()[2])?.contiguous()?;
+                grasptta_pointnet::layers::affine(l, &wl, &bias)?.broadcast_add(&shared)?
+            }
+            None => shared.broadcast_add(&bias)?,
+        };
+        let y = if train { bn.forward_t(&pre, true)? } else { pre };
+        y.relu()
+    }
+
+    /// The reference fusion: rows [global ; local] of the N object points and the hand's
+    /// points, mixed across the points axis by `convfuse` (W [N, N + V]), `bnfuse`, ReLU →
+    /// [B, N, G + L]. The repeated global features make W's product with them rank one:
+    /// (W_o·1) g_oᵀ + (W_h·1) g_hᵀ.
+    fn fuse(&self, go: &Tensor, lo: &Tensor, gh: &Tensor, lh: &Tensor, train: bool) -> Result<Tensor> {
+        let (dense, bn) = self.fuse.as_ref().expect("reference variant has convfuse");
+        let (b, n, l) = lo.dims3()?;
+        let v = lh.dims()[1];
+        if n != self.config.object_points || v != self.config.hand_points {
+            candle_core::bail!(
+                "the reference ContactNet takes exactly {} object and {} hand points, got {n} and {v}",
+                self.config.object_points,
+                self.config.hand_points
+            );
+        }
+        let (w, bias) = if train {
+            (dense.weight().clone(), dense.bias().clone())
+        } else {
+            let (s, t) = bn.scale_shift()?;
+            (dense.weight().broadcast_mul(&s.unsqueeze(1)?)?, ((dense.bias() * &s)? + t)?)
+        };
+        let (wo, wh) = (w.narrow(1, 0, n)?.contiguous()?, w.narrow(1, n, v)?.contiguous()?);
+        let g = go.dims()[1];
+        let col = |u: Tensor| u.reshape((1, n, 1));
+        let global = col(wo.sum(1)?)?
+            .broadcast_mul(&go.reshape((b, 1, g))?)?
+            .broadcast_add(&col(wh.sum(1)?)?.broadcast_mul(&gh.reshape((b, 1, g))?)?)?;
+        // Points first, so that one product covers the whole batch: [P, B·L].
+        let points_first = |x: &Tensor, p: usize| x.permute((1, 0, 2))?.contiguous()?.reshape((p, b * l));
+        let local = (wo.matmul(&points_first(lo, n)?)? + wh.matmul(&points_first(lh, v)?)?)?
+            .reshape((n, b, l))?
+            .permute((1, 0, 2))?;
+        let y = Tensor::cat(&[&global, &local], 2)?.broadcast_add(&bias.reshape((1, n, 1))?)?;
+        let y = if train { bn.forward_t_axis1(&y, true)? } else { y };
+        y.relu()
+    }
+}
+
+/// The ContactNet loss: the squared error to the ground-truth map, mean over points and
+/// batch; `pred`, `gt` [B, N].
+pub fn contact_loss(pred: &Tensor, gt: &Tensor) -> Result<Tensor> {
+    (pred - gt)?.sqr()?.mean_all()
+}

@@ -1,0 +1,173 @@
+//! Weights on disk: PyTorch `.pth` state dicts (the reference's released checkpoints keep theirs
+//! under `state['network']`) and our safetensors, both with the reference key names.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarMap;
+
+/// Errors reading or applying a checkpoint.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// The file could not be read as a checkpoint.
+    #[error("{file}: {reason}")]
+    Read {
+        /// The file.
+        file: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
+    /// The file's tensors do not fit the network.
+    #[error("{file}: {reason}")]
+    Mismatch {
+        /// The file.
+        file: PathBuf,
+        /// What does not fit.
+        reason: String,
+    },
+    /// A tensor operation failed.
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
+
+/// The tensors of a checkpoint by name, as f32 on the CPU.
+#[derive(Debug, Clone)]
+pub struct Checkpoint {
+    /// Where it was read from.
+    pub path: PathBuf,
+    /// Tensors by state-dict key (PyTorch's `num_batches_tracked` counters dropped).
+    pub tensors: HashMap<String, Tensor>,
+}
+
+impl Checkpoint {
+    /// Reads `path`: `.pth`, `.pt` or `.tar` as a PyTorch zip checkpoint (the state dict under
+    /// `network`, as the reference saves it, or at the top level), anything else as safetensors.
+    pub fn read(path: &Path) -> Result<Self, CheckpointError> {
+        let read_err = |reason: String| CheckpointError::Read {
+            file: path.to_path_buf(),
+            reason,
+        };
+        let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+        let raw: Vec<(String, Tensor)> = if matches!(ext, "pth" | "pt" | "tar") {
+            let nested = candle_core::pickle::read_all_with_key(path, Some("network"));
+            match nested {
+                Ok(t) if !t.is_empty() => t,
+                _ => candle_core::pickle::read_all(path).map_err(|e| {
+                    read_err(format!("not a PyTorch zip checkpoint ({e}); the legacy pre-1.6 format is not read"))
+                })?,
+            }
+        } else {
+            candle_core::safetensors::load(path, &Device::Cpu)
+                .map_err(|e| read_err(format!("not a safetensors file ({e})")))?
+                .into_iter()
+                .collect()
+        };
+        let mut tensors = HashMap::new();
+        for (name, t) in raw {
+            if name.ends_with("num_batches_tracked") {
+                continue;
+            }
+            let t = t.to_dtype(DType::F32)?.to_device(&Device::Cpu)?;
+            tensors.insert(name, t);
+        }
+        if tensors.is_empty() {
+            return Err(read_err(
+                "holds no tensors under 'network' or at the top level (is the state dict nested under another key?)".into(),
+            ));
+        }
+        // candle's pickle reader returns zeros for tensors it cannot place (a state dict under
+        // an unexpected key): a checkpoint whose every tensor is zero is refused.
+        let mut all_zero = true;
+        for t in tensors.values() {
+            if t.abs()?.sum_all()?.to_scalar::<f32>()? != 0.0 {
+                all_zero = false;
+                break;
+            }
+        }
+        if all_zero {
+            return Err(read_err(
+                "every tensor reads as zero: the state dict is probably nested under a key other than 'network'".into(),
+            ));
+        }
+        Ok(Checkpoint {
+            path: path.to_path_buf(),
+            tensors,
+        })
+    }
+
+    /// Whether a key is present.
+    pub fn has(&self, key: &str) -> bool {
+        self.tensors.contains_key(key)
+    }
+
+    /// Copies the tensors into the variables of `varmap` (built with the same key names),
+    /// refusing missing, unexpected or differently shaped tensors.
+    pub fn load_into(&self, varmap: &VarMap) -> Result<(), CheckpointError> {
+        let mismatch = |reason: String| CheckpointError::Mismatch {
+            file: self.path.clone(),
+            reason,
+        };
+        let data = varmap.data().lock().expect("VarMap lock");
+        let mut missing: Vec<&String> = data.keys().filter(|k| !self.tensors.contains_key(*k)).collect();
+        missing.sort();
+        if !missing.is_empty() {
+            return Err(mismatch(format!("missing {} tensors, e.g. {:?}", missing.len(), &missing[..missing.len().min(5)])));
+        }
+        let mut extra: Vec<&String> = self.tensors.keys().filter(|k| !data.contains_key(*k)).collect();
+        extra.sort();
+        if !extra.is_empty() {
+            return Err(mismatch(format!(
+                "{} tensors this network does not have, e.g. {:?}",
+                extra.len(),
+                &extra[..extra.len().min(5)]
+            )));
+        }
+        for (name, var) in data.iter() {
+            let t = &self.tensors[name];
+            if t.dims() != var.dims() {
+                return Err(mismatch(format!("{name} is {:?}, the network wants {:?}", t.dims(), var.dims())));
+            }
+            var.set(&t.to_dtype(var.dtype())?.to_device(var.device())?)?;
+        }
+        Ok(())
+    }
+}
+
+/// Writes the variables of `varmap` as safetensors to `path` atomically (a temporary file,
+/// then a rename), so an interrupted run never leaves half a file.
+pub fn save_safetensors(varmap: &VarMap, path: &Path) -> Result<(), CheckpointError> {
+    let data = varmap.data().lock().expect("VarMap lock");
+    let mut tensors = HashMap::new();
+    for (name, var) in data.iter() {
+        tensors.insert(name.clone(), var.as_tensor().to_device(&Device::Cpu)?.contiguous()?);
+    }
+    drop(data);
+    let mut tmp = path.as_os_str().to_os_string();
+    tmp.push(format!(".tmp{}", std::process::id()));
+    let tmp = PathBuf::from(tmp);
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| CheckpointError::Read {
+            file: dir.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+    }
+    candle_core::safetensors::save(&tensors, &tmp)?;
+    std::fs::rename(&tmp, path).map_err(|e| CheckpointError::Read {
+        file: path.to_path_buf(),
+        reason: format!("cannot write: {e}"),
+    })
+}
+
+/// Builds a network with fresh variables on `device` (f32) through `make`, then copies the
+/// checkpoint's tensors into them: the network and the `VarMap` that owns its weights.
+pub fn build<T>(
+    checkpoint: &Checkpoint,
+    device: &Device,
+    make: impl FnOnce(candle_nn::VarBuilder) -> candle_core::Result<T>,
+) -> Result<(T, VarMap), CheckpointError> {
+    let varmap = VarMap::new();
+    let net = make(candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, device))?;
+    checkpoint.load_into(&varmap)?;
+    Ok((net, varmap))
+}

@@ -1,0 +1,220 @@
+//! STN3d and the PointNet encoder (SPEC "Networks"), points-major: points `[B, N, C]`,
+//! metres, in the object's frame; features `[B, C']` (global) and `[B, N, 64]` (per point).
+
+use std::collections::HashMap;
+
+use candle_core::{Result, Tensor, D};
+use candle_nn::VarBuilder;
+use serde::{Deserialize, Serialize};
+
+use crate::layers::{BatchNorm, Dense};
+
+/// Widths of one PointNet encoder. Every width is a field; `reference` gives the paper's.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointNetConfig {
+    /// Input channels per point: xyz, then extra channels (the object encoder's bounding-box
+    /// diagonal) that bypass the spatial transform.
+    pub channels: usize,
+    /// Channels the STN sees: 3 (xyz only, as SPEC says) or all of them.
+    pub stn_channels: usize,
+    /// The STN's point-wise widths (reference 64, 128, 1024).
+    pub stn_widths: [usize; 3],
+    /// The STN's fully connected widths before the 9 outputs (reference 512, 256).
+    pub stn_fc: [usize; 2],
+    /// The encoder's point-wise widths (reference 64, 128, 1024): the first is the per-point
+    /// (local) feature, the last the global feature.
+    pub widths: [usize; 3],
+}
+
+impl PointNetConfig {
+    /// The paper's widths for `channels` input channels.
+    pub fn reference(channels: usize) -> Self {
+        PointNetConfig {
+            channels,
+            stn_channels: 3,
+            stn_widths: [64, 128, 1024],
+            stn_fc: [512, 256],
+            widths: [64, 128, 1024],
+        }
+    }
+
+    /// Width of the global feature.
+    pub fn global(&self) -> usize {
+        self.widths[2]
+    }
+
+    /// Width of the per-point feature.
+    pub fn local(&self) -> usize {
+        self.widths[0]
+    }
+
+    /// Reads the widths from the shapes of a state dict's tensors under `prefix` (e.g.
+    /// `obj_encoder.`); `None` when the keys are not there.
+    pub fn infer(tensors: &HashMap<String, Tensor>, prefix: &str) -> Option<Self> {
+        let shape = |name: &str| tensors.get(&format!("{prefix}{name}.weight")).map(|t| t.dims().to_vec());
+        let out_in = |name: &str| shape(name).map(|d| (d[0], d[1]));
+        let (s1, stn_channels) = out_in("stn.conv1")?;
+        let (s2, _) = out_in("stn.conv2")?;
+        let (s3, _) = out_in("stn.conv3")?;
+        let (f1, _) = out_in("stn.fc1")?;
+        let (f2, _) = out_in("stn.fc2")?;
+        let (w1, channels) = out_in("conv1")?;
+        let (w2, _) = out_in("conv2")?;
+        let (w3, _) = out_in("conv3")?;
+        Some(PointNetConfig {
+            channels,
+            stn_channels,
+            stn_widths: [s1, s2, s3],
+            stn_fc: [f1, f2],
+            widths: [w1, w2, w3],
+        })
+    }
+}
+
+/// The spatial transformer: predicts a 3×3 matrix per cloud (identity plus a learnt offset).
+#[derive(Debug, Clone)]
+pub struct Stn3d {
+    conv1: Dense,
+    conv2: Dense,
+    conv3: Dense,
+    fc1: Dense,
+    fc2: Dense,
+    fc3: Dense,
+    bn1: BatchNorm,
+    bn2: BatchNorm,
+    bn3: BatchNorm,
+    bn4: BatchNorm,
+    bn5: BatchNorm,
+}
+
+impl Stn3d {
+    /// Builds the STN under `vb` with the reference key names (`conv1..3`, `fc1..3`, `bn1..5`).
+    pub fn new(vb: VarBuilder, c: &PointNetConfig) -> Result<Self> {
+        let [s1, s2, s3] = c.stn_widths;
+        let [f1, f2] = c.stn_fc;
+        Ok(Stn3d {
+            conv1: Dense::conv(vb.pp("conv1"), c.stn_channels, s1)?,
+            conv2: Dense::conv(vb.pp("conv2"), s1, s2)?,
+            conv3: Dense::conv(vb.pp("conv3"), s2, s3)?,
+            fc1: Dense::linear(vb.pp("fc1"), s3, f1)?,
+            fc2: Dense::linear(vb.pp("fc2"), f1, f2)?,
+            fc3: Dense::linear(vb.pp("fc3"), f2, 9)?,
+            bn1: BatchNorm::new(vb.pp("bn1"), s1)?,
+            bn2: BatchNorm::new(vb.pp("bn2"), s2)?,
+            bn3: BatchNorm::new(vb.pp("bn3"), s3)?,
+            bn4: BatchNorm::new(vb.pp("bn4"), f1)?,
+            bn5: BatchNorm::new(vb.pp("bn5"), f2)?,
+        })
+    }
+
+    /// The transform of each cloud `x` [B, N, stn_channels] → [B, 3, 3]; points are then
+    /// transformed as row vectors, p' = p·T.
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let b = x.dims()[0];
+        let h = self.conv1.forward_bn(x, &self.bn1, train)?.relu()?;
+        let h = self.conv2.forward_bn(&h, &self.bn2, train)?.relu()?;
+        let h = self.conv3.forward_bn(&h, &self.bn3, train)?.relu()?;
+        let g = h.max(D::Minus2)?;
+        let g = self.fc1.forward_bn(&g, &self.bn4, train)?.relu()?;
+        let g = self.fc2.forward_bn(&g, &self.bn5, train)?.relu()?;
+        let identity = Tensor::eye(3, g.dtype(), g.device())?.reshape(9)?;
+        self.fc3.forward(&g)?.broadcast_add(&identity)?.reshape((b, 3, 3))
+    }
+}
+
+/// What the encoder returns.
+#[derive(Debug, Clone)]
+pub struct PointFeatures {
+    /// Global feature (max over points of the last layer, no ReLU), [B, widths[2]].
+    pub global: Tensor,
+    /// Per-point feature after the first layer, [B, N, widths[0]].
+    pub local: Tensor,
+}
+
+impl PointFeatures {
+    /// The reference's per-point features [global repeated ; local], [B, N, global + local].
+    pub fn global_local(&self) -> Result<Tensor> {
+        let (b, n, _) = self.local.dims3()?;
+        let g = self.global.unsqueeze(1)?.broadcast_as((b, n, self.global.dims()[1]))?;
+        Tensor::cat(&[&g, &self.local], 2)
+    }
+}
+
+/// The PointNet encoder: STN on xyz, the extra channels appended, three point-wise layers,
+/// max-pool.
+#[derive(Debug, Clone)]
+pub struct PointNetEncoder {
+    config: PointNetConfig,
+    stn: Stn3d,
+    conv1: Dense,
+    conv2: Dense,
+    conv3: Dense,
+    bn1: BatchNorm,
+    bn2: BatchNorm,
+    bn3: BatchNorm,
+}
+
+impl PointNetEncoder {
+    /// Builds the encoder under `vb` with the reference key names (`stn.*`, `conv1..3`, `bn1..3`).
+    pub fn new(vb: VarBuilder, config: &PointNetConfig) -> Result<Self> {
+        if config.channels < 3 || !(config.stn_channels == 3 || config.stn_channels == config.channels) {
+            candle_core::bail!(
+                "a PointNet needs ≥ 3 input channels and an STN on xyz or on all of them, got {config:?}"
+            );
+        }
+        let [w1, w2, w3] = config.widths;
+        Ok(PointNetEncoder {
+            config: config.clone(),
+            stn: Stn3d::new(vb.pp("stn"), config)?,
+            conv1: Dense::conv(vb.pp("conv1"), config.channels, w1)?,
+            conv2: Dense::conv(vb.pp("conv2"), w1, w2)?,
+            conv3: Dense::conv(vb.pp("conv3"), w2, w3)?,
+            bn1: BatchNorm::new(vb.pp("bn1"), w1)?,
+            bn2: BatchNorm::new(vb.pp("bn2"), w2)?,
+            bn3: BatchNorm::new(vb.pp("bn3"), w3)?,
+        })
+    }
+
+    /// Its widths.
+    pub fn config(&self) -> &PointNetConfig {
+        &self.config
+    }
+
+    /// Features of the clouds `points` [B, N, channels] (xyz in metres, then the extra
+    /// channels); `train` selects BatchNorm's mode.
+    pub fn forward_t(&self, points: &Tensor, train: bool) -> Result<PointFeatures> {
+        let (_, _, c) = points.dims3()?;
+        if c != self.config.channels {
+            candle_core::bail!("this PointNet takes {} channels per point, got {c}", self.config.channels);
+        }
+        let trans = self.stn.forward_t(&points.narrow(2, 0, self.config.stn_channels)?, train)?;
+        let xyz = points.narrow(2, 0, 3)?.contiguous()?.matmul(&trans)?;
+        let x = if c > 3 {
+            Tensor::cat(&[&xyz, &points.narrow(2, 3, c - 3)?], 2)?
+        } else {
+            xyz
+        };
+        let local = self.conv1.forward_bn(&x, &self.bn1, train)?.relu()?;
+        let h = self.conv2.forward_bn(&local, &self.bn2, train)?.relu()?;
+        let h = self.conv3.forward_bn(&h, &self.bn3, train)?;
+        Ok(PointFeatures {
+            global: h.max(D::Minus2)?,
+            local,
+        })
+    }
+}
+
+/// The object encoder's input (SPEC "Networks"): xyz `points` [B, N, 3] (metres) with the
+/// object's bounding-box diagonal `scale` [B] (metres) appended to every point → [B, N, 4].
+pub fn with_scale_channel(points: &Tensor, scale: &Tensor) -> Result<Tensor> {
+    let (b, n, _) = points.dims3()?;
+    let s = scale.reshape((b, 1, 1))?.broadcast_as((b, n, 1))?.to_dtype(points.dtype())?;
+    Tensor::cat(&[points, &s], 2)
+}
+
+/// The bounding-box diagonal of each cloud `points` [B, N, 3] → [B], metres (what the object
+/// scale channel holds when no mesh is at hand).
+pub fn bounding_box_diagonal(points: &Tensor) -> Result<Tensor> {
+    (points.max(1)? - points.min(1)?)?.sqr()?.sum(1)?.sqrt()
+}

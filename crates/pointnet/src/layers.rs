@@ -1,0 +1,180 @@
+//! The two layers every network of the method is built from, in points-major layout
+//! (`[.., C]`: channels last, any number of leading axes).
+
+use candle_core::{Result, Tensor, Var};
+use candle_nn::{Init, VarBuilder};
+
+/// A dense map y = x·Wᵀ + b over the last axis. It holds PyTorch's `Conv1d(in, out, 1)` (weight
+/// `[out, in, 1]`) as well as `Linear(in, out)` (weight `[out, in]`): a 1×1 convolution is a
+/// dense map on every point.
+#[derive(Debug, Clone)]
+pub struct Dense {
+    /// [out, in].
+    weight: Tensor,
+    /// [out].
+    bias: Tensor,
+}
+
+/// PyTorch's default initialisation of both layers: U(−1/√in, 1/√in) for weight and bias.
+fn torch_init(fan_in: usize) -> Init {
+    let bound = 1.0 / (fan_in as f64).sqrt();
+    Init::Uniform { lo: -bound, up: bound }
+}
+
+impl Dense {
+    /// A `Conv1d(input, output, kernel_size = 1)` under `vb` (keys `weight` [out, in, 1], `bias`).
+    pub fn conv(vb: VarBuilder, input: usize, output: usize) -> Result<Self> {
+        let weight = vb.get_with_hints((output, input, 1), "weight", torch_init(input))?;
+        let bias = vb.get_with_hints(output, "bias", torch_init(input))?;
+        Ok(Dense {
+            weight: weight.squeeze(2)?,
+            bias,
+        })
+    }
+
+    /// A `Linear(input, output)` under `vb` (keys `weight` [out, in], `bias`).
+    pub fn linear(vb: VarBuilder, input: usize, output: usize) -> Result<Self> {
+        let weight = vb.get_with_hints((output, input), "weight", torch_init(input))?;
+        let bias = vb.get_with_hints(output, "bias", torch_init(input))?;
+        Ok(Dense { weight, bias })
+    }
+
+    /// Output width.
+    pub fn output(&self) -> usize {
+        self.weight.dims()[0]
+    }
+
+    /// Weight, [out, in].
+    pub fn weight(&self) -> &Tensor {
+        &self.weight
+    }
+
+    /// Bias, [out].
+    pub fn bias(&self) -> &Tensor {
+        &self.bias
+    }
+
+    /// y = x·Wᵀ + b for `x` [.., in] → [.., out].
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        affine(x, &self.weight, &self.bias)
+    }
+
+    /// The dense map followed by `bn`: in training the batch statistics of x·Wᵀ + b are used
+    /// (and the running statistics updated); in evaluation the BatchNorm is folded into the
+    /// weights (W' = s·W, b' = s·b + t), which is exact and saves a pass over the output.
+    pub fn forward_bn(&self, x: &Tensor, bn: &BatchNorm, train: bool) -> Result<Tensor> {
+        if train {
+            bn.forward_t(&self.forward(x)?, true)
+        } else {
+            let (s, t) = bn.scale_shift()?;
+            let w = self.weight.broadcast_mul(&s.unsqueeze(1)?)?;
+            let b = ((&self.bias * &s)? + t)?;
+            affine(x, &w, &b)
+        }
+    }
+}
+
+/// x·wᵀ + b over the last axis of `x` [.., in], `w` [out, in], `b` [out].
+pub fn affine(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
+    let dims = x.dims().to_vec();
+    let rows: usize = dims[..dims.len() - 1].iter().product();
+    let y = x
+        .reshape((rows, dims[dims.len() - 1]))?
+        .matmul(&w.t()?)?
+        .broadcast_add(b)?;
+    let mut out = dims;
+    *out.last_mut().expect("rank ≥ 1") = w.dims()[0];
+    y.reshape(out)
+}
+
+/// Batch normalisation over the last axis, as PyTorch's `BatchNorm1d` (eps 1e-5, momentum
+/// 0.1): training normalises with the statistics of all leading positions (batch and points)
+/// and updates the running mean and unbiased running variance; evaluation uses those.
+/// The running statistics are [`Var`]s so that a `VarMap` saves them; they get no gradient.
+#[derive(Debug, Clone)]
+pub struct BatchNorm {
+    weight: Tensor,
+    bias: Tensor,
+    running_mean: Var,
+    running_var: Var,
+    eps: f64,
+    momentum: f64,
+}
+
+impl BatchNorm {
+    /// A `BatchNorm1d(channels)` under `vb` (keys `weight`, `bias`, `running_mean`,
+    /// `running_var`; PyTorch's `num_batches_tracked` is not used).
+    pub fn new(vb: VarBuilder, channels: usize) -> Result<Self> {
+        let running_mean = vb.get_with_hints(channels, "running_mean", Init::Const(0.0))?;
+        let running_var = vb.get_with_hints(channels, "running_var", Init::Const(1.0))?;
+        Ok(BatchNorm {
+            weight: vb.get_with_hints(channels, "weight", Init::Const(1.0))?,
+            bias: vb.get_with_hints(channels, "bias", Init::Const(0.0))?,
+            running_mean: Var::from_tensor(&running_mean)?,
+            running_var: Var::from_tensor(&running_var)?,
+            eps: 1e-5,
+            momentum: 0.1,
+        })
+    }
+
+    /// Per-channel scale s = γ/√(σ²_run + ε) and shift t = β − μ_run·s of evaluation mode, [C] each.
+    pub fn scale_shift(&self) -> Result<(Tensor, Tensor)> {
+        let s = (&self.weight / (self.running_var.as_tensor() + self.eps)?.sqrt()?)?;
+        let t = (&self.bias - (self.running_mean.as_tensor() * &s)?)?;
+        Ok((s, t))
+    }
+
+    /// Normalises `x` [.., C]; `train` selects batch statistics (and updates the running ones).
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        if !train {
+            let (s, t) = self.scale_shift()?;
+            return x.broadcast_mul(&s)?.broadcast_add(&t);
+        }
+        let dims = x.dims().to_vec();
+        let c = dims[dims.len() - 1];
+        let rows = x.elem_count() / c;
+        if rows < 2 {
+            candle_core::bail!("BatchNorm in training needs more than one value per channel, got {dims:?}");
+        }
+        let flat = x.reshape((rows, c))?;
+        // Column sums as one matrix product (ones · x): much faster than a strided reduction.
+        let ones = Tensor::ones((1, rows), x.dtype(), x.device())?;
+        let mean = (ones.matmul(&flat)? / rows as f64)?;
+        let centred = flat.broadcast_sub(&mean)?;
+        let var = (ones.matmul(&centred.sqr()?)? / rows as f64)?;
+        let m = self.momentum;
+        let unbiased = (var.detach().squeeze(0)? * (rows as f64 / (rows as f64 - 1.0)))?;
+        self.running_mean
+            .set(&((self.running_mean.as_tensor() * (1.0 - m))? + (mean.detach().squeeze(0)? * m)?)?)?;
+        self.running_var
+            .set(&((self.running_var.as_tensor() * (1.0 - m))? + (unbiased * m)?)?)?;
+        let normed = centred.broadcast_div(&(var + self.eps)?.sqrt()?)?;
+        normed
+            .broadcast_mul(&self.weight)?
+            .broadcast_add(&self.bias)?
+            .reshape(dims)
+    }
+    /// Normalises `x` [B, C, M] over its axis 1 (statistics over B and M) — for the reference
+    /// ContactNet's `bnfuse`, whose channels are the fused points.
+    pub fn forward_t_axis1(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let (b, c, m) = x.dims3()?;
+        if !train {
+            let (s, t) = self.scale_shift()?;
+            return x.broadcast_mul(&s.reshape((1, c, 1))?)?.broadcast_add(&t.reshape((1, c, 1))?);
+        }
+        let rows = (b * m) as f64;
+        let mean = (x.sum_keepdim(2)?.sum_keepdim(0)? / rows)?;
+        let centred = x.broadcast_sub(&mean)?;
+        let var = (centred.sqr()?.sum_keepdim(2)?.sum_keepdim(0)? / rows)?;
+        let mo = self.momentum;
+        let unbiased = (var.detach().flatten_all()? * (rows / (rows - 1.0)))?;
+        self.running_mean
+            .set(&((self.running_mean.as_tensor() * (1.0 - mo))? + (mean.detach().flatten_all()? * mo)?)?)?;
+        self.running_var
+            .set(&((self.running_var.as_tensor() * (1.0 - mo))? + (unbiased * mo)?)?)?;
+        centred
+            .broadcast_div(&(var + self.eps)?.sqrt()?)?
+            .broadcast_mul(&self.weight.reshape((1, c, 1))?)?
+            .broadcast_add(&self.bias.reshape((1, c, 1))?)
+    }
+}

@@ -1,0 +1,16 @@
+//! PointNet for GraspTTA: the STN3d and the PointNet encoder of SPEC "Networks", written
+//! points-major (`[B, N, C]`), so that every 1×1 convolution is one matrix product over B·N rows,
+//! plus what both networks of the method share: the layers (a dense map that loads PyTorch's
+//! `Conv1d` and `Linear` weights, BatchNorm with running statistics) and checkpoint I/O
+//! (PyTorch `.pth` state dicts with the reference key names, and our safetensors).
+//!
+//! Main types: [`PointNetEncoder`] with its [`PointNetConfig`], [`PointFeatures`],
+//! [`layers::Dense`], [`layers::BatchNorm`], [`checkpoint::Checkpoint`].
+
+pub mod checkpoint;
+pub mod encoder;
+pub mod layers;
+
+pub use checkpoint::{Checkpoint, CheckpointError};
+pub use encoder::{bounding_box_diagonal, with_scale_channel, PointFeatures, PointNetConfig, PointNetEncoder, Stn3d};
+pub use layers::{BatchNorm, Dense};

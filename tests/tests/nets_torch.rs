@@ -1,0 +1,116 @@
+//! The networks against PyTorch: `tests/fixtures/nets/make_fixture.py` (an independent PyTorch
+//! implementation of SPEC "Networks" with the reference key names, narrow widths) wrote `.pth`
+//! checkpoints, inputs and outputs; the Rust networks load the checkpoints and must agree.
+
+use std::path::PathBuf;
+
+use candle_core::{DType, Device, Tensor, Var};
+use grasptta_contactnet::{ContactNet, Variant};
+use grasptta_grasp_cvae::GraspCvae;
+use grasptta_pointnet::{with_scale_channel, Checkpoint};
+
+fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/nets").join(name)
+}
+
+fn npy(name: &str) -> Tensor {
+    Tensor::read_npy(fixture(name)).unwrap().to_dtype(DType::F32).unwrap()
+}
+
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+    assert_eq!(a.dims(), b.dims());
+    (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap()
+}
+
+fn object() -> Tensor {
+    with_scale_channel(&npy("object.npy"), &npy("scale.npy")).unwrap()
+}
+
+#[test]
+fn cvae_matches_pytorch_in_eval_and_train_mode() {
+    let ckpt = Checkpoint::read(&fixture("cvae.pth")).unwrap();
+    let (net, varmap) = GraspCvae::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
+    assert_eq!(net.config().latent, 4);
+    assert_eq!(net.config().object.widths, [8, 16, 32]);
+    let sample = net.sample(&object(), &npy("z.npy")).unwrap();
+    let d = max_abs_diff(&sample, &npy("cvae_sample.npy"));
+    assert!(d < 1e-4, "eval-mode decoder output differs from PyTorch by {d}");
+
+    let out = net.forward_t(&object(), &npy("hand.npy"), &npy("eps.npy"), true).unwrap();
+    for (name, t) in [("cvae_train.npy", &out.params), ("cvae_mu.npy", &out.mu), ("cvae_log_var.npy", &out.log_var)] {
+        let d = max_abs_diff(t, &npy(name));
+        assert!(d < 1e-4, "train-mode {name} differs from PyTorch by {d}");
+    }
+    // BatchNorm updated its running statistics as PyTorch's did.
+    let data = varmap.data().lock().unwrap();
+    let rm = data["obj_encoder.bn3.running_mean"].as_tensor().clone();
+    let d = max_abs_diff(&rm, &npy("cvae_train_running_mean.npy"));
+    assert!(d < 1e-5, "running mean after one train pass differs by {d}");
+}
+
+#[test]
+fn every_contactnet_variant_matches_pytorch() {
+    let hand = npy("hand.npy");
+    for (file, variant) in [
+        ("paper", Variant::Paper),
+        ("reference", Variant::Reference),
+        ("object_only", Variant::ObjectOnly),
+        ("global_only", Variant::GlobalOnly),
+    ] {
+        let ckpt = Checkpoint::read(&fixture(&format!("contactnet_{file}.pth"))).unwrap();
+        let (net, _) = ContactNet::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
+        assert_eq!(net.config().variant, variant, "variant read from the keys of {file}");
+        let out = net.forward_t(&object(), Some(&hand), false).unwrap();
+        let d = max_abs_diff(&out, &npy(&format!("contact_{file}.npy")));
+        assert!(d < 1e-4, "{file}: eval-mode contact map differs from PyTorch by {d}");
+    }
+}
+
+#[test]
+fn contactnet_training_pass_and_gradients_match_pytorch() {
+    let ckpt = Checkpoint::read(&fixture("contactnet_paper.pth")).unwrap();
+    let (net, varmap) = ContactNet::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
+    let out = net.forward_t(&object(), Some(&npy("hand.npy")), true).unwrap();
+    let d = max_abs_diff(&out, &npy("contact_paper_train.npy"));
+    assert!(d < 1e-4, "train-mode output differs by {d}");
+    let loss = (out * npy("grad_weights.npy")).unwrap().sum_all().unwrap();
+    let grads = loss.backward().unwrap();
+    let data = varmap.data().lock().unwrap();
+    for (key, file) in [("conv1.weight", "grad_paper_conv1.npy"), ("feat_o.conv1.weight", "grad_paper_feat_o_conv1.npy")] {
+        let var: &Var = &data[key];
+        let g = grads.get(var.as_tensor()).expect("gradient").squeeze(2).unwrap();
+        let want = npy(file);
+        let scale = want.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1e-3);
+        let d = max_abs_diff(&g, &want);
+        assert!(d < 1e-4 * scale.max(1.0), "gradient of {key} differs from PyTorch by {d} (scale {scale})");
+    }
+}
+
+#[test]
+fn a_file_that_is_not_a_checkpoint_or_of_the_other_network_is_refused() {
+    // A safetensors file that is not one: a clear error naming the file.
+    let err = Checkpoint::read(&fixture("object.npy")).unwrap_err().to_string();
+    assert!(err.contains("object.npy"), "{err}");
+    // The CVAE checkpoint is not a ContactNet.
+    let ckpt = Checkpoint::read(&fixture("cvae.pth")).unwrap();
+    let err = match ContactNet::from_checkpoint(&ckpt, &Device::Cpu) {
+        Ok(_) => panic!("a GraspCVAE checkpoint loaded as a ContactNet"),
+        Err(e) => e.to_string(),
+    };
+    assert!(err.contains("not a ContactNet"), "{err}");
+}
+
+#[test]
+fn a_state_dict_under_another_key_is_read_or_refused_never_zeroed() {
+    match Checkpoint::read(&fixture("cvae_other_key.pth")) {
+        Ok(ckpt) => {
+            // If the reader finds the tensors, they must be the real weights.
+            let good = Checkpoint::read(&fixture("cvae.pth")).unwrap();
+            let key = "obj_encoder.conv1.weight";
+            let t = ckpt.tensors.get(key).or_else(|| ckpt.tensors.get(&format!("model.{key}")));
+            let t = t.expect("weights found under their names");
+            assert_eq!(max_abs_diff(t, &good.tensors[key]), 0.0);
+        }
+        Err(e) => assert!(e.to_string().contains("zero") || e.to_string().contains("cvae_other_key"), "{e}"),
+    }
+}
