@@ -10,7 +10,9 @@ use grasptta_grasp_cvae::GraspCvae;
 use grasptta_pointnet::{with_scale_channel, Checkpoint};
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/nets").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/nets")
+        .join(name)
 }
 
 fn npy(name: &str) -> Tensor {
@@ -19,7 +21,14 @@ fn npy(name: &str) -> Tensor {
 
 fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
     assert_eq!(a.dims(), b.dims());
-    (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap()
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
 }
 
 fn object() -> Tensor {
@@ -36,8 +45,14 @@ fn cvae_matches_pytorch_in_eval_and_train_mode() {
     let d = max_abs_diff(&sample, &npy("cvae_sample.npy"));
     assert!(d < 1e-4, "eval-mode decoder output differs from PyTorch by {d}");
 
-    let out = net.forward_t(&object(), &npy("hand.npy"), &npy("eps.npy"), true).unwrap();
-    for (name, t) in [("cvae_train.npy", &out.params), ("cvae_mu.npy", &out.mu), ("cvae_log_var.npy", &out.log_var)] {
+    let out = net
+        .forward_t(&object(), &npy("hand.npy"), &npy("eps.npy"), true)
+        .unwrap();
+    for (name, t) in [
+        ("cvae_train.npy", &out.params),
+        ("cvae_mu.npy", &out.mu),
+        ("cvae_log_var.npy", &out.log_var),
+    ] {
         let d = max_abs_diff(t, &npy(name));
         assert!(d < 1e-4, "train-mode {name} differs from PyTorch by {d}");
     }
@@ -76,13 +91,26 @@ fn contactnet_training_pass_and_gradients_match_pytorch() {
     let loss = (out * npy("grad_weights.npy")).unwrap().sum_all().unwrap();
     let grads = loss.backward().unwrap();
     let data = varmap.data().lock().unwrap();
-    for (key, file) in [("conv1.weight", "grad_paper_conv1.npy"), ("feat_o.conv1.weight", "grad_paper_feat_o_conv1.npy")] {
+    for (key, file) in [
+        ("conv1.weight", "grad_paper_conv1.npy"),
+        ("feat_o.conv1.weight", "grad_paper_feat_o_conv1.npy"),
+    ] {
         let var: &Var = &data[key];
         let g = grads.get(var.as_tensor()).expect("gradient").squeeze(2).unwrap();
         let want = npy(file);
-        let scale = want.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1e-3);
+        let scale = want
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+            .max(1e-3);
         let d = max_abs_diff(&g, &want);
-        assert!(d < 1e-4 * scale.max(1.0), "gradient of {key} differs from PyTorch by {d} (scale {scale})");
+        assert!(
+            d < 1e-4 * scale.max(1.0),
+            "gradient of {key} differs from PyTorch by {d} (scale {scale})"
+        );
     }
 }
 
@@ -107,10 +135,16 @@ fn a_state_dict_under_another_key_is_read_or_refused_never_zeroed() {
             // If the reader finds the tensors, they must be the real weights.
             let good = Checkpoint::read(&fixture("cvae.pth")).unwrap();
             let key = "obj_encoder.conv1.weight";
-            let t = ckpt.tensors.get(key).or_else(|| ckpt.tensors.get(&format!("model.{key}")));
+            let t = ckpt
+                .tensors
+                .get(key)
+                .or_else(|| ckpt.tensors.get(&format!("model.{key}")));
             let t = t.expect("weights found under their names");
             assert_eq!(max_abs_diff(t, &good.tensors[key]), 0.0);
         }
-        Err(e) => assert!(e.to_string().contains("zero") || e.to_string().contains("cvae_other_key"), "{e}"),
+        Err(e) => assert!(
+            e.to_string().contains("zero") || e.to_string().contains("cvae_other_key"),
+            "{e}"
+        ),
     }
 }

@@ -56,3 +56,23 @@ pub fn parse_shard(s: &str) -> Result<(usize, usize), String> {
     }
     Ok((i, n))
 }
+
+/// The compute device named `name`: `cpu`, or `cuda` / `cuda:K` when built with the `cuda`
+/// feature.
+pub fn device(name: &str) -> Result<candle_core::Device> {
+    match name {
+        "cpu" => Ok(candle_core::Device::Cpu),
+        cuda if cuda.starts_with("cuda") => {
+            let ordinal: usize = cuda
+                .strip_prefix("cuda")
+                .and_then(|s| s.strip_prefix(':'))
+                .unwrap_or("0")
+                .parse()?;
+            if !candle_core::utils::cuda_is_available() {
+                anyhow::bail!("--device {name}: this build has no CUDA support; rebuild with `cargo build --release --features cuda`");
+            }
+            Ok(candle_core::Device::new_cuda(ordinal)?)
+        }
+        other => anyhow::bail!("unknown device '{other}': use cpu or cuda"),
+    }
+}

@@ -1,10 +1,14 @@
 //! `grasptta`: the command-line tool.
 
 mod args;
+mod bench;
 mod convert;
 mod evaluate;
+mod forward;
 mod hand;
+mod presets;
 mod synth;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -35,6 +39,13 @@ enum Command {
     /// Converts real hand–object data sets (HO-3D, ObMan) into grasp sets.
     #[command(subcommand)]
     Convert(convert::ConvertCommand),
+    /// Evaluation-mode GraspCVAE or ContactNet pass on .npy inputs (checks a port or a checkpoint).
+    Forward(Box<forward::ForwardArgs>),
+    /// Trains GraspCVAE or ContactNet on grasp sets.
+    Train(Box<train::TrainArgs>),
+    /// Timings of the networks (`bench nets`), to compare with the PyTorch reference.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
 }
 
 fn main() {
@@ -47,6 +58,9 @@ fn main() {
         Command::Merge(args) => evaluate::run_merge(args),
         Command::Synth(args) => synth::run(*args),
         Command::Convert(cmd) => convert::run(cmd),
+        Command::Forward(args) => forward::run(*args),
+        Command::Train(args) => train::run(*args),
+        Command::Bench(cmd) => bench::run(cmd),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

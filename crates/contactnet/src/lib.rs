@@ -43,9 +43,14 @@ impl Variant {
 
     /// Parses [`Variant::name`].
     pub fn parse(s: &str) -> Option<Self> {
-        [Variant::Paper, Variant::Reference, Variant::ObjectOnly, Variant::GlobalOnly]
-            .into_iter()
-            .find(|v| v.name() == s)
+        [
+            Variant::Paper,
+            Variant::Reference,
+            Variant::ObjectOnly,
+            Variant::GlobalOnly,
+        ]
+        .into_iter()
+        .find(|v| v.name() == s)
     }
 }
 
@@ -80,6 +85,25 @@ impl ContactNetConfig {
         }
     }
 
+    /// The `default` preset: the paper variant at narrower widths (docs/training.md).
+    pub fn default_preset() -> Self {
+        let pointnet = |channels| PointNetConfig {
+            channels,
+            stn_channels: 3,
+            stn_widths: [32, 64, 256],
+            stn_fc: [128, 64],
+            widths: [64, 128, 512],
+        };
+        ContactNetConfig {
+            variant: Variant::Paper,
+            object: pointnet(4),
+            hand: Some(pointnet(3)),
+            head: vec![256, 128, 64],
+            object_points: 1024,
+            hand_points: 778,
+        }
+    }
+
     /// Width of the head's input.
     fn head_input(&self) -> usize {
         match self.variant {
@@ -95,7 +119,9 @@ impl ContactNetConfig {
         let object = PointNetConfig::infer(tensors, "feat_o.")?;
         let hand = PointNetConfig::infer(tensors, "feat_h.");
         let dims = |name: &str| tensors.get(name).map(|t| t.dims().to_vec());
-        let head: Vec<usize> = (1..).map_while(|i| dims(&format!("conv{i}.weight")).map(|d| d[0])).collect();
+        let head: Vec<usize> = (1..)
+            .map_while(|i| dims(&format!("conv{i}.weight")).map(|d| d[0]))
+            .collect();
         let head_in = dims("conv1.weight")?[1];
         let (variant, object_points, hand_points) = if let Some(fuse) = dims("convfuse.weight") {
             // [N, N + hand points, 1]: the fused rows become the N object points.
@@ -143,11 +169,17 @@ impl ContactNet {
         let hand = match (c.variant, &c.hand) {
             (Variant::ObjectOnly, _) => None,
             (_, Some(h)) if h.global() == c.object.global() && h.local() == c.object.local() => Some(h),
-            _ => candle_core::bail!("the {} ContactNet needs a hand encoder as wide as the object's", c.variant.name()),
+            _ => candle_core::bail!(
+                "the {} ContactNet needs a hand encoder as wide as the object's",
+                c.variant.name()
+            ),
         };
         let fuse = if c.variant == Variant::Reference {
             let (n, all) = (c.object_points, c.object_points + c.hand_points);
-            Some((Dense::conv(vb.pp("convfuse"), all, n)?, BatchNorm::new(vb.pp("bnfuse"), n)?))
+            Some((
+                Dense::conv(vb.pp("convfuse"), all, n)?,
+                BatchNorm::new(vb.pp("bnfuse"), n)?,
+            ))
         } else {
             None
         };
@@ -173,7 +205,10 @@ impl ContactNet {
 
     /// The network stored in `checkpoint` (architecture and variant read from its tensors),
     /// on `device`, with the `VarMap` holding its weights.
-    pub fn from_checkpoint(checkpoint: &Checkpoint, device: &Device) -> std::result::Result<(Self, VarMap), CheckpointError> {
+    pub fn from_checkpoint(
+        checkpoint: &Checkpoint,
+        device: &Device,
+    ) -> std::result::Result<(Self, VarMap), CheckpointError> {
         let config = ContactNetConfig::infer(&checkpoint.tensors).ok_or_else(|| CheckpointError::Mismatch {
             file: checkpoint.path.clone(),
             reason: "not a ContactNet checkpoint (no feat_o.* and conv1.. tensors)".into(),
@@ -208,11 +243,11 @@ impl ContactNet {
             Variant::Reference => {
                 let fh = fh.as_ref().expect("hand features");
                 let fused = self.fuse(&fo.global, &fo.local, &fh.global, &fh.local, train)?;
-                self.head[0].forward_bn(&fused, &self.bns[0], train)?.relu()?
+                self.head[0].forward_bn_relu(&fused, &self.bns[0], train)?
             }
         };
         for (dense, bn) in self.head[1..].iter().zip(&self.bns[1..]) {
-            x = dense.forward_bn(&x, bn, train)?.relu()?;
+            x = dense.forward_bn_relu(&x, bn, train)?;
         }
         let out = candle_nn::ops::sigmoid(&self.head[self.head.len() - 1].forward(&x)?)?.squeeze(2)?;
         // Global-only gives one value per object: the same for every point.
@@ -228,14 +263,17 @@ impl ContactNet {
             (dense.weight().clone(), dense.bias().clone())
         } else {
             let (s, t) = bn.scale_shift()?;
-            (dense.weight().broadcast_mul(&s.unsqueeze(1)?)?, ((dense.bias() * &s)? + t)?)
+            (
+                dense.weight().broadcast_mul(&s.unsqueeze(1)?)?,
+                ((dense.bias() * &s)? + t)?,
+            )
         };
         let g = global.dims()[1];
         let shared = global.matmul(&w.narrow(1, 0, g)?.contiguous()?.t()?)?.unsqueeze(1)?;
         let pre = match local {
             Some(l) => {
                 let wl = w.narrow(1, g, l.dims()[2])?.contiguous()?;
-                grasptta_pointnet::layers::affine(l, &wl, &bias)?.broadcast_add(&shared)?
+                grasptta_pointnet::layers::linear_map(l, &wl, Some(&bias))?.broadcast_add(&shared)?
             }
             None => shared.broadcast_add(&bias)?,
         };
@@ -262,7 +300,10 @@ impl ContactNet {
             (dense.weight().clone(), dense.bias().clone())
         } else {
             let (s, t) = bn.scale_shift()?;
-            (dense.weight().broadcast_mul(&s.unsqueeze(1)?)?, ((dense.bias() * &s)? + t)?)
+            (
+                dense.weight().broadcast_mul(&s.unsqueeze(1)?)?,
+                ((dense.bias() * &s)? + t)?,
+            )
         };
         let (wo, wh) = (w.narrow(1, 0, n)?.contiguous()?, w.narrow(1, n, v)?.contiguous()?);
         let g = go.dims()[1];

@@ -47,7 +47,10 @@ pub const CONTACT_FAR_CM: f64 = 50.0;
 /// square root keeps the gradient finite at D = 0 (and moves Ω there by 1e-6).
 pub fn contact_map(sq: &Tensor) -> Result<Tensor> {
     let d_cm = ((sq + 1e-16)?.sqrt()? * 100.0)?.clamp(0.0, CONTACT_FAR_CM)?;
-    ((d_cm * 2.0)?.exp()? + 1.0)?.recip()? * 2.0
+    // As 2·e / (1 + e) with e = exp(−2·d_cm) ≤ 1: e^(2·d) itself overflows f32 beyond 44 cm,
+    // and its gradient then becomes NaN.
+    let e = (d_cm * -2.0)?.exp()?;
+    (&e * 2.0)? / (e + 1.0)?
 }
 
 /// Ω of one distance `d_cm` (centimetres), on the CPU: 2 / (1 + e^(2·d_cm)).
@@ -117,6 +120,18 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn contact_map_gradient_stays_finite_far_away_in_f32() {
+        // 30 cm to 1 m: beyond 44 cm e^(2·d_cm) overflows f32.
+        let sq = Var::from_tensor(&Tensor::new(&[0.09f32, 0.2, 0.25, 1.0], &Device::Cpu).unwrap()).unwrap();
+        let omega = contact_map(sq.as_tensor()).unwrap();
+        let g = omega.sum_all().unwrap().backward().unwrap();
+        let g: Vec<f32> = g.get(sq.as_tensor()).unwrap().to_vec1().unwrap();
+        assert!(g.iter().all(|x| x.is_finite()), "{g:?}");
+        let v: Vec<f32> = omega.to_vec1().unwrap();
+        assert!((v[0] as f64 - contact_value(30.0)).abs() < 1e-30);
     }
 
     #[test]

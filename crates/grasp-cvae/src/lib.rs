@@ -7,5 +7,6 @@
 
 pub mod losses;
 pub mod model;
+pub mod train;
 
 pub use model::{prior_latents, CvaeConfig, CvaeOutput, GraspCvae};

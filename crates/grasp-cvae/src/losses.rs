@@ -59,7 +59,10 @@ impl HandObjectDistances {
         let normals = hand_normals(hand, faces)?;
         let v = gather_points(&hand.detach(), &idx)?;
         let n = gather_points(&normals, &idx)?;
-        let inside = ((v - object.detach())? * n)?.sum(D::Minus1)?.gt(0.0)?.to_dtype(hand.dtype())?;
+        let inside = ((v - object.detach())? * n)?
+            .sum(D::Minus1)?
+            .gt(0.0)?
+            .to_dtype(hand.dtype())?;
         Ok(HandObjectDistances { sq, prior_sq, inside })
     }
 }
@@ -145,7 +148,9 @@ pub fn hand_centric_loss(d: &HandObjectDistances, form: HandCentric) -> Result<T
 /// Σ D_prior,pred over them, averaged over the batch. `pred_prior_sq`, `gt_prior_sq` [B, N], m².
 pub fn hand_centric_gt_loss(pred_prior_sq: &Tensor, gt_prior_sq: &Tensor, threshold_m: f64) -> Result<Tensor> {
     let b = pred_prior_sq.dims()[0] as f64;
-    let mask = gt_prior_sq.le(threshold_m * threshold_m)?.to_dtype(pred_prior_sq.dtype())?;
+    let mask = gt_prior_sq
+        .le(threshold_m * threshold_m)?
+        .to_dtype(pred_prior_sq.dtype())?;
     (pred_prior_sq * mask)?.sum_all()? / b
 }
 
@@ -173,7 +178,9 @@ mod tests {
 
     fn random(shape: (usize, usize, usize), scale: f64, seed: u64) -> Vec<f64> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        (0..shape.0 * shape.1 * shape.2).map(|_| rng.random_range(-scale..scale)).collect()
+        (0..shape.0 * shape.1 * shape.2)
+            .map(|_| rng.random_range(-scale..scale))
+            .collect()
     }
 
     fn t3(v: &[f64], shape: (usize, usize, usize)) -> Tensor {
@@ -188,14 +195,24 @@ mod tests {
     fn check_gradient(x: &[f64], shape: (usize, usize, usize), loss: impl Fn(&Tensor) -> Tensor) {
         let var = Var::from_tensor(&t3(x, shape)).unwrap();
         let grads = loss(var.as_tensor()).backward().unwrap();
-        let g: Vec<f64> = grads.get(var.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let g: Vec<f64> = grads
+            .get(var.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
         for i in 0..x.len() {
             let h = 1e-4 * x[i].abs() + 1e-9;
             let (mut up, mut down) = (x.to_vec(), x.to_vec());
             up[i] += h;
             down[i] -= h;
             let fd = (scalar(&loss(&t3(&up, shape))) - scalar(&loss(&t3(&down, shape)))) / (2.0 * h);
-            assert!((fd - g[i]).abs() <= 1e-5 * (1.0 + fd.abs()), "coordinate {i}: analytic {} vs finite difference {fd}", g[i]);
+            assert!(
+                (fd - g[i]).abs() <= 1e-5 * (1.0 + fd.abs()),
+                "coordinate {i}: analytic {} vs finite difference {fd}",
+                g[i]
+            );
         }
     }
 
@@ -214,7 +231,12 @@ mod tests {
     fn kld_is_the_closed_form_gaussian_divergence() {
         let (mu, lv) = (random((1, 2, 4), 1.0, 3), random((1, 2, 4), 1.0, 4));
         // KL(N(μ, σ²) ‖ N(0, 1)) = ½(σ² + μ² − 1 − ln σ²) per dimension.
-        let direct: f64 = mu.iter().zip(&lv).map(|(m, l)| 0.5 * (l.exp() + m * m - 1.0 - l)).sum::<f64>() / 2.0;
+        let direct: f64 = mu
+            .iter()
+            .zip(&lv)
+            .map(|(m, l)| 0.5 * (l.exp() + m * m - 1.0 - l))
+            .sum::<f64>()
+            / 2.0;
         let t = |v: &[f64]| Tensor::from_vec(v.to_vec(), (2, 4), &Device::Cpu).unwrap();
         assert!((scalar(&kld(&t(&mu), &t(&lv)).unwrap()) - direct).abs() < 1e-12);
         check_gradient(&mu, (1, 2, 4), |x| kld(&x.reshape((2, 4)).unwrap(), &t(&lv)).unwrap());
@@ -314,7 +336,11 @@ mod tests {
         let want = 3000.0 * reference / count;
         assert!((got - want).abs() < 1e-9 * want, "{got} vs {want}");
         // L_H(gt) with the ground truth moved 5 mm: the mask comes from the ground truth.
-        let gt: Vec<f64> = hand.iter().enumerate().map(|(i, x)| if i % 3 == 0 { x + 0.005 } else { *x }).collect();
+        let gt: Vec<f64> = hand
+            .iter()
+            .enumerate()
+            .map(|(i, x)| if i % 3 == 0 { x + 0.005 } else { *x })
+            .collect();
         let dg = HandObjectDistances::new(&objt, &t3(&gt, (1, v, 3)), &faces, &prior).unwrap();
         let want: f64 = (0..n)
             .filter(|&i| nearest(&prior, &gt, &obj[3 * i..3 * i + 3]) <= t_paper * t_paper)
@@ -339,17 +365,34 @@ mod tests {
     #[test]
     fn object_centric_losses_compare_maps_and_distances() {
         let (pred, gt) = (random((1, 2, 6), 1e-4, 6), random((1, 2, 6), 1e-4, 7));
-        let (pred, gt): (Vec<f64>, Vec<f64>) = (pred.iter().map(|x| x.abs()).collect(), gt.iter().map(|x| x.abs()).collect());
+        let (pred, gt): (Vec<f64>, Vec<f64>) = (
+            pred.iter().map(|x| x.abs()).collect(),
+            gt.iter().map(|x| x.abs()).collect(),
+        );
         let omega = |sq: f64| 2.0 / (1.0 + (200.0 * (sq + 1e-16).sqrt()).exp());
-        let want: f64 = pred.iter().zip(&gt).map(|(p, g)| (omega(*p) - omega(*g)).powi(2)).sum::<f64>() / 12.0;
+        let want: f64 = pred
+            .iter()
+            .zip(&gt)
+            .map(|(p, g)| (omega(*p) - omega(*g)).powi(2))
+            .sum::<f64>()
+            / 12.0;
         let t = |v: &[f64]| Tensor::from_vec(v.to_vec(), (2, 6), &Device::Cpu).unwrap();
         let gt_map = t(&gt.iter().map(|g| omega(*g)).collect::<Vec<_>>());
         let got = scalar(&object_centric_loss(&t(&pred), &gt_map).unwrap());
         assert!((got - want).abs() < 1e-12, "{got} vs {want}");
         let cm = |sq: f64| 100.0 * (sq + 1e-16).sqrt();
-        let want: f64 = pred.iter().zip(&gt).map(|(p, g)| (cm(*p) - cm(*g)).powi(2)).sum::<f64>() / 12.0;
+        let want: f64 = pred
+            .iter()
+            .zip(&gt)
+            .map(|(p, g)| (cm(*p) - cm(*g)).powi(2))
+            .sum::<f64>()
+            / 12.0;
         assert!((scalar(&object_distance_loss(&t(&pred), &t(&gt)).unwrap()) - want).abs() < 1e-10);
-        check_gradient(&pred, (1, 2, 6), |x| object_centric_loss(&x.reshape((2, 6)).unwrap(), &gt_map).unwrap());
-        check_gradient(&pred, (1, 2, 6), |x| object_distance_loss(&x.reshape((2, 6)).unwrap(), &t(&gt)).unwrap());
+        check_gradient(&pred, (1, 2, 6), |x| {
+            object_centric_loss(&x.reshape((2, 6)).unwrap(), &gt_map).unwrap()
+        });
+        check_gradient(&pred, (1, 2, 6), |x| {
+            object_distance_loss(&x.reshape((2, 6)).unwrap(), &t(&gt)).unwrap()
+        });
     }
 }

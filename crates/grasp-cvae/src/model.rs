@@ -42,12 +42,31 @@ impl CvaeConfig {
         }
     }
 
+    /// The `default` preset: narrower, sized to train on two CPU cores in about an hour
+    /// (docs/training.md gives the measurements behind it).
+    pub fn default_preset() -> Self {
+        let pointnet = |channels| PointNetConfig {
+            channels,
+            stn_channels: 3,
+            stn_widths: [32, 64, 256],
+            stn_fc: [128, 64],
+            widths: [64, 128, 512],
+        };
+        CvaeConfig {
+            object: pointnet(4),
+            hand: pointnet(3),
+            encoder: vec![512, 256],
+            latent: 32,
+            decoder: vec![512, 256],
+            params: 61,
+        }
+    }
+
     /// Reads the architecture from a state dict's tensor shapes; `None` if it is not a GraspCVAE.
     pub fn infer(tensors: &HashMap<String, Tensor>) -> Option<Self> {
         let out = |name: String| tensors.get(&name).map(|t| t.dims()[0]);
-        let layers = |prefix: &str| -> Vec<usize> {
-            (0..).map_while(|i| out(format!("{prefix}.MLP.L{i}.weight"))).collect()
-        };
+        let layers =
+            |prefix: &str| -> Vec<usize> { (0..).map_while(|i| out(format!("{prefix}.MLP.L{i}.weight"))).collect() };
         let encoder = layers("cvae.encoder");
         let mut decoder = layers("cvae.decoder");
         let latent = out("cvae.encoder.linear_means.weight".into())?;
@@ -124,7 +143,10 @@ impl GraspCvae {
 
     /// The network stored in `checkpoint` (architecture read from its tensors), on `device`,
     /// with the `VarMap` holding its weights.
-    pub fn from_checkpoint(checkpoint: &Checkpoint, device: &Device) -> std::result::Result<(Self, VarMap), CheckpointError> {
+    pub fn from_checkpoint(
+        checkpoint: &Checkpoint,
+        device: &Device,
+    ) -> std::result::Result<(Self, VarMap), CheckpointError> {
         let config = CvaeConfig::infer(&checkpoint.tensors).ok_or_else(|| CheckpointError::Mismatch {
             file: checkpoint.path.clone(),
             reason: "not a GraspCVAE checkpoint (no obj_encoder.*, hand_encoder.* and cvae.* tensors)".into(),

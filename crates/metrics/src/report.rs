@@ -245,6 +245,85 @@ pub fn write_scatter_png(path: &Path, sets: &[ScatterSet]) -> Result<(), Geometr
     image.save_png(path)
 }
 
+/// One curve of [`curves_image`]: a label and (x, y) points.
+#[derive(Debug, Clone)]
+pub struct Curve {
+    /// Legend label.
+    pub label: String,
+    /// (epoch, value) points.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// Training curves (e.g. the training and validation loss per epoch) on a log-scale y axis,
+/// `width` × `height` pixels. Non-positive values are left out (a log axis cannot show them).
+pub fn curves_image(title: &str, y_label: &str, curves: &[Curve], width: u32, height: u32) -> Result<Image, String> {
+    register_font();
+    let mut rgb = vec![255u8; 3 * (width * height) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
+        let all = || {
+            curves
+                .iter()
+                .flat_map(|c| c.points.iter())
+                .filter(|p| p.1 > 0.0 && p.1.is_finite())
+        };
+        let x_max = all().map(|p| p.0).fold(1.0, f64::max);
+        let y_min = all().map(|p| p.1).fold(f64::INFINITY, f64::min).min(1.0);
+        let y_max = all().map(|p| p.1).fold(0.0, f64::max).max(y_min * 10.0);
+        let err = |e: DrawingAreaErrorKind<_>| format!("cannot draw the plot: {e}");
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", (width / 40).clamp(10, 22)))
+            .margin(16)
+            .x_label_area_size(44)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..x_max, (y_min * 0.8..y_max * 1.25).log_scale())
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("Epoch")
+            .y_desc(y_label)
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(err)?;
+        for (i, c) in curves.iter().enumerate() {
+            let colour = SET_COLOURS[i % SET_COLOURS.len()];
+            let pts: Vec<(f64, f64)> = c
+                .points
+                .iter()
+                .copied()
+                .filter(|p| p.1 > 0.0 && p.1.is_finite())
+                .collect();
+            chart
+                .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))
+                .map_err(err)?
+                .label(c.label.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
+            chart
+                .draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+                .map_err(err)?;
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(err)?;
+        root.present().map_err(err)?;
+    }
+    Ok(Image { width, height, rgb })
+}
+
+/// [`curves_image`] at 900 × 600, written to `path` as PNG.
+pub fn write_curves_png(path: &Path, title: &str, y_label: &str, curves: &[Curve]) -> Result<(), GeometryError> {
+    let image = curves_image(title, y_label, curves, 900, 600).map_err(|reason| GeometryError::Invalid {
+        file: Some(path.to_path_buf()),
+        reason,
+    })?;
+    image.save_png(path)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -110,12 +110,19 @@ pub fn decompose(object: &Mesh, config: &SimulationConfig) -> SharedShape {
         max_convex_hulls: config.max_convex_hulls,
         ..Default::default()
     };
-    let parts = VHACD::decompose(&params, &points, &object.triangles, true)
-        .compute_exact_convex_hulls(&points, &object.triangles)
-        .into_iter()
-        .map(|(p, _)| p)
-        .collect();
-    compound(parts, config.max_hull_vertices)
+    // parry's exact hulls unwrap an internal hull computation that can fail on degenerate
+    // parts (seen once in 700 procedural objects); such an object falls back to its convex hull.
+    let decomposed = std::panic::catch_unwind(|| {
+        VHACD::decompose(&params, &points, &object.triangles, true)
+            .compute_exact_convex_hulls(&points, &object.triangles)
+            .into_iter()
+            .map(|(p, _)| p)
+            .collect::<Vec<_>>()
+    });
+    match decomposed {
+        Ok(parts) => compound(parts, config.max_hull_vertices),
+        Err(_) => compound(vec![points], config.max_hull_vertices),
+    }
 }
 
 /// A compound of the convex hulls of `parts`, each reduced to at most `max_vertices` vertices.

@@ -36,7 +36,8 @@ pub enum CheckpointError {
 pub struct Checkpoint {
     /// Where it was read from.
     pub path: PathBuf,
-    /// Tensors by state-dict key (PyTorch's `num_batches_tracked` counters dropped).
+    /// Tensors by state-dict key (PyTorch's `num_batches_tracked` counters and a training
+    /// checkpoint's optimiser moments dropped).
     pub tensors: HashMap<String, Tensor>,
 }
 
@@ -54,7 +55,9 @@ impl Checkpoint {
             match nested {
                 Ok(t) if !t.is_empty() => t,
                 _ => candle_core::pickle::read_all(path).map_err(|e| {
-                    read_err(format!("not a PyTorch zip checkpoint ({e}); the legacy pre-1.6 format is not read"))
+                    read_err(format!(
+                        "not a PyTorch zip checkpoint ({e}); the legacy pre-1.6 format is not read"
+                    ))
                 })?,
             }
         } else {
@@ -65,7 +68,7 @@ impl Checkpoint {
         };
         let mut tensors = HashMap::new();
         for (name, t) in raw {
-            if name.ends_with("num_batches_tracked") {
+            if name.ends_with("num_batches_tracked") || name.starts_with(crate::training::OPTIMIZER_PREFIX) {
                 continue;
             }
             let t = t.to_dtype(DType::F32)?.to_device(&Device::Cpu)?;
@@ -73,7 +76,8 @@ impl Checkpoint {
         }
         if tensors.is_empty() {
             return Err(read_err(
-                "holds no tensors under 'network' or at the top level (is the state dict nested under another key?)".into(),
+                "holds no tensors under 'network' or at the top level (is the state dict nested under another key?)"
+                    .into(),
             ));
         }
         // candle's pickle reader returns zeros for tensors it cannot place (a state dict under
@@ -112,7 +116,11 @@ impl Checkpoint {
         let mut missing: Vec<&String> = data.keys().filter(|k| !self.tensors.contains_key(*k)).collect();
         missing.sort();
         if !missing.is_empty() {
-            return Err(mismatch(format!("missing {} tensors, e.g. {:?}", missing.len(), &missing[..missing.len().min(5)])));
+            return Err(mismatch(format!(
+                "missing {} tensors, e.g. {:?}",
+                missing.len(),
+                &missing[..missing.len().min(5)]
+            )));
         }
         let mut extra: Vec<&String> = self.tensors.keys().filter(|k| !data.contains_key(*k)).collect();
         extra.sort();
@@ -126,7 +134,11 @@ impl Checkpoint {
         for (name, var) in data.iter() {
             let t = &self.tensors[name];
             if t.dims() != var.dims() {
-                return Err(mismatch(format!("{name} is {:?}, the network wants {:?}", t.dims(), var.dims())));
+                return Err(mismatch(format!(
+                    "{name} is {:?}, the network wants {:?}",
+                    t.dims(),
+                    var.dims()
+                )));
             }
             var.set(&t.to_dtype(var.dtype())?.to_device(var.device())?)?;
         }
@@ -134,29 +146,39 @@ impl Checkpoint {
     }
 }
 
-/// Writes the variables of `varmap` as safetensors to `path` atomically (a temporary file,
-/// then a rename), so an interrupted run never leaves half a file.
+/// Writes the variables of `varmap` (the network's weights) as safetensors to `path` atomically.
 pub fn save_safetensors(varmap: &VarMap, path: &Path) -> Result<(), CheckpointError> {
-    let data = varmap.data().lock().expect("VarMap lock");
-    let mut tensors = HashMap::new();
-    for (name, var) in data.iter() {
-        tensors.insert(name.clone(), var.as_tensor().to_device(&Device::Cpu)?.contiguous()?);
+    let tensors: Vec<(String, Tensor)> = {
+        let data = varmap.data().lock().expect("VarMap lock");
+        data.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect()
+    };
+    let cpu = tensors
+        .into_iter()
+        .map(|(k, t)| Ok((k, t.to_device(&Device::Cpu)?.to_dtype(DType::F32)?.contiguous()?)))
+        .collect::<candle_core::Result<Vec<_>>>()?;
+    let bytes =
+        safetensors::serialize(cpu.iter().map(|(k, t)| (k.as_str(), t)), None).map_err(|e| CheckpointError::Read {
+            file: path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+    write_atomic(path, &bytes)
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename, so that an interrupted run
+/// never leaves half a file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    let io = |file: &Path, e: std::io::Error| CheckpointError::Read {
+        file: file.to_path_buf(),
+        reason: format!("cannot write: {e}"),
+    };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
     }
-    drop(data);
     let mut tmp = path.as_os_str().to_os_string();
     tmp.push(format!(".tmp{}", std::process::id()));
     let tmp = PathBuf::from(tmp);
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| CheckpointError::Read {
-            file: dir.to_path_buf(),
-            reason: e.to_string(),
-        })?;
-    }
-    candle_core::safetensors::save(&tensors, &tmp)?;
-    std::fs::rename(&tmp, path).map_err(|e| CheckpointError::Read {
-        file: path.to_path_buf(),
-        reason: format!("cannot write: {e}"),
-    })
+    std::fs::write(&tmp, bytes).map_err(|e| io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| io(path, e))
 }
 
 /// Builds a network with fresh variables on `device` (f32) through `make`, then copies the

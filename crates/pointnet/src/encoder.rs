@@ -3,11 +3,11 @@
 
 use std::collections::HashMap;
 
-use candle_core::{Result, Tensor, D};
+use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
-use crate::layers::{BatchNorm, Dense};
+use crate::layers::{max_over_points, BatchNorm, Dense};
 
 /// Widths of one PointNet encoder. Every width is a field; `reference` gives the paper's.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -52,7 +52,11 @@ impl PointNetConfig {
     /// Reads the widths from the shapes of a state dict's tensors under `prefix` (e.g.
     /// `obj_encoder.`); `None` when the keys are not there.
     pub fn infer(tensors: &HashMap<String, Tensor>, prefix: &str) -> Option<Self> {
-        let shape = |name: &str| tensors.get(&format!("{prefix}{name}.weight")).map(|t| t.dims().to_vec());
+        let shape = |name: &str| {
+            tensors
+                .get(&format!("{prefix}{name}.weight"))
+                .map(|t| t.dims().to_vec())
+        };
         let out_in = |name: &str| shape(name).map(|d| (d[0], d[1]));
         let (s1, stn_channels) = out_in("stn.conv1")?;
         let (s2, _) = out_in("stn.conv2")?;
@@ -112,12 +116,12 @@ impl Stn3d {
     /// transformed as row vectors, p' = p·T.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let b = x.dims()[0];
-        let h = self.conv1.forward_bn(x, &self.bn1, train)?.relu()?;
-        let h = self.conv2.forward_bn(&h, &self.bn2, train)?.relu()?;
-        let h = self.conv3.forward_bn(&h, &self.bn3, train)?.relu()?;
-        let g = h.max(D::Minus2)?;
-        let g = self.fc1.forward_bn(&g, &self.bn4, train)?.relu()?;
-        let g = self.fc2.forward_bn(&g, &self.bn5, train)?.relu()?;
+        let h = self.conv1.forward_bn_relu(x, &self.bn1, train)?;
+        let h = self.conv2.forward_bn_relu(&h, &self.bn2, train)?;
+        let h = self.conv3.forward_bn_relu(&h, &self.bn3, train)?;
+        let g = max_over_points(&h)?;
+        let g = self.fc1.forward_bn_relu(&g, &self.bn4, train)?;
+        let g = self.fc2.forward_bn_relu(&g, &self.bn5, train)?;
         let identity = Tensor::eye(3, g.dtype(), g.device())?.reshape(9)?;
         self.fc3.forward(&g)?.broadcast_add(&identity)?.reshape((b, 3, 3))
     }
@@ -186,20 +190,25 @@ impl PointNetEncoder {
     pub fn forward_t(&self, points: &Tensor, train: bool) -> Result<PointFeatures> {
         let (_, _, c) = points.dims3()?;
         if c != self.config.channels {
-            candle_core::bail!("this PointNet takes {} channels per point, got {c}", self.config.channels);
+            candle_core::bail!(
+                "this PointNet takes {} channels per point, got {c}",
+                self.config.channels
+            );
         }
-        let trans = self.stn.forward_t(&points.narrow(2, 0, self.config.stn_channels)?, train)?;
+        let trans = self
+            .stn
+            .forward_t(&points.narrow(2, 0, self.config.stn_channels)?, train)?;
         let xyz = points.narrow(2, 0, 3)?.contiguous()?.matmul(&trans)?;
         let x = if c > 3 {
             Tensor::cat(&[&xyz, &points.narrow(2, 3, c - 3)?], 2)?
         } else {
             xyz
         };
-        let local = self.conv1.forward_bn(&x, &self.bn1, train)?.relu()?;
-        let h = self.conv2.forward_bn(&local, &self.bn2, train)?.relu()?;
+        let local = self.conv1.forward_bn_relu(&x, &self.bn1, train)?;
+        let h = self.conv2.forward_bn_relu(&local, &self.bn2, train)?;
         let h = self.conv3.forward_bn(&h, &self.bn3, train)?;
         Ok(PointFeatures {
-            global: h.max(D::Minus2)?,
+            global: max_over_points(&h)?,
             local,
         })
     }
@@ -209,7 +218,10 @@ impl PointNetEncoder {
 /// object's bounding-box diagonal `scale` [B] (metres) appended to every point → [B, N, 4].
 pub fn with_scale_channel(points: &Tensor, scale: &Tensor) -> Result<Tensor> {
     let (b, n, _) = points.dims3()?;
-    let s = scale.reshape((b, 1, 1))?.broadcast_as((b, n, 1))?.to_dtype(points.dtype())?;
+    let s = scale
+        .reshape((b, 1, 1))?
+        .broadcast_as((b, n, 1))?
+        .to_dtype(points.dtype())?;
     Tensor::cat(&[points, &s], 2)
 }
 

@@ -1,7 +1,7 @@
 //! The two layers every network of the method is built from, in points-major layout
 //! (`[.., C]`: channels last, any number of leading axes).
 
-use candle_core::{Result, Tensor, Var};
+use candle_core::{DType, Result, Tensor, Var};
 use candle_nn::{Init, VarBuilder};
 
 /// A dense map y = x·Wᵀ + b over the last axis. It holds PyTorch's `Conv1d(in, out, 1)` (weight
@@ -56,32 +56,83 @@ impl Dense {
 
     /// y = x·Wᵀ + b for `x` [.., in] → [.., out].
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        affine(x, &self.weight, &self.bias)
+        linear_map(x, &self.weight, Some(&self.bias))
     }
 
     /// The dense map followed by `bn`: in training the batch statistics of x·Wᵀ + b are used
     /// (and the running statistics updated); in evaluation the BatchNorm is folded into the
     /// weights (W' = s·W, b' = s·b + t), which is exact and saves a pass over the output.
     pub fn forward_bn(&self, x: &Tensor, bn: &BatchNorm, train: bool) -> Result<Tensor> {
+        self.forward_bn_act(x, bn, train, false)
+    }
+
+    /// [`Dense::forward_bn`] followed by a ReLU (fused with the BatchNorm in training).
+    pub fn forward_bn_relu(&self, x: &Tensor, bn: &BatchNorm, train: bool) -> Result<Tensor> {
+        self.forward_bn_act(x, bn, train, true)
+    }
+
+    fn forward_bn_act(&self, x: &Tensor, bn: &BatchNorm, train: bool, relu: bool) -> Result<Tensor> {
+        if x.device().is_cpu() && x.dtype() == DType::F32 {
+            return self.fused(x, bn, train, relu);
+        }
         if train {
-            bn.forward_t(&self.forward(x)?, true)
+            // In training the bias only shifts the batch mean, which BatchNorm removes: it is
+            // left out of the product and only added to the running mean (exact; its gradient is 0).
+            bn.train_shifted(&linear_map(x, &self.weight, None)?, Some(&self.bias), relu)
         } else {
             let (s, t) = bn.scale_shift()?;
             let w = self.weight.broadcast_mul(&s.unsqueeze(1)?)?;
             let b = ((&self.bias * &s)? + t)?;
-            affine(x, &w, &b)
+            let y = linear_map(x, &w, Some(&b))?;
+            if relu {
+                y.relu()
+            } else {
+                Ok(y)
+            }
         }
+    }
+
+    /// The CPU form: the whole layer as one fused operation (see `fused_bn::DenseOp`). In
+    /// training the bias is left out (BatchNorm removes it) and added to the running mean; in
+    /// evaluation BatchNorm is folded into a per-channel scale and shift.
+    fn fused(&self, x: &Tensor, bn: &BatchNorm, train: bool, relu: bool) -> Result<Tensor> {
+        let dims = x.dims().to_vec();
+        let input = dims[dims.len() - 1];
+        let rows = x.elem_count() / input;
+        let flat = x.reshape((rows, input))?.contiguous()?;
+        let y = if train {
+            if rows < 2 {
+                candle_core::bail!("BatchNorm in training needs more than one value per channel, got {dims:?}");
+            }
+            let op = crate::fused_bn::DenseOp::new(true, relu, bn.eps);
+            let stats = op.stats();
+            let p = Tensor::stack(&[&bn.weight, &bn.bias], 0)?;
+            let y = flat.apply_op3(&self.weight, &p, op)?;
+            let (mean, var) = stats.batch_stats().expect("forward ran");
+            let c = mean.len();
+            let dev = x.device();
+            let mean = (Tensor::from_vec(mean, c, dev)? + self.bias.detach())?;
+            bn.update_running(&mean, &Tensor::from_vec(var, c, dev)?, rows)?;
+            y
+        } else {
+            let (s, t) = bn.scale_shift()?;
+            let p = Tensor::stack(&[&s, &((&self.bias * &s)? + t)?], 0)?;
+            flat.apply_op3(&self.weight, &p, crate::fused_bn::DenseOp::new(false, relu, bn.eps))?
+        };
+        let mut out = dims;
+        *out.last_mut().expect("rank ≥ 1") = self.output();
+        y.reshape(out)
     }
 }
 
-/// x·wᵀ + b over the last axis of `x` [.., in], `w` [out, in], `b` [out].
-pub fn affine(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
+/// x·wᵀ (+ b) over the last axis of `x` [.., in], `w` [out, in], `b` [out].
+pub fn linear_map(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
     let dims = x.dims().to_vec();
     let rows: usize = dims[..dims.len() - 1].iter().product();
-    let y = x
-        .reshape((rows, dims[dims.len() - 1]))?
-        .matmul(&w.t()?)?
-        .broadcast_add(b)?;
+    let mut y = x.reshape((rows, dims[dims.len() - 1]))?.matmul(&w.t()?)?;
+    if let Some(b) = b {
+        y = y.broadcast_add(b)?;
+    }
     let mut out = dims;
     *out.last_mut().expect("rank ≥ 1") = w.dims()[0];
     y.reshape(out)
@@ -130,37 +181,80 @@ impl BatchNorm {
             let (s, t) = self.scale_shift()?;
             return x.broadcast_mul(&s)?.broadcast_add(&t);
         }
+        self.train_shifted(x, None, false)
+    }
+
+    /// Training mode on `x` [.., C]; the running mean records the batch mean plus `shift` [C]
+    /// (the bias of a preceding dense map that was left out of `x`).
+    fn train_shifted(&self, x: &Tensor, shift: Option<&Tensor>, relu: bool) -> Result<Tensor> {
         let dims = x.dims().to_vec();
         let c = dims[dims.len() - 1];
         let rows = x.elem_count() / c;
         if rows < 2 {
             candle_core::bail!("BatchNorm in training needs more than one value per channel, got {dims:?}");
         }
-        let flat = x.reshape((rows, c))?;
-        // Column sums as one matrix product (ones · x): much faster than a strided reduction.
-        let ones = Tensor::ones((1, rows), x.dtype(), x.device())?;
-        let mean = (ones.matmul(&flat)? / rows as f64)?;
-        let centred = flat.broadcast_sub(&mean)?;
-        let var = (ones.matmul(&centred.sqr()?)? / rows as f64)?;
-        let m = self.momentum;
-        let unbiased = (var.detach().squeeze(0)? * (rows as f64 / (rows as f64 - 1.0)))?;
-        self.running_mean
-            .set(&((self.running_mean.as_tensor() * (1.0 - m))? + (mean.detach().squeeze(0)? * m)?)?)?;
-        self.running_var
-            .set(&((self.running_var.as_tensor() * (1.0 - m))? + (unbiased * m)?)?)?;
-        let normed = centred.broadcast_div(&(var + self.eps)?.sqrt()?)?;
-        normed
-            .broadcast_mul(&self.weight)?
-            .broadcast_add(&self.bias)?
-            .reshape(dims)
+        let flat = x.reshape((rows, c))?.contiguous()?;
+        let (y, mean, var) = if flat.device().is_cpu() && flat.dtype() == DType::F32 {
+            let (mean, var) = {
+                let (storage, layout) = flat.storage_and_layout();
+                let candle_core::Storage::Cpu(candle_core::CpuStorage::F32(v)) = &*storage else {
+                    unreachable!("checked CPU f32")
+                };
+                let (a, b) = layout.contiguous_offsets().expect("contiguous");
+                crate::fused_bn::batch_stats(&v[a..b], rows, c)
+            };
+            let inv_std = var.iter().map(|v| 1.0 / (v + self.eps as f32).sqrt()).collect();
+            let op = crate::fused_bn::BnTrain {
+                mean: mean.clone(),
+                inv_std,
+                relu,
+            };
+            let y = flat.apply_op3(&self.weight, &self.bias, op)?;
+            let dev = flat.device();
+            (y, Tensor::from_vec(mean, c, dev)?, Tensor::from_vec(var, c, dev)?)
+        } else {
+            // Other devices: the same with tensor ops. Column sums as one matrix product.
+            let ones = Tensor::ones((1, rows), x.dtype(), x.device())?;
+            let mean = (ones.matmul(&flat)? / rows as f64)?;
+            let centred = flat.broadcast_sub(&mean)?;
+            let var = (ones.matmul(&centred.sqr()?)? / rows as f64)?;
+            let mut y = centred
+                .broadcast_div(&(&var + self.eps)?.sqrt()?)?
+                .broadcast_mul(&self.weight)?
+                .broadcast_add(&self.bias)?;
+            if relu {
+                y = y.relu()?;
+            }
+            (y, mean.detach().squeeze(0)?, var.detach().squeeze(0)?)
+        };
+        let mean_run = match shift {
+            Some(b) => (mean + b.detach())?,
+            None => mean,
+        };
+        self.update_running(&mean_run, &var, rows)?;
+        y.reshape(dims)
     }
+
+    /// Moves the running statistics towards a batch's mean and biased variance over `rows` values
+    /// (PyTorch's rule: momentum 0.1, the variance made unbiased).
+    fn update_running(&self, mean: &Tensor, var: &Tensor, rows: usize) -> Result<()> {
+        let m = self.momentum;
+        let unbiased = (var * (rows as f64 / (rows as f64 - 1.0)))?;
+        self.running_mean
+            .set(&((self.running_mean.as_tensor() * (1.0 - m))? + (mean * m)?)?)?;
+        self.running_var
+            .set(&((self.running_var.as_tensor() * (1.0 - m))? + (unbiased * m)?)?)
+    }
+
     /// Normalises `x` [B, C, M] over its axis 1 (statistics over B and M) — for the reference
     /// ContactNet's `bnfuse`, whose channels are the fused points.
     pub fn forward_t_axis1(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let (b, c, m) = x.dims3()?;
         if !train {
             let (s, t) = self.scale_shift()?;
-            return x.broadcast_mul(&s.reshape((1, c, 1))?)?.broadcast_add(&t.reshape((1, c, 1))?);
+            return x
+                .broadcast_mul(&s.reshape((1, c, 1))?)?
+                .broadcast_add(&t.reshape((1, c, 1))?);
         }
         let rows = (b * m) as f64;
         let mean = (x.sum_keepdim(2)?.sum_keepdim(0)? / rows)?;
@@ -176,5 +270,15 @@ impl BatchNorm {
             .broadcast_div(&(var + self.eps)?.sqrt()?)?
             .broadcast_mul(&self.weight.reshape((1, c, 1))?)?
             .broadcast_add(&self.bias.reshape((1, c, 1))?)
+    }
+}
+
+/// The maximum over the points axis, [B, N, C] → [B, C]. On the CPU in f32 one fused pass that
+/// sends the gradient to the first maximum only (as PyTorch); elsewhere candle's `max`.
+pub fn max_over_points(x: &Tensor) -> Result<Tensor> {
+    if x.device().is_cpu() && x.dtype() == DType::F32 && x.rank() == 3 {
+        x.contiguous()?.apply_op1(crate::fused_bn::MaxOverPoints::new())
+    } else {
+        x.max(1)
     }
 }

@@ -9,7 +9,9 @@
 
 pub mod checkpoint;
 pub mod encoder;
+mod fused_bn;
 pub mod layers;
+pub mod training;
 
 pub use checkpoint::{Checkpoint, CheckpointError};
 pub use encoder::{bounding_box_diagonal, with_scale_channel, PointFeatures, PointNetConfig, PointNetEncoder, Stn3d};

@@ -1,0 +1,203 @@
+//! `grasptta forward` against the PyTorch fixture, and `grasptta train`: exact resumption,
+//! logs, ablation switches and the NaN guard.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use candle_core::{DType, Tensor};
+
+fn grasptta(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_grasptta"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn nets() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/nets")
+}
+
+fn grasps() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../data/grasps")
+        .to_str()
+        .unwrap()
+        .to_string()
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("grasptta-nets-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    let p = d.join(name);
+    std::fs::remove_dir_all(&p).ok();
+    p
+}
+
+fn npy(p: &Path) -> Tensor {
+    Tensor::read_npy(p).unwrap().to_dtype(DType::F32).unwrap()
+}
+
+fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+    assert_eq!(a.dims(), b.dims());
+    (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar().unwrap()
+}
+
+fn ok(out: &std::process::Output) {
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+#[test]
+fn forward_reproduces_pytorch_for_every_fixture_checkpoint() {
+    let f = |n: &str| nets().join(n).to_str().unwrap().to_string();
+    let out = tmp("forward");
+    std::fs::create_dir_all(&out).unwrap();
+    let o = |n: &str| out.join(n).to_str().unwrap().to_string();
+    // The scale channel is computed from the points, as the fixture did.
+    ok(&grasptta(&[
+        "forward",
+        "cvae",
+        "--weights",
+        &f("cvae.pth"),
+        "--object",
+        &f("object.npy"),
+        "--z",
+        &f("z.npy"),
+        "--out",
+        &o("cvae.npy"),
+    ]));
+    let d = max_diff(&npy(&out.join("cvae.npy")), &npy(&nets().join("cvae_sample.npy")));
+    assert!(d < 1e-4, "cvae: {d}");
+    for variant in ["paper", "reference", "object_only", "global_only"] {
+        let w = f(&format!("contactnet_{variant}.pth"));
+        let r = o(&format!("{variant}.npy"));
+        ok(&grasptta(&[
+            "forward",
+            "contactnet",
+            "--weights",
+            &w,
+            "--object",
+            &f("object.npy"),
+            "--hand",
+            &f("hand.npy"),
+            "--out",
+            &r,
+        ]));
+        let d = max_diff(
+            &npy(Path::new(&r)),
+            &npy(&nets().join(format!("contact_{variant}.npy"))),
+        );
+        assert!(d < 1e-4, "{variant}: {d}");
+    }
+    // Bad input: a clear message, no panic.
+    let bad = grasptta(&[
+        "forward",
+        "contactnet",
+        "--weights",
+        &f("contactnet_paper.pth"),
+        "--object",
+        &f("object.npy"),
+        "--out",
+        &o("x.npy"),
+    ]);
+    assert!(!bad.status.success());
+    let msg = String::from_utf8_lossy(&bad.stderr);
+    assert!(msg.contains("needs --hand") && !msg.contains("panicked"), "{msg}");
+}
+
+fn train(out: &Path, extra: &[&str]) -> std::process::Output {
+    let data = grasps();
+    let mut args = vec![
+        "train",
+        "cvae",
+        "--data",
+        &data,
+        "--out",
+        out.to_str().unwrap(),
+        "--limit",
+        "8",
+        "--batch",
+        "4",
+        "--points",
+        "256",
+        "--quiet",
+    ];
+    args.extend_from_slice(extra);
+    grasptta(&args)
+}
+
+fn tensors(p: &Path) -> std::collections::HashMap<String, Tensor> {
+    candle_core::safetensors::load(p, &candle_core::Device::Cpu).unwrap()
+}
+
+#[test]
+fn a_resumed_run_ends_with_the_weights_of_an_uninterrupted_one() {
+    let (straight, resumed) = (tmp("straight"), tmp("resumed"));
+    ok(&train(&straight, &["--epochs", "2"]));
+    ok(&train(&resumed, &["--epochs", "1"]));
+    // Without --resume an existing run is not overwritten.
+    let again = train(&resumed, &["--epochs", "2"]);
+    assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("--resume"));
+    ok(&train(&resumed, &["--epochs", "2", "--resume"]));
+    let (a, b) = (
+        tensors(&straight.join("weights.safetensors")),
+        tensors(&resumed.join("weights.safetensors")),
+    );
+    assert_eq!(a.len(), b.len());
+    for (k, t) in &a {
+        assert_eq!(max_diff(t, &b[k]), 0.0, "{k} differs after resuming");
+    }
+    // The log has both epochs and every term; the curve and the config are written.
+    let log = std::fs::read_to_string(resumed.join("log.csv")).unwrap();
+    let lines: Vec<&str> = log.lines().collect();
+    assert_eq!(lines.len(), 3, "{log}");
+    for col in [
+        "train_loss",
+        "train_l_v",
+        "train_l_h",
+        "train_l_o",
+        "val_loss",
+        "val_prior_touch",
+    ] {
+        assert!(lines[0].split(',').any(|c| c == col), "{col} missing: {}", lines[0]);
+    }
+    assert!(std::fs::metadata(resumed.join("loss.png")).unwrap().len() > 1000);
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(resumed.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["epochs_done"], 2);
+    // Different options are refused on resume.
+    let other = train(&resumed, &["--epochs", "3", "--resume", "--lambda-h", "10"]);
+    assert!(!other.status.success() && String::from_utf8_lossy(&other.stderr).contains("other options"));
+}
+
+#[test]
+fn ablation_switches_choose_the_logged_terms() {
+    let out = tmp("base_h");
+    ok(&train(&out, &["--epochs", "1", "--losses", "base+h", "--lh", "gt"]));
+    let header = std::fs::read_to_string(out.join("log.csv"))
+        .unwrap()
+        .lines()
+        .next()
+        .unwrap()
+        .to_string();
+    assert!(
+        header.contains("train_l_h") && !header.contains("train_l_o"),
+        "{header}"
+    );
+    let config = std::fs::read_to_string(out.join("config.json")).unwrap();
+    assert!(
+        config.contains("\"lh_gt\": true") && config.contains("\"losses\": \"base+h\""),
+        "{config}"
+    );
+}
+
+#[test]
+fn a_diverging_run_stops_with_a_clear_message() {
+    let out = tmp("nan");
+    let r = train(&out, &["--epochs", "3", "--lr", "1e30"]);
+    assert!(!r.status.success());
+    let msg = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        msg.contains("not finite") && msg.contains("--lr") && !msg.contains("panicked"),
+        "{msg}"
+    );
+}

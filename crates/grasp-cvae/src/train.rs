@@ -1,0 +1,193 @@
+//! The GraspCVAE training objective (SPEC "Training"): L_grasp = L_R + λ_KLD·L_KLD +
+//! λ_p·L_penetr + λ_H·L_H + λ_O·L_O, L_R = λ_V·L_V + λ_θ·L_θ + λ_β·L_β, with the paper's
+//! Table 2 ablations as options.
+
+use candle_core::{Result, Tensor, D};
+use grasptta_mano::{ManoLayer, ManoParams};
+use grasptta_pointnet::training::GraspBatch;
+use serde::{Deserialize, Serialize};
+
+use crate::losses::{
+    hand_centric_gt_loss, hand_centric_loss, kld, object_centric_loss, object_distance_loss, param_loss,
+    penetration_loss, vertex_loss, HandCentric, HandObjectDistances, Penetration,
+};
+use crate::model::{prior_latents, GraspCvae};
+
+/// Which terms beyond the reconstruction, KLD and penetration are on (paper Table 2 rows).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum LossSet {
+    /// L_base = L_R + λ_KLD·L_KLD + λ_p·L_penetr.
+    #[serde(rename = "base")]
+    Base,
+    /// L_base + λ_H·L_H.
+    #[serde(rename = "base+h")]
+    BaseH,
+    /// L_base + λ_H·L_H + λ_O·L_O (the paper's full objective).
+    #[serde(rename = "base+h+o")]
+    BaseHO,
+}
+
+impl LossSet {
+    /// Parses `base`, `base+h` or `base+h+o`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "base" => Some(LossSet::Base),
+            "base+h" => Some(LossSet::BaseH),
+            "base+h+o" => Some(LossSet::BaseHO),
+            _ => None,
+        }
+    }
+}
+
+/// The weights and forms of the training objective. Defaults: the paper's λ_θ = λ_β = 0.1,
+/// λ_p = 5, λ_H = 1500, λ_O = 100; λ_V and λ_KLD, which the paper leaves unstated, are our
+/// choice (docs/training.md says why).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CvaeObjective {
+    /// λ_V on L_V (Σ over vertices of squared error, m²).
+    pub lambda_v: f64,
+    /// λ_θ on L_θ (global rotation and the 45 PCA pose coefficients).
+    pub lambda_theta: f64,
+    /// λ_β on L_β.
+    pub lambda_beta: f64,
+    /// λ_KLD.
+    pub lambda_kld: f64,
+    /// λ_p on L_penetr.
+    pub lambda_p: f64,
+    /// λ_H on L_H.
+    pub lambda_h: f64,
+    /// λ_O on L_O.
+    pub lambda_o: f64,
+    /// Which terms are on.
+    pub losses: LossSet,
+    /// L_H as the paper defines it (false) or the L_H(gt) variant (true).
+    pub lh_gt: bool,
+    /// T of L_H, metres (paper 1 cm).
+    pub lh_threshold_m: f64,
+    /// L_O on contact maps (false) or the L_O(dist) variant on distances (true).
+    pub lo_dist: bool,
+    /// Normalisation of L_penetr.
+    pub penetration: Penetration,
+}
+
+impl Default for CvaeObjective {
+    fn default() -> Self {
+        CvaeObjective {
+            lambda_v: 20.0,
+            lambda_theta: 0.1,
+            lambda_beta: 0.1,
+            lambda_kld: 0.05,
+            lambda_p: 5.0,
+            lambda_h: 1500.0,
+            lambda_o: 100.0,
+            losses: LossSet::BaseHO,
+            lh_gt: false,
+            lh_threshold_m: 0.01,
+            lo_dist: false,
+            penetration: Penetration::Sum,
+        }
+    }
+}
+
+/// The loss of one batch: the weighted total (differentiable) and each unweighted term.
+#[derive(Debug, Clone)]
+pub struct Losses {
+    /// The objective, a scalar tensor.
+    pub total: Tensor,
+    /// (name, value) of the total and every term, unweighted (for logs).
+    pub terms: Vec<(&'static str, f64)>,
+}
+
+/// What the objective needs besides the network: the MANO layer (reference layout: PCA-45,
+/// flat hand mean) and the hand's faces and contact-prior vertices.
+pub struct CvaeTrainer<'a> {
+    /// The network.
+    pub net: &'a GraspCvae,
+    /// The hand model's layer.
+    pub layer: &'a ManoLayer,
+    /// The contact-prior vertex ids (six regions).
+    pub prior: Vec<u32>,
+    /// The objective.
+    pub objective: CvaeObjective,
+}
+
+fn value(t: &Tensor) -> Result<f64> {
+    t.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()
+}
+
+impl CvaeTrainer<'_> {
+    /// Hand vertices [B, 778, 3] of reference parameter vectors `params` [B, 61].
+    pub fn hand_of(&self, params: &Tensor) -> Result<Tensor> {
+        let p = ManoParams::from_reference_vector(params).map_err(candle_core::Error::wrap)?;
+        Ok(self.layer.forward(&p).map_err(candle_core::Error::wrap)?.vertices)
+    }
+
+    /// The objective on `batch` with posterior noise `eps` [B, latent]; `train` selects
+    /// BatchNorm's mode (evaluation mode for validation).
+    pub fn losses(&self, batch: &GraspBatch, eps: &Tensor, train: bool) -> Result<Losses> {
+        let o = &self.objective;
+        let out = self.net.forward_t(&batch.object_input()?, &batch.hand, eps, train)?;
+        let hand = self.hand_of(&out.params)?;
+        let l_v = vertex_loss(&hand, &batch.hand)?;
+        let l_theta = param_loss(&out.params.narrow(1, 10, 48)?, &batch.params.narrow(1, 10, 48)?)?;
+        let l_beta = param_loss(&out.params.narrow(1, 0, 10)?, &batch.params.narrow(1, 0, 10)?)?;
+        let l_kld = kld(&out.mu, &out.log_var)?;
+        let faces = self.layer.faces();
+        let d = HandObjectDistances::new(&batch.object, &hand, faces, &self.prior)?;
+        let l_p = penetration_loss(&d, o.penetration)?;
+        let mut total = ((((&l_v * o.lambda_v)? + (&l_theta * o.lambda_theta)?)? + (&l_beta * o.lambda_beta)?)?
+            + (&l_kld * o.lambda_kld)?)?;
+        total = (total + (&l_p * o.lambda_p)?)?;
+        let mut terms = vec![
+            ("l_v", value(&l_v)?),
+            ("l_theta", value(&l_theta)?),
+            ("l_beta", value(&l_beta)?),
+            ("l_kld", value(&l_kld)?),
+            ("l_penetr", value(&l_p)?),
+        ];
+        if o.losses != LossSet::Base {
+            let l_h = if o.lh_gt {
+                let gt = HandObjectDistances::new(&batch.object, &batch.hand, faces, &self.prior)?;
+                hand_centric_gt_loss(&d.prior_sq, &gt.prior_sq, o.lh_threshold_m)?
+            } else {
+                hand_centric_loss(
+                    &d,
+                    HandCentric::Paper {
+                        threshold_m: o.lh_threshold_m,
+                    },
+                )?
+            };
+            terms.push(("l_h", value(&l_h)?));
+            total = (total + (l_h * o.lambda_h)?)?;
+        }
+        if o.losses == LossSet::BaseHO {
+            let l_o = if o.lo_dist {
+                let gt = HandObjectDistances::new(&batch.object, &batch.hand, faces, &self.prior)?;
+                object_distance_loss(&d.sq, &gt.sq)?
+            } else {
+                object_centric_loss(&d.sq, &batch.contact)?
+            };
+            terms.push(("l_o", value(&l_o)?));
+            total = (total + (l_o * o.lambda_o)?)?;
+        }
+        terms.insert(0, ("loss", value(&total)?));
+        Ok(Losses { total, terms })
+    }
+
+    /// What the decoder alone does at test time, on the batch's objects with z ~ N(0, I) from
+    /// `seed` (evaluation mode): the fraction of grasps that come within `touch_m` of the
+    /// object, and the mean fraction of object points inside the hand (a point-cloud proxy for
+    /// penetration; the mesh metrics are `grasptta evaluate`'s).
+    pub fn prior_contact(&self, batch: &GraspBatch, seed: u64, touch_m: f64) -> Result<(f64, f64)> {
+        let b = batch.len();
+        let z = prior_latents(b, self.net.config().latent, seed, batch.object.device())?;
+        let hand = self.hand_of(&self.net.sample(&batch.object_input()?, &z)?)?;
+        let d = HandObjectDistances::new(&batch.object, &hand, self.layer.faces(), &self.prior)?;
+        let near =
+            d.sq.min(D::Minus1)?
+                .le(touch_m * touch_m)?
+                .to_dtype(candle_core::DType::F64)?;
+        Ok((value(&near.mean_all()?)?, value(&d.inside.mean_all()?)?))
+    }
+}

@@ -1,0 +1,137 @@
+//! The shipped default weights (`data/weights/`, made by `grasptta train … --preset default`,
+//! docs/training.md): on held-out objects — the test split of the bundled set, never trained on —
+//! GraspCVAE grasps decoded from the prior touch their objects far more often than those of the
+//! same network untrained, and ContactNet predicts the ground-truth contact maps better than
+//! the best constant map (their median).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use grasptta_contactnet::ContactNet;
+use grasptta_dataset::objects::Split;
+use grasptta_dataset::shards::{Grasp, GraspSet};
+use grasptta_grasp_cvae::{prior_latents, GraspCvae};
+use grasptta_mano::{format, LayerOptions, ManoLayer, ManoParams};
+use grasptta_metrics::{MetricsConfig, ObjectContext};
+use grasptta_pointnet::{training::seeded_init, with_scale_channel, Checkpoint};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// One grasp per held-out object (its points and scale), with the object's mesh path.
+fn held_out(set: &GraspSet) -> Vec<(Grasp, PathBuf)> {
+    let mut by_object: BTreeMap<u32, Grasp> = BTreeMap::new();
+    for g in set.read_split(Split::Test).unwrap() {
+        by_object.entry(g.object_id).or_insert(g);
+    }
+    by_object
+        .into_values()
+        .map(|g| {
+            let path = set.object_path(g.object_id).unwrap();
+            (g, path)
+        })
+        .collect()
+}
+
+/// Fraction of `k` prior grasps per object that are in contact, and their mean penetration depth (cm).
+fn prior_grasps(net: &GraspCvae, layer: &ManoLayer, objects: &[(Grasp, PathBuf)], n: usize, k: usize) -> (f64, f64) {
+    let (mut contact, mut depth, mut count) = (0usize, 0.0, 0usize);
+    for (g, path) in objects {
+        let pts: Vec<f32> = g.object_points[..n].iter().flatten().copied().collect();
+        let points = Tensor::from_vec(pts, (1, n, 3), &Device::Cpu)
+            .unwrap()
+            .repeat((k, 1, 1))
+            .unwrap();
+        let scale = Tensor::full(g.object_scale, k, &Device::Cpu).unwrap();
+        let z = prior_latents(k, net.config().latent, g.object_id as u64, &Device::Cpu).unwrap();
+        let params = net.sample(&with_scale_channel(&points, &scale).unwrap(), &z).unwrap();
+        let hands = layer
+            .forward(&ManoParams::from_reference_vector(&params).unwrap())
+            .unwrap();
+        let mesh = grasptta_geometry::io::read_mesh(path).unwrap();
+        let ctx = ObjectContext::new(&mesh, MetricsConfig::default()).unwrap();
+        for hand in hands.to_meshes(layer.faces()).unwrap() {
+            let m = ctx.evaluate(&hand, None).unwrap();
+            contact += m.contact as usize;
+            depth += m.penetration_depth_cm;
+            count += 1;
+        }
+    }
+    (contact as f64 / count as f64, depth / count as f64)
+}
+
+#[test]
+fn prior_grasps_of_the_default_cvae_touch_held_out_objects() {
+    let model =
+        format::from_bytes(&std::fs::read(root().join("data/hands/procedural_right.safetensors")).unwrap()).unwrap();
+    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &Device::Cpu).unwrap();
+    let set = GraspSet::open(&root().join("data/grasps")).unwrap();
+    let objects = held_out(&set);
+    assert!(objects.len() >= 3, "{} held-out objects", objects.len());
+    let ckpt = Checkpoint::read(&root().join("data/weights/cvae.safetensors")).unwrap();
+    let (trained, _) = GraspCvae::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
+    let n = 1024;
+    let (contact, depth) = prior_grasps(&trained, &layer, &objects, n, 8);
+    // The same architecture, untrained (PyTorch's initialisation, seeded).
+    let vm = VarMap::new();
+    let untrained = GraspCvae::new(VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu), trained.config()).unwrap();
+    seeded_init(&vm, 0).unwrap();
+    let (contact0, depth0) = prior_grasps(&untrained, &layer, &objects, n, 8);
+    eprintln!("contact ratio {contact:.2} (untrained {contact0:.2}), depth {depth:.2} cm (untrained {depth0:.2})");
+    assert!(
+        contact >= 0.6,
+        "only {:.0} % of prior grasps touch their object",
+        contact * 100.0
+    );
+    assert!(
+        contact >= contact0 + 0.3,
+        "trained {contact:.2} vs untrained {contact0:.2}"
+    );
+    assert!(depth < 2.0, "prior grasps penetrate {depth:.2} cm deep on average");
+}
+
+#[test]
+fn the_default_contactnet_beats_the_best_constant_map_on_held_out_grasps() {
+    let set = GraspSet::open(&root().join("data/grasps")).unwrap();
+    let grasps = set.read_split(Split::Test).unwrap();
+    let ckpt = Checkpoint::read(&root().join("data/weights/contactnet.safetensors")).unwrap();
+    let (net, _) = ContactNet::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
+    let n = 1024;
+    let b = grasps.len();
+    let stack = |f: &dyn Fn(&Grasp) -> Vec<f32>, shape: &[usize]| {
+        Tensor::from_vec(grasps.iter().flat_map(f).collect::<Vec<f32>>(), shape, &Device::Cpu).unwrap()
+    };
+    let points = stack(
+        &|g| g.object_points[..n].iter().flatten().copied().collect(),
+        &[b, n, 3],
+    );
+    let hand = stack(&|g| g.hand_vertices.iter().flatten().copied().collect(), &[b, 778, 3]);
+    let gt = stack(&|g| g.contact_map[..n].to_vec(), &[b, n]);
+    let scale = stack(&|g| vec![g.object_scale], &[b]);
+    let pred = net
+        .forward_t(&with_scale_channel(&points, &scale).unwrap(), Some(&hand), false)
+        .unwrap();
+    let mae = |p: &Tensor| {
+        (p - &gt)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .mean_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    };
+    // The best constant map under absolute error: the median of the ground truth.
+    let mut all: Vec<f32> = gt.flatten_all().unwrap().to_vec1().unwrap();
+    all.sort_by(f32::total_cmp);
+    let median = Tensor::full(all[all.len() / 2], (b, n), &Device::Cpu).unwrap();
+    let (ours, baseline) = (mae(&pred), mae(&median));
+    eprintln!("contact-map mean absolute error {ours:.4} (best constant map {baseline:.4})");
+    assert!(
+        ours < 0.8 * baseline,
+        "ContactNet {ours:.4} vs the best constant map {baseline:.4}"
+    );
+}
