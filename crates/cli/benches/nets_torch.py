@@ -131,8 +131,9 @@ def main():
         "threads": a.threads,
         "cvae_inference_ms": cvae_inference_ms,
         "contactnet_forward_ms": contactnet_forward_ms,
-        "cvae_train_step_ms": time_ms(a.repeats, cvae_step),
-        "contactnet_train_step_ms": time_ms(a.repeats, contact_step),
+        # BatchNorm cannot train on one sample.
+        "cvae_train_step_ms": time_ms(a.repeats, cvae_step) if b >= 2 else None,
+        "contactnet_train_step_ms": time_ms(a.repeats, contact_step) if b >= 2 else None,
     }
     print(json.dumps(out))
 

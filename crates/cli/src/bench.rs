@@ -130,19 +130,25 @@ fn nets(args: NetsArgs) -> Result<()> {
         prior: model.contact_prior_vertices(),
         objective: CvaeObjective::default(),
     };
-    let mut adam = Adam::new(&cvae_vars, 1e-4, |_| true)?;
-    let eps = prior_latents(args.batch, preset.cvae.latent, 1, &dev)?;
-    let cvae_train_step_ms = time_ms(args.repeats, || {
-        let losses = trainer.losses(&batch, &eps, true)?;
-        adam.backward_step(&losses.total)?;
-        Ok(())
-    })?;
-    let mut adam = Adam::new(&cn_vars, 1e-4, |_| true)?;
-    let contactnet_train_step_ms = time_ms(args.repeats, || {
-        let pred = cn.forward_t(&object, Some(&batch.hand), true)?;
-        adam.backward_step(&contact_loss(&pred, &batch.contact)?)?;
-        Ok(())
-    })?;
+    // BatchNorm cannot train on one sample: the training steps need a batch of two or more.
+    let (cvae_train_step_ms, contactnet_train_step_ms) = if args.batch >= 2 {
+        let mut adam = Adam::new(&cvae_vars, 1e-4, |_| true)?;
+        let eps = prior_latents(args.batch, preset.cvae.latent, 1, &dev)?;
+        let cvae = time_ms(args.repeats, || {
+            let losses = trainer.losses(&batch, &eps, true)?;
+            adam.backward_step(&losses.total)?;
+            Ok(())
+        })?;
+        let mut adam = Adam::new(&cn_vars, 1e-4, |_| true)?;
+        let cn = time_ms(args.repeats, || {
+            let pred = cn.forward_t(&object, Some(&batch.hand), true)?;
+            adam.backward_step(&contact_loss(&pred, &batch.contact)?)?;
+            Ok(())
+        })?;
+        (Some(cvae), Some(cn))
+    } else {
+        (None, None)
+    };
     let threads = rayon::current_num_threads();
     if args.json {
         println!(
@@ -169,8 +175,9 @@ fn nets(args: NetsArgs) -> Result<()> {
             "  ContactNet forward ({:<11})   {contactnet_forward_ms:10.1} ms",
             preset.contactnet.variant.name()
         );
-        println!("  GraspCVAE training step           {cvae_train_step_ms:10.1} ms");
-        println!("  ContactNet training step          {contactnet_train_step_ms:10.1} ms");
+        let show = |t: Option<f64>| t.map_or("    (batch 1)".to_string(), |t| format!("{t:10.1} ms"));
+        println!("  GraspCVAE training step           {}", show(cvae_train_step_ms));
+        println!("  ContactNet training step          {}", show(contactnet_train_step_ms));
     }
     Ok(())
 }

@@ -9,6 +9,7 @@ mod hand;
 mod presets;
 mod synth;
 mod train;
+mod weights;
 
 use clap::{Parser, Subcommand};
 
@@ -25,8 +26,8 @@ enum Command {
     /// Hand models: import MANO, build the default hand, inspect, pose, render.
     #[command(subcommand)]
     Hand(hand::HandCommand),
-    /// Runs the bundled demo (the default hand, grasps of two procedural objects, their
-    /// metrics) and writes its outputs to `out/`.
+    /// Runs the bundled demo (the default hand; grasps of two procedural objects from the
+    /// synthesiser and from the bundled GraspCVAE, their metrics) and writes its outputs to `out/`.
     Demo(hand::DemoArgs),
     /// Grasp metrics of one grasp or a folder of grasps of one object.
     Evaluate(Box<evaluate::EvaluateArgs>),

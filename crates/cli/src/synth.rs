@@ -229,9 +229,17 @@ pub fn run(args: SynthArgs) -> Result<()> {
     Ok(())
 }
 
-/// The demo's grasp part: grasps of a procedural bottle and mug with the default hand, their
-/// meshes, a sheet of renders each, their metrics (JSON) and Table 1 of the two (printed).
+/// The demo's grasp part: grasps of a procedural bottle and mug with the default hand — planned by
+/// the synthesiser and decoded by the bundled GraspCVAE — their meshes, a sheet of renders
+/// each, their metrics (JSON) and Table 1 of them (printed).
 pub fn demo(model: &grasptta_mano::ManoModel, out: &Path) -> Result<()> {
+    let cvae = crate::weights::default_cvae(&candle_core::Device::Cpu)?;
+    let layer = grasptta_mano::ManoLayer::new(
+        model,
+        grasptta_mano::LayerOptions::reference(),
+        candle_core::DType::F32,
+        &candle_core::Device::Cpu,
+    )?;
     let mut columns = Vec::new();
     let mut records = Vec::new();
     for family in [Family::Bottle, Family::Mug] {
@@ -255,9 +263,30 @@ pub fn demo(model: &grasptta_mano::ManoModel, out: &Path) -> Result<()> {
         }
         let metrics: Vec<_> = grasps.iter().map(|g| g.metrics.clone()).collect();
         if let Some(s) = summarize(&metrics, &[]) {
-            columns.push((format!("{name} ({} of {} planned)", grasps.len(), r.candidates), s));
+            columns.push((
+                format!("{name}: synthesiser ({} of {} planned)", grasps.len(), r.candidates),
+                s,
+            ));
         }
         println!("wrote {name}.ply, {} grasps of it and {name}_grasps.png", grasps.len());
+        // The same object, grasps decoded by the bundled GraspCVAE from its prior (no TTA yet).
+        let decoded = crate::weights::prior_grasps(&cvae, &layer, &object, 1024, 8, 0)?;
+        let mut metrics = Vec::new();
+        for (k, (hand, params)) in decoded.iter().enumerate() {
+            let m = ctx.evaluate(hand, Some(&model.fingers))?;
+            write_mesh(&out.join(format!("{name}_cvae_{k}.ply")), hand, None)?;
+            records.push(serde_json::json!({
+                "object": format!("{name}.ply"), "hand": format!("{name}_cvae_{k}.ply"),
+                "source": "graspcvae-prior", "mano_params": params, "metrics": m,
+            }));
+            metrics.push(m);
+        }
+        let pairs: Vec<(Mesh, Mesh)> = decoded.iter().map(|(h, _)| (object.clone(), h.clone())).collect();
+        write_sheet(&out.join(format!("{name}_cvae.png")), &pairs)?;
+        if let Some(s) = summarize(&metrics, &[]) {
+            columns.push((format!("{name}: GraspCVAE prior ({})", metrics.len()), s));
+        }
+        println!("wrote {} GraspCVAE grasps of {name} and {name}_cvae.png", decoded.len());
     }
     write_atomic(
         &out.join("grasps.json"),

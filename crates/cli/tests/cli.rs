@@ -585,15 +585,50 @@ fn the_demo_plans_and_measures_grasps_of_two_objects() {
     let records: Vec<serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(dir.join("grasps.json")).unwrap()).unwrap();
     assert!(!records.is_empty());
+    let model = grasptta_mano::format::from_bytes(
+        &std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/hands/procedural_right.safetensors"))
+            .unwrap(),
+    )
+    .unwrap();
+    let dev = candle_core::Device::Cpu;
+    let layer = grasptta_mano::ManoLayer::new(
+        &model,
+        grasptta_mano::LayerOptions::reference(),
+        candle_core::DType::F32,
+        &dev,
+    )
+    .unwrap();
+    let mut decoded = 0;
     for r in &records {
         let hand = grasptta_geometry::io::read_mesh(&dir.join(r["hand"].as_str().unwrap())).unwrap();
         assert_eq!(hand.vertices.len(), 778);
+        if r["source"] == "graspcvae-prior" {
+            // The GraspCVAE's grasps: the written hand is what its parameters give.
+            let p: Vec<f32> = r["mano_params"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap() as f32)
+                .collect();
+            let p = candle_core::Tensor::from_vec(p, (1, 61), &dev).unwrap();
+            let v = layer
+                .forward(&grasptta_mano::ManoParams::from_reference_vector(&p).unwrap())
+                .unwrap()
+                .vertices;
+            let v: Vec<Vec<f32>> = v.squeeze(0).unwrap().to_vec2().unwrap();
+            for (a, b) in v.iter().zip(&hand.vertices) {
+                assert!((0..3).all(|k| (a[k] - b[k]).abs() < 1e-5));
+            }
+            decoded += 1;
+            continue;
+        }
         let m = &r["metrics"];
         assert!(m["penetration_depth_cm"].as_f64().unwrap() < 0.5);
         assert!(m["simulation_displacement_cm"].as_f64().unwrap() < 2.0);
         assert!(m["fingers_in_contact"].as_u64().unwrap() >= 3);
     }
-    for f in ["bottle.ply", "mug.ply", "hand_pinch.png"] {
+    assert_eq!(decoded, 16, "8 GraspCVAE grasps of each object");
+    for f in ["bottle.ply", "mug.ply", "hand_pinch.png", "mug_cvae.png"] {
         assert!(dir.join(f).is_file(), "{f}");
     }
 }

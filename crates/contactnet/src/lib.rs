@@ -307,15 +307,21 @@ impl ContactNet {
         };
         let (wo, wh) = (w.narrow(1, 0, n)?.contiguous()?, w.narrow(1, n, v)?.contiguous()?);
         let g = go.dims()[1];
-        let col = |u: Tensor| u.reshape((1, n, 1));
-        let global = col(wo.sum(1)?)?
-            .broadcast_mul(&go.reshape((b, 1, g))?)?
-            .broadcast_add(&col(wh.sum(1)?)?.broadcast_mul(&gh.reshape((b, 1, g))?)?)?;
         // Points first, so that one product covers the whole batch: [P, B·L].
         let points_first = |x: &Tensor, p: usize| x.permute((1, 0, 2))?.contiguous()?.reshape((p, b * l));
         let local = (wo.matmul(&points_first(lo, n)?)? + wh.matmul(&points_first(lh, v)?)?)?
             .reshape((n, b, l))?
             .permute((1, 0, 2))?;
+        if !train && go.device().is_cpu() && go.dtype() == candle_core::DType::F32 {
+            // One pass over the [B, N, G + L] output (grasptta_pointnet::fused::FuseRows).
+            let globals = Tensor::stack(&[go, gh], 1)?.contiguous()?;
+            let coef = Tensor::stack(&[wo.sum(1)?, wh.sum(1)?, bias], 0)?.contiguous()?;
+            return globals.apply_op3(&local.contiguous()?, &coef, grasptta_pointnet::fused::FuseRows);
+        }
+        let col = |u: Tensor| u.reshape((1, n, 1));
+        let global = col(wo.sum(1)?)?
+            .broadcast_mul(&go.reshape((b, 1, g))?)?
+            .broadcast_add(&col(wh.sum(1)?)?.broadcast_mul(&gh.reshape((b, 1, g))?)?)?;
         let y = Tensor::cat(&[&global, &local], 2)?.broadcast_add(&bias.reshape((1, n, 1))?)?;
         let y = if train { bn.forward_t_axis1(&y, true)? } else { y };
         y.relu()
@@ -326,4 +332,53 @@ impl ContactNet {
 /// batch; `pred`, `gt` [B, N].
 pub fn contact_loss(pred: &Tensor, gt: &Tensor) -> Result<Tensor> {
     (pred - gt)?.sqr()?.mean_all()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    #[test]
+    fn contact_loss_is_the_mean_squared_error_with_its_gradient() {
+        let dev = Device::Cpu;
+        let pred: Vec<f64> = (0..8).map(|i| (i as f64 * 0.37).sin().abs()).collect();
+        let gt: Vec<f64> = (0..8).map(|i| (i as f64 * 0.91).cos().abs()).collect();
+        let t = |v: &[f64]| Tensor::from_vec(v.to_vec(), (2, 4), &dev).unwrap();
+        let direct: f64 = pred.iter().zip(&gt).map(|(p, g)| (p - g) * (p - g)).sum::<f64>() / 8.0;
+        let var = Var::from_tensor(&t(&pred)).unwrap();
+        let loss = contact_loss(var.as_tensor(), &t(&gt)).unwrap();
+        assert!((loss.to_scalar::<f64>().unwrap() - direct).abs() < 1e-15);
+        let g: Vec<f64> = loss
+            .backward()
+            .unwrap()
+            .get(var.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        for i in 0..8 {
+            let h = 1e-6;
+            let (mut up, mut down) = (pred.clone(), pred.clone());
+            up[i] += h;
+            down[i] -= h;
+            let f = |v: &[f64]| contact_loss(&t(v), &t(&gt)).unwrap().to_scalar::<f64>().unwrap();
+            let fd = (f(&up) - f(&down)) / (2.0 * h);
+            assert!((fd - g[i]).abs() < 1e-8, "{i}: {} vs {fd}", g[i]);
+        }
+    }
+
+    #[test]
+    fn variants_read_back_from_their_names() {
+        for v in [
+            Variant::Paper,
+            Variant::Reference,
+            Variant::ObjectOnly,
+            Variant::GlobalOnly,
+        ] {
+            assert_eq!(Variant::parse(v.name()), Some(v));
+        }
+        assert_eq!(Variant::parse("hybrid"), None);
+    }
 }

@@ -268,7 +268,9 @@ pub fn curves_image(title: &str, y_label: &str, curves: &[Curve], width: u32, he
                 .filter(|p| p.1 > 0.0 && p.1.is_finite())
         };
         let x_max = all().map(|p| p.0).fold(1.0, f64::max);
-        let y_min = all().map(|p| p.1).fold(f64::INFINITY, f64::min).min(1.0);
+        let y_min = Some(all().map(|p| p.1).fold(f64::INFINITY, f64::min))
+            .filter(|v| v.is_finite())
+            .unwrap_or(1.0);
         let y_max = all().map(|p| p.1).fold(0.0, f64::max).max(y_min * 10.0);
         let err = |e: DrawingAreaErrorKind<_>| format!("cannot draw the plot: {e}");
         let mut chart = ChartBuilder::on(&root)

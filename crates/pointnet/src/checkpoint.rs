@@ -66,6 +66,25 @@ impl Checkpoint {
                 .into_iter()
                 .collect()
         };
+        Self::from_named(path, raw)
+    }
+
+    /// A checkpoint from safetensors bytes (e.g. weights compiled into a binary); `name` is
+    /// what errors call it.
+    pub fn from_safetensors_bytes(bytes: &[u8], name: &str) -> Result<Self, CheckpointError> {
+        let path = PathBuf::from(name);
+        let raw = candle_core::safetensors::load_buffer(bytes, &Device::Cpu).map_err(|e| CheckpointError::Read {
+            file: path.clone(),
+            reason: format!("not a safetensors file ({e})"),
+        })?;
+        Self::from_named(&path, raw.into_iter().collect())
+    }
+
+    fn from_named(path: &Path, raw: Vec<(String, Tensor)>) -> Result<Self, CheckpointError> {
+        let read_err = |reason: String| CheckpointError::Read {
+            file: path.to_path_buf(),
+            reason,
+        };
         let mut tensors = HashMap::new();
         for (name, t) in raw {
             if name.ends_with("num_batches_tracked") || name.starts_with(crate::training::OPTIMIZER_PREFIX) {

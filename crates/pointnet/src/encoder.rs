@@ -7,7 +7,7 @@ use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
-use crate::layers::{max_over_points, BatchNorm, Dense};
+use crate::layers::{BatchNorm, Dense};
 
 /// Widths of one PointNet encoder. Every width is a field; `reference` gives the paper's.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -118,8 +118,7 @@ impl Stn3d {
         let b = x.dims()[0];
         let h = self.conv1.forward_bn_relu(x, &self.bn1, train)?;
         let h = self.conv2.forward_bn_relu(&h, &self.bn2, train)?;
-        let h = self.conv3.forward_bn_relu(&h, &self.bn3, train)?;
-        let g = max_over_points(&h)?;
+        let g = self.conv3.forward_bn_max(&h, &self.bn3, train, true)?;
         let g = self.fc1.forward_bn_relu(&g, &self.bn4, train)?;
         let g = self.fc2.forward_bn_relu(&g, &self.bn5, train)?;
         let identity = Tensor::eye(3, g.dtype(), g.device())?.reshape(9)?;
@@ -206,9 +205,8 @@ impl PointNetEncoder {
         };
         let local = self.conv1.forward_bn_relu(&x, &self.bn1, train)?;
         let h = self.conv2.forward_bn_relu(&local, &self.bn2, train)?;
-        let h = self.conv3.forward_bn(&h, &self.bn3, train)?;
         Ok(PointFeatures {
-            global: max_over_points(&h)?,
+            global: self.conv3.forward_bn_max(&h, &self.bn3, train, false)?,
             local,
         })
     }

@@ -92,7 +92,7 @@ impl Dense {
         }
     }
 
-    /// The CPU form: the whole layer as one fused operation (see `fused_bn::DenseOp`). In
+    /// The CPU form: the whole layer as one fused operation (see `fused::DenseOp`). In
     /// training the bias is left out (BatchNorm removes it) and added to the running mean; in
     /// evaluation BatchNorm is folded into a per-channel scale and shift.
     fn fused(&self, x: &Tensor, bn: &BatchNorm, train: bool, relu: bool) -> Result<Tensor> {
@@ -104,7 +104,7 @@ impl Dense {
             if rows < 2 {
                 candle_core::bail!("BatchNorm in training needs more than one value per channel, got {dims:?}");
             }
-            let op = crate::fused_bn::DenseOp::new(true, relu, bn.eps);
+            let op = crate::fused::DenseOp::new(true, relu, bn.eps);
             let stats = op.stats();
             let p = Tensor::stack(&[&bn.weight, &bn.bias], 0)?;
             let y = flat.apply_op3(&self.weight, &p, op)?;
@@ -117,11 +117,27 @@ impl Dense {
         } else {
             let (s, t) = bn.scale_shift()?;
             let p = Tensor::stack(&[&s, &((&self.bias * &s)? + t)?], 0)?;
-            flat.apply_op3(&self.weight, &p, crate::fused_bn::DenseOp::new(false, relu, bn.eps))?
+            flat.apply_op3(&self.weight, &p, crate::fused::DenseOp::new(false, relu, bn.eps))?
         };
         let mut out = dims;
         *out.last_mut().expect("rank ≥ 1") = self.output();
         y.reshape(out)
+    }
+}
+
+impl Dense {
+    /// max over points of [`Dense::forward_bn`] (with a ReLU when `relu`) for `x` [B, N, in] →
+    /// [B, out]: the layer that ends a PointNet. In evaluation on the CPU it is one pass that
+    /// never holds the [B, N, out] output.
+    pub fn forward_bn_max(&self, x: &Tensor, bn: &BatchNorm, train: bool, relu: bool) -> Result<Tensor> {
+        if !train && x.device().is_cpu() && x.dtype() == DType::F32 && x.rank() == 3 {
+            let (s, t) = bn.scale_shift()?;
+            let p = Tensor::stack(&[&s, &((&self.bias * &s)? + t)?], 0)?;
+            return x
+                .contiguous()?
+                .apply_op3(&self.weight, &p, crate::fused::DenseMax::new(relu));
+        }
+        max_over_points(&self.forward_bn_act(x, bn, train, relu)?)
     }
 }
 
@@ -201,10 +217,10 @@ impl BatchNorm {
                     unreachable!("checked CPU f32")
                 };
                 let (a, b) = layout.contiguous_offsets().expect("contiguous");
-                crate::fused_bn::batch_stats(&v[a..b], rows, c)
+                crate::fused::batch_stats(&v[a..b], rows, c)
             };
             let inv_std = var.iter().map(|v| 1.0 / (v + self.eps as f32).sqrt()).collect();
-            let op = crate::fused_bn::BnTrain {
+            let op = crate::fused::BnTrain {
                 mean: mean.clone(),
                 inv_std,
                 relu,
@@ -277,7 +293,7 @@ impl BatchNorm {
 /// sends the gradient to the first maximum only (as PyTorch); elsewhere candle's `max`.
 pub fn max_over_points(x: &Tensor) -> Result<Tensor> {
     if x.device().is_cpu() && x.dtype() == DType::F32 && x.rank() == 3 {
-        x.contiguous()?.apply_op1(crate::fused_bn::MaxOverPoints::new())
+        x.contiguous()?.apply_op1(crate::fused::MaxOverPoints::default())
     } else {
         x.max(1)
     }

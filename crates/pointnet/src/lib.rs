@@ -9,7 +9,7 @@
 
 pub mod checkpoint;
 pub mod encoder;
-mod fused_bn;
+pub mod fused;
 pub mod layers;
 pub mod training;
 

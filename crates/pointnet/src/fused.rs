@@ -1,9 +1,14 @@
-//! BatchNorm in training mode on the CPU as one fused operation with a hand-written backward
-//! pass. Built from tensor ops, each broadcast's backward is a column reduction over all B·N
-//! rows, which candle does slowly along the leading axis (about 8× the forward pass for a
-//! PointNet); here the column sums are contiguous row sweeps split over threads.
+//! Fused CPU operations (f32) with hand-written backward passes: a whole dense layer with its
+//! BatchNorm and ReLU ([`DenseOp`]), BatchNorm alone ([`BnTrain`]), the max-pool over points
+//! ([`MaxOverPoints`]), the evaluation-mode last PointNet layer with its max-pool in one pass
+//! ([`DenseMax`]) and the reference ContactNet's fused rows ([`FuseRows`]).
 //!
-//! Forward, per channel c over the R rows: y = γ·(x − μ)·s + β, s = 1/√(σ² + ε) (biased σ²).
+//! Why: candle gives every graph node a zero gradient buffer and an addition in backward, and
+//! a broadcast's backward is a column reduction over all B·N rows, slow along the leading axis
+//! (a PointNet of tensor ops spent about 8× its forward time in backward). Here each layer is
+//! one node and the column sums are contiguous row sweeps split over threads.
+//!
+//! BatchNorm, per channel over the R rows: y = γ·(x − μ)·s + β, s = 1/√(σ² + ε) (biased σ²).
 //! Backward: dβ = Σ g, dγ = Σ g·x̂, dx = γ·s·(g − dβ/R − x̂·dγ/R), x̂ = (x − μ)·s.
 
 use std::sync::Mutex;
@@ -156,17 +161,9 @@ impl CustomOp2 for ReluMask {
 
 /// The maximum over the points axis, [B, N, C] → [B, C], remembering where each maximum was
 /// (the first, as PyTorch) so that the backward pass puts the gradient there only.
+#[derive(Default)]
 pub struct MaxOverPoints {
     argmax: Mutex<Vec<u32>>,
-}
-
-impl MaxOverPoints {
-    /// A fresh operation (one per call).
-    pub fn new() -> Self {
-        MaxOverPoints {
-            argmax: Mutex::new(Vec::new()),
-        }
-    }
 }
 
 impl candle_core::CustomOp1 for MaxOverPoints {
@@ -371,19 +368,31 @@ impl CustomOp3 for DenseOp {
         );
         let (rows, input) = l1.shape().dims2()?;
         let (out, _) = l2.shape().dims2()?;
+        let relu = self.relu;
+        if !self.batch_norm {
+            // y = act(a·z + c) in place: z is not kept (the backward pass recomputes it), so
+            // inference allocates one buffer per layer.
+            let mut y = vec![0f32; rows * out];
+            matmul_bt(&mut y, x, w, rows, input, out);
+            let (a, c) = (&p[..out], &p[out..]);
+            y.par_chunks_mut(out * CHUNK).for_each(|yc| {
+                for yr in yc.chunks_mut(out) {
+                    for j in 0..out {
+                        let v = yr[j] * a[j] + c[j];
+                        yr[j] = if relu { v.max(0.0) } else { v };
+                    }
+                }
+            });
+            *self.saved.lock().expect("lock") = None;
+            return Ok((CpuStorage::F32(y), Shape::from((rows, out))));
+        }
         let mut z = vec![0f32; rows * out];
         matmul_bt(&mut z, x, w, rows, input, out);
-        let (mean, var, inv_std, scale, shift) = if self.batch_norm {
-            let (mean, var) = batch_stats(&z, rows, out);
-            let inv_std: Vec<f32> = var.iter().map(|v| 1.0 / (v + self.eps).sqrt()).collect();
-            let scale: Vec<f32> = (0..out).map(|j| p[j] * inv_std[j]).collect();
-            let shift: Vec<f32> = (0..out).map(|j| p[out + j] - mean[j] * scale[j]).collect();
-            (mean, var, inv_std, scale, shift)
-        } else {
-            (Vec::new(), Vec::new(), Vec::new(), p[..out].to_vec(), p[out..].to_vec())
-        };
+        let (mean, var) = batch_stats(&z, rows, out);
+        let inv_std: Vec<f32> = var.iter().map(|v| 1.0 / (v + self.eps).sqrt()).collect();
+        let scale: Vec<f32> = (0..out).map(|j| p[j] * inv_std[j]).collect();
+        let shift: Vec<f32> = (0..out).map(|j| p[out + j] - mean[j] * scale[j]).collect();
         let mut y = vec![0f32; rows * out];
-        let relu = self.relu;
         y.par_chunks_mut(out * CHUNK)
             .zip(z.par_chunks(out * CHUNK))
             .for_each(|(yc, zc)| {
@@ -409,7 +418,6 @@ impl CustomOp3 for DenseOp {
         let (rows, input) = x.dims2()?;
         let out = w.dims()[0];
         let guard = self.saved.lock().expect("lock");
-        let saved = guard.as_ref().expect("forward ran before backward");
         let pv: Vec<f32> = p.flatten_all()?.to_vec1()?;
         // gy = grad · [y > 0] for a ReLU.
         let mut gy = vec![0f32; rows * out];
@@ -425,11 +433,22 @@ impl CustomOp3 for DenseOp {
                     })
             })
         })??;
-        let z = &saved.z;
+        // z = x·Wᵀ: kept in BatchNorm mode, recomputed otherwise.
+        let recomputed: Vec<f32>;
+        let z: &[f32] = match guard.as_ref() {
+            Some(saved) => &saved.z,
+            None => {
+                let mut z = vec![0f32; rows * out];
+                with_data(x, |x| with_data(w, |w| matmul_bt(&mut z, x, w, rows, input, out)))??;
+                recomputed = z;
+                &recomputed
+            }
+        };
         let n = rows as f64;
         let mut dp = vec![0f32; 2 * out];
         // dz in place of gy.
         if self.batch_norm {
+            let saved = guard.as_ref().expect("BatchNorm mode keeps its statistics");
             let (mean, inv_std) = (&saved.mean, &saved.inv_std);
             let sums = column_sums(rows, 2 * out, |r, acc| {
                 for j in 0..out {
@@ -489,5 +508,353 @@ impl CustomOp3 for DenseOp {
             Some(Tensor::from_vec(dw, (out, input), dev)?),
             Some(Tensor::from_vec(dp, (2, out), dev)?),
         ))
+    }
+}
+
+/// The reference ContactNet's fused rows in evaluation mode, as one pass: for object point n of
+/// cloud b, y[b, n] = ReLU([u_o[n]·g_o[b] + u_h[n]·g_h[b] + c[n] ; L[b, n] + c[n]]), where
+/// `g` [B, 2, G] holds the two global features, `l` [B, N, L] the mixed local features and
+/// `coef` [3, N] the rows u_o, u_h, c (the fuse weights' row sums and bias, BatchNorm folded in).
+pub struct FuseRows;
+
+impl CustomOp3 for FuseRows {
+    fn name(&self) -> &'static str {
+        "fuse-rows"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (g, l, coef) = (
+            f32_slice(s1, l1, "g")?,
+            f32_slice(s2, l2, "l")?,
+            f32_slice(s3, l3, "coef")?,
+        );
+        let (b, _, gw) = l1.shape().dims3()?;
+        let (_, n, lw) = l2.shape().dims3()?;
+        let width = gw + lw;
+        let mut y = vec![0f32; b * n * width];
+        y.par_chunks_mut(width).enumerate().for_each(|(row, yr)| {
+            let (bi, ni) = (row / n, row % n);
+            let (uo, uh, c) = (coef[ni], coef[n + ni], coef[2 * n + ni]);
+            let (go, gh) = (
+                &g[bi * 2 * gw..bi * 2 * gw + gw],
+                &g[bi * 2 * gw + gw..(bi + 1) * 2 * gw],
+            );
+            for j in 0..gw {
+                yr[j] = (uo * go[j] + uh * gh[j] + c).max(0.0);
+            }
+            let lr = &l[row * lw..(row + 1) * lw];
+            for j in 0..lw {
+                yr[gw + j] = (lr[j] + c).max(0.0);
+            }
+        });
+        Ok((CpuStorage::F32(y), Shape::from((b, n, width))))
+    }
+
+    fn bwd(
+        &self,
+        g: &Tensor,
+        l: &Tensor,
+        coef: &Tensor,
+        y: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (b, _, gw) = g.dims3()?;
+        let (_, n, lw) = l.dims3()?;
+        let width = gw + lw;
+        let gv: Vec<f32> = g.flatten_all()?.to_vec1()?;
+        let cv: Vec<f32> = coef.flatten_all()?.to_vec1()?;
+        // Masked gradient, then the sums each input needs.
+        let mut m = vec![0f32; b * n * width];
+        with_data(grad, |gr| {
+            with_data(y, |yv| {
+                m.par_chunks_mut(1 << 14)
+                    .zip(gr.par_chunks(1 << 14).zip(yv.par_chunks(1 << 14)))
+                    .for_each(|(d, (gr, yv))| {
+                        for ((d, gr), yv) in d.iter_mut().zip(gr).zip(yv) {
+                            *d = if *yv > 0.0 { *gr } else { 0.0 };
+                        }
+                    })
+            })
+        })??;
+        let mut dg = vec![0f32; b * 2 * gw];
+        let mut dl = vec![0f32; b * n * lw];
+        let mut dcoef = vec![0f32; 3 * n];
+        for bi in 0..b {
+            let (go, gh) = (
+                &gv[bi * 2 * gw..bi * 2 * gw + gw],
+                &gv[bi * 2 * gw + gw..(bi + 1) * 2 * gw],
+            );
+            for ni in 0..n {
+                let row = &m[(bi * n + ni) * width..(bi * n + ni + 1) * width];
+                let (uo, uh) = (cv[ni], cv[n + ni]);
+                let (mut duo, mut duh, mut dc) = (0f32, 0f32, 0f32);
+                for j in 0..gw {
+                    let v = row[j];
+                    dg[bi * 2 * gw + j] += v * uo;
+                    dg[bi * 2 * gw + gw + j] += v * uh;
+                    duo += v * go[j];
+                    duh += v * gh[j];
+                    dc += v;
+                }
+                for j in 0..lw {
+                    dl[(bi * n + ni) * lw + j] = row[gw + j];
+                    dc += row[gw + j];
+                }
+                dcoef[ni] += duo;
+                dcoef[n + ni] += duh;
+                dcoef[2 * n + ni] += dc;
+            }
+        }
+        let dev = g.device();
+        Ok((
+            Some(Tensor::from_vec(dg, (b, 2, gw), dev)?),
+            Some(Tensor::from_vec(dl, (b, n, lw), dev)?),
+            Some(Tensor::from_vec(dcoef, (3, n), dev)?),
+        ))
+    }
+}
+
+/// Evaluation-mode dense layer followed by the max-pool over points, without materialising
+/// the [B, N, out] layer output: (x [B, N, in], W [out, in], p [2, out] = (a; c)) →
+/// max_n act(a·(x·Wᵀ) + c), [B, out], act = ReLU or identity. Points are processed in
+/// chunks; the gradient goes to the first maximum of each channel, as PyTorch's.
+pub struct DenseMax {
+    relu: bool,
+    argmax: std::sync::Arc<Mutex<Vec<u32>>>,
+}
+
+impl DenseMax {
+    /// The operation; `relu` applies the ReLU before the maximum.
+    pub fn new(relu: bool) -> Self {
+        DenseMax {
+            relu,
+            argmax: Default::default(),
+        }
+    }
+}
+
+impl CustomOp3 for DenseMax {
+    fn name(&self) -> &'static str {
+        "dense-max"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, w, p) = (
+            f32_slice(s1, l1, "x")?,
+            f32_slice(s2, l2, "W")?,
+            f32_slice(s3, l3, "p")?,
+        );
+        let (b, n, input) = l1.shape().dims3()?;
+        let (out, _) = l2.shape().dims2()?;
+        let (a, c) = (&p[..out], &p[out..]);
+        let relu = self.relu;
+        let mut best = vec![f32::NEG_INFINITY; b * out];
+        let mut arg = vec![0u32; b * out];
+        // The product of each chunk uses both threads; the chunk stays in cache.
+        let chunk = 256.min(n);
+        let mut z = vec![0f32; chunk * out];
+        for bi in 0..b {
+            let (bb, ab) = (&mut best[bi * out..(bi + 1) * out], &mut arg[bi * out..(bi + 1) * out]);
+            for start in (0..n).step_by(chunk) {
+                let rows = chunk.min(n - start);
+                let xs = &x[(bi * n + start) * input..(bi * n + start + rows) * input];
+                matmul_bt(&mut z[..rows * out], xs, w, rows, input, out);
+                for r in 0..rows {
+                    let zr = &z[r * out..(r + 1) * out];
+                    for j in 0..out {
+                        let mut v = zr[j] * a[j] + c[j];
+                        if relu {
+                            v = v.max(0.0);
+                        }
+                        if v > bb[j] {
+                            bb[j] = v;
+                            ab[j] = (start + r) as u32;
+                        }
+                    }
+                }
+            }
+        }
+        *self.argmax.lock().expect("lock") = arg;
+        Ok((CpuStorage::F32(best), Shape::from((b, out))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        p: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (b, n, input) = x.dims3()?;
+        let out = w.dims()[0];
+        let pv: Vec<f32> = p.flatten_all()?.to_vec1()?;
+        let g: Vec<f32> = grad.flatten_all()?.to_vec1()?;
+        let y: Vec<f32> = res.flatten_all()?.to_vec1()?;
+        let arg = self.argmax.lock().expect("lock").clone();
+        let (xv, wv): (Vec<f32>, Vec<f32>) = (x.flatten_all()?.to_vec1()?, w.flatten_all()?.to_vec1()?);
+        let mut dx = vec![0f32; b * n * input];
+        let mut dw = vec![0f32; out * input];
+        let mut dp = vec![0f32; 2 * out];
+        for bi in 0..b {
+            for j in 0..out {
+                let k = bi * out + j;
+                // Only the arg-max row of each channel carries gradient (none under a closed ReLU).
+                if self.relu && y[k] <= 0.0 {
+                    continue;
+                }
+                let r = bi * n + arg[k] as usize;
+                let xr = &xv[r * input..(r + 1) * input];
+                let wj = &wv[j * input..(j + 1) * input];
+                let zj: f32 = xr.iter().zip(wj).map(|(a, b)| a * b).sum();
+                let dz = g[k] * pv[j];
+                dp[j] += g[k] * zj;
+                dp[out + j] += g[k];
+                for i in 0..input {
+                    dx[r * input + i] += dz * wj[i];
+                    dw[j * input + i] += dz * xr[i];
+                }
+            }
+        }
+        let dev = x.device();
+        Ok((
+            Some(Tensor::from_vec(dx, (b, n, input), dev)?),
+            Some(Tensor::from_vec(dw, (out, input), dev)?),
+            Some(Tensor::from_vec(dp, (2, out), dev)?),
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    fn randn(shape: &[usize], seed: u64) -> Tensor {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let n: usize = shape.iter().product();
+        let v: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar().unwrap()
+    }
+
+    /// Forward values and the gradients of Σ out·weights for every input, of a fused operation
+    /// and of the same function in candle tensor operations.
+    fn compare(inputs: &[Tensor], fused: impl Fn(&[Tensor]) -> Tensor, plain: impl Fn(&[Tensor]) -> Tensor) {
+        let vars: Vec<Var> = inputs.iter().map(|t| Var::from_tensor(t).unwrap()).collect();
+        let ts: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+        let (a, b) = (fused(&ts), plain(&ts));
+        assert!(max_diff(&a, &b) < 1e-4, "forward differs by {}", max_diff(&a, &b));
+        let weights = randn(a.dims(), 99);
+        let ga = (&a * &weights).unwrap().sum_all().unwrap().backward().unwrap();
+        let gb = (&b * &weights).unwrap().sum_all().unwrap().backward().unwrap();
+        for (i, v) in vars.iter().enumerate() {
+            let (x, y) = (ga.get(v.as_tensor()).unwrap(), gb.get(v.as_tensor()).unwrap());
+            assert!(
+                max_diff(x, y) < 1e-3,
+                "gradient of input {i} differs by {}",
+                max_diff(x, y)
+            );
+        }
+    }
+
+    #[test]
+    fn dense_max_equals_the_layer_then_the_maximum() {
+        for relu in [false, true] {
+            let inputs = [randn(&[2, 300, 5], 1), randn(&[7, 5], 2), randn(&[2, 7], 3)];
+            compare(
+                &inputs,
+                |t| t[0].apply_op3(&t[1], &t[2], DenseMax::new(relu)).unwrap(),
+                |t| {
+                    let z = t[0].broadcast_matmul(&t[1].t().unwrap()).unwrap();
+                    let y = z
+                        .broadcast_mul(&t[2].get(0).unwrap())
+                        .unwrap()
+                        .broadcast_add(&t[2].get(1).unwrap())
+                        .unwrap();
+                    let y = if relu { y.relu().unwrap() } else { y };
+                    y.max(1).unwrap()
+                },
+            );
+        }
+    }
+
+    #[test]
+    fn dense_op_equals_its_tensor_form_in_both_modes() {
+        let inputs = [randn(&[40, 6], 4), randn(&[5, 6], 5), randn(&[2, 5], 6)];
+        compare(
+            &inputs,
+            |t| t[0].apply_op3(&t[1], &t[2], DenseOp::new(false, true, 1e-5)).unwrap(),
+            |t| {
+                let z = t[0].matmul(&t[1].t().unwrap()).unwrap();
+                z.broadcast_mul(&t[2].get(0).unwrap())
+                    .unwrap()
+                    .broadcast_add(&t[2].get(1).unwrap())
+                    .unwrap()
+                    .relu()
+                    .unwrap()
+            },
+        );
+        compare(
+            &inputs,
+            |t| t[0].apply_op3(&t[1], &t[2], DenseOp::new(true, false, 1e-5)).unwrap(),
+            |t| {
+                let z = t[0].matmul(&t[1].t().unwrap()).unwrap();
+                let mean = z.mean_keepdim(0).unwrap();
+                let c = z.broadcast_sub(&mean).unwrap();
+                let var = c.sqr().unwrap().mean_keepdim(0).unwrap();
+                c.broadcast_div(&(var + 1e-5).unwrap().sqrt().unwrap())
+                    .unwrap()
+                    .broadcast_mul(&t[2].get(0).unwrap())
+                    .unwrap()
+                    .broadcast_add(&t[2].get(1).unwrap())
+                    .unwrap()
+            },
+        );
+    }
+
+    #[test]
+    fn fuse_rows_equal_the_rank_one_sum() {
+        let (b, n, g, l) = (2, 6, 4, 3);
+        let inputs = [randn(&[b, 2, g], 7), randn(&[b, n, l], 8), randn(&[3, n], 9)];
+        compare(
+            &inputs,
+            |t| t[0].apply_op3(&t[1], &t[2], FuseRows).unwrap(),
+            |t| {
+                let col = |i: usize| t[2].get(i).unwrap().reshape((1, n, 1)).unwrap();
+                let gl = |i: usize| t[0].narrow(1, i, 1).unwrap();
+                let global = col(0)
+                    .broadcast_mul(&gl(0))
+                    .unwrap()
+                    .broadcast_add(&col(1).broadcast_mul(&gl(1)).unwrap())
+                    .unwrap();
+                Tensor::cat(&[&global, &t[1]], 2)
+                    .unwrap()
+                    .broadcast_add(&col(2))
+                    .unwrap()
+                    .relu()
+                    .unwrap()
+            },
+        );
     }
 }
