@@ -148,3 +148,16 @@ fn a_state_dict_under_another_key_is_read_or_refused_never_zeroed() {
         ),
     }
 }
+
+#[test]
+fn the_reference_fuse_layer_trains_as_pytorch_does() {
+    let ckpt = Checkpoint::read(&fixture("contactnet_reference.pth")).unwrap();
+    let (net, varmap) = ContactNet::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
+    let out = net.forward_t(&object(), Some(&npy("hand.npy")), true).unwrap();
+    let d = max_abs_diff(&out, &npy("contact_reference_train.npy"));
+    assert!(d < 1e-4, "train-mode output differs by {d}");
+    let data = varmap.data().lock().unwrap();
+    let rv = data["bnfuse.running_var"].as_tensor().clone();
+    let d = max_abs_diff(&rv, &npy("contact_reference_train_bnfuse_var.npy"));
+    assert!(d < 1e-4, "bnfuse running variance differs by {d}");
+}

@@ -284,6 +284,16 @@ pub fn curves_image(title: &str, y_label: &str, curves: &[Curve], width: u32, he
             .configure_mesh()
             .x_desc("Epoch")
             .y_desc(y_label)
+            .y_label_formatter(&|v| {
+                let a = v.abs();
+                if a >= 100.0 {
+                    format!("{v:.0}")
+                } else if a >= 1.0 {
+                    format!("{v:.1}")
+                } else {
+                    format!("{v:.3}")
+                }
+            })
             .label_style(("sans-serif", 14))
             .draw()
             .map_err(err)?;
