@@ -5,6 +5,7 @@
 use std::path::PathBuf;
 
 use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::VarMap;
 use grasptta_contactnet::{ContactNet, Variant};
 use grasptta_grasp_cvae::GraspCvae;
 use grasptta_pointnet::{with_scale_channel, Checkpoint};
@@ -88,24 +89,32 @@ fn contactnet_training_pass_and_gradients_match_pytorch() {
     let out = net.forward_t(&object(), Some(&npy("hand.npy")), true).unwrap();
     let d = max_abs_diff(&out, &npy("contact_paper_train.npy"));
     assert!(d < 1e-4, "train-mode output differs by {d}");
+    assert_gradients_match(
+        &out,
+        &varmap,
+        &[
+            ("conv1.weight", "grad_paper_conv1.npy"),
+            ("feat_o.conv1.weight", "grad_paper_feat_o_conv1.npy"),
+        ],
+    );
+}
+
+/// The gradients of Σ out·weights (the fixture's weights) for the named variables equal
+/// PyTorch's, within 1e-4 relative to their largest entry.
+fn assert_gradients_match(out: &Tensor, varmap: &VarMap, pairs: &[(&str, &str)]) {
     let loss = (out * npy("grad_weights.npy")).unwrap().sum_all().unwrap();
     let grads = loss.backward().unwrap();
     let data = varmap.data().lock().unwrap();
-    for (key, file) in [
-        ("conv1.weight", "grad_paper_conv1.npy"),
-        ("feat_o.conv1.weight", "grad_paper_feat_o_conv1.npy"),
-    ] {
+    for &(key, file) in pairs {
         let var: &Var = &data[key];
-        let g = grads.get(var.as_tensor()).expect("gradient").squeeze(2).unwrap();
+        let g = grads.get(var.as_tensor()).expect("gradient");
+        let g = if g.rank() == 3 {
+            g.squeeze(2).unwrap()
+        } else {
+            g.clone()
+        };
         let want = npy(file);
-        let scale = want
-            .abs()
-            .unwrap()
-            .max_all()
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
-            .max(1e-3);
+        let scale = want.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
         let d = max_abs_diff(&g, &want);
         assert!(
             d < 1e-4 * scale.max(1.0),
@@ -150,14 +159,22 @@ fn a_state_dict_under_another_key_is_read_or_refused_never_zeroed() {
 }
 
 #[test]
-fn the_reference_fuse_layer_trains_as_pytorch_does() {
+fn the_reference_fuse_layer_trains_and_differentiates_as_pytorch_does() {
     let ckpt = Checkpoint::read(&fixture("contactnet_reference.pth")).unwrap();
     let (net, varmap) = ContactNet::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
     let out = net.forward_t(&object(), Some(&npy("hand.npy")), true).unwrap();
     let d = max_abs_diff(&out, &npy("contact_reference_train.npy"));
     assert!(d < 1e-4, "train-mode output differs by {d}");
-    let data = varmap.data().lock().unwrap();
-    let rv = data["bnfuse.running_var"].as_tensor().clone();
+    let rv = varmap.data().lock().unwrap()["bnfuse.running_var"].as_tensor().clone();
     let d = max_abs_diff(&rv, &npy("contact_reference_train_bnfuse_var.npy"));
     assert!(d < 1e-4, "bnfuse running variance differs by {d}");
+    assert_gradients_match(
+        &out,
+        &varmap,
+        &[
+            ("convfuse.weight", "grad_reference_convfuse.npy"),
+            ("bnfuse.weight", "grad_reference_bnfuse.npy"),
+            ("feat_h.conv1.weight", "grad_reference_feat_h_conv1.npy"),
+        ],
+    );
 }

@@ -124,11 +124,13 @@ fn nets(args: NetsArgs) -> Result<()> {
             .to_scalar::<f32>()?;
         Ok(())
     })?;
+    let prior = model.contact_prior_vertices();
+    let objective = CvaeObjective::default();
     let trainer = CvaeTrainer {
         net: &cvae,
         layer: &layer,
-        prior: model.contact_prior_vertices(),
-        objective: CvaeObjective::default(),
+        prior: &prior,
+        objective: &objective,
     };
     // BatchNorm cannot train on one sample: the training steps need a batch of two or more.
     let (cvae_train_step_ms, contactnet_train_step_ms) = if args.batch >= 2 {

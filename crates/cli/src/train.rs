@@ -9,7 +9,7 @@ use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use clap::Args;
-use grasptta_contactnet::{contact_loss, ContactNet, ContactNetConfig, Variant};
+use grasptta_contactnet::{contact_loss, noisy_pose, ContactNet, ContactNetConfig, Variant};
 use grasptta_dataset::batches::epoch_batches;
 use grasptta_dataset::objects::Split;
 use grasptta_dataset::shards::{Grasp, GraspSet, HandRef};
@@ -22,8 +22,6 @@ use grasptta_pointnet::checkpoint::{save_safetensors, write_atomic};
 use grasptta_pointnet::training::{
     load_training_checkpoint, save_training_checkpoint, seeded_init, Adam, GraspBatch, Schedule,
 };
-use rand::SeedableRng;
-use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::presets::Preset;
@@ -313,8 +311,9 @@ fn batch_seed(seed: u64, epoch: usize, batch: usize) -> u64 {
 
 struct Step<'a> {
     options: &'a RunOptions,
-    model: &'a ManoModel,
     layer: &'a ManoLayer,
+    /// The hand model's contact-prior vertex ids.
+    prior: Vec<u32>,
 }
 
 impl Step<'_> {
@@ -332,8 +331,8 @@ impl Step<'_> {
                 let trainer = CvaeTrainer {
                     net: cvae,
                     layer: self.layer,
-                    prior: self.model.contact_prior_vertices(),
-                    objective: self.options.objective.clone().expect("cvae objective"),
+                    prior: &self.prior,
+                    objective: self.options.objective.as_ref().expect("cvae objective"),
                 };
                 let b = batch.len();
                 let latent = cvae.config().latent;
@@ -369,16 +368,7 @@ impl Step<'_> {
 
     /// The ground-truth hands with Gaussian noise (σ = pose_noise) on the 45 PCA coefficients.
     fn noisy_hand(&self, batch: &GraspBatch, seed: u64) -> Result<Tensor> {
-        let b = batch.len();
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
-        let normal = Normal::new(0.0f32, self.options.pose_noise as f32)?;
-        let mut noise = vec![0f32; b * 61];
-        for row in noise.chunks_mut(61) {
-            for x in &mut row[13..58] {
-                *x = normal.sample(&mut rng);
-            }
-        }
-        let params = (&batch.params + Tensor::from_vec(noise, (b, 61), batch.params.device())?)?;
+        let params = noisy_pose(&batch.params, self.options.pose_noise, seed ^ 0x5eed)?;
         Ok(self
             .layer
             .forward(&ManoParams::from_reference_vector(&params)?)?
@@ -469,8 +459,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let ctx = Step {
         options: &options,
-        model: &model,
         layer: &layer,
+        prior: model.contact_prior_vertices(),
     };
     let epochs = options.schedule.epochs;
     let per_epoch = train.len() as u64;

@@ -87,13 +87,7 @@ impl ContactNetConfig {
 
     /// The `default` preset: the paper variant at narrower widths (docs/training.md).
     pub fn default_preset() -> Self {
-        let pointnet = |channels| PointNetConfig {
-            channels,
-            stn_channels: 3,
-            stn_widths: [32, 64, 256],
-            stn_fc: [128, 64],
-            widths: [64, 128, 512],
-        };
+        let pointnet = PointNetConfig::default_preset;
         ContactNetConfig {
             variant: Variant::Paper,
             object: pointnet(4),
@@ -259,26 +253,29 @@ impl ContactNet {
     /// `global` [B, G], `local` [B, N, L] → [B, N, C]; without `local` → [B, 1, C].
     fn first_layer(&self, global: &Tensor, local: Option<&Tensor>, train: bool) -> Result<Tensor> {
         let (dense, bn) = (&self.head[0], &self.bns[0]);
+        // Training normalises z = [g ; L]·Wᵀ with its batch statistics (the bias left out:
+        // BatchNorm removes it); evaluation folds BatchNorm into the weights.
         let (w, bias) = if train {
-            (dense.weight().clone(), dense.bias().clone())
+            (dense.weight().clone(), None)
         } else {
-            let (s, t) = bn.scale_shift()?;
-            (
-                dense.weight().broadcast_mul(&s.unsqueeze(1)?)?,
-                ((dense.bias() * &s)? + t)?,
-            )
+            let (w, b) = dense.folded(bn)?;
+            (w, Some(b))
         };
         let g = global.dims()[1];
         let shared = global.matmul(&w.narrow(1, 0, g)?.contiguous()?.t()?)?.unsqueeze(1)?;
-        let pre = match local {
-            Some(l) => {
+        let z = match (local, &bias) {
+            (Some(l), _) => {
                 let wl = w.narrow(1, g, l.dims()[2])?.contiguous()?;
-                grasptta_pointnet::layers::linear_map(l, &wl, Some(&bias))?.broadcast_add(&shared)?
+                grasptta_pointnet::layers::linear_map(l, &wl, bias.as_ref())?.broadcast_add(&shared)?
             }
-            None => shared.broadcast_add(&bias)?,
+            (None, Some(b)) => shared.broadcast_add(b)?,
+            (None, None) => shared,
         };
-        let y = if train { bn.forward_t(&pre, true)? } else { pre };
-        y.relu()
+        if train {
+            bn.train_shifted(&z, Some(dense.bias()), true)
+        } else {
+            z.relu()
+        }
     }
 
     /// The reference fusion: rows [global ; local] of the N object points and the hand's
@@ -296,35 +293,45 @@ impl ContactNet {
                 self.config.hand_points
             );
         }
-        let (w, bias) = if train {
-            (dense.weight().clone(), dense.bias().clone())
-        } else {
-            let (s, t) = bn.scale_shift()?;
-            (
-                dense.weight().broadcast_mul(&s.unsqueeze(1)?)?,
-                ((dense.bias() * &s)? + t)?,
-            )
-        };
+        let w = dense.weight();
         let (wo, wh) = (w.narrow(1, 0, n)?.contiguous()?, w.narrow(1, n, v)?.contiguous()?);
         let g = go.dims()[1];
-        // Points first, so that one product covers the whole batch: [P, B·L].
+        // Points first, so that one product covers the whole batch: [P, B·L]. No bias: it is
+        // applied with bnfuse below.
         let points_first = |x: &Tensor, p: usize| x.permute((1, 0, 2))?.contiguous()?.reshape((p, b * l));
         let local = (wo.matmul(&points_first(lo, n)?)? + wh.matmul(&points_first(lh, v)?)?)?
             .reshape((n, b, l))?
             .permute((1, 0, 2))?;
-        if !train && go.device().is_cpu() && go.dtype() == candle_core::DType::F32 {
-            // One pass over the [B, N, G + L] output (grasptta_pointnet::fused::FuseRows).
+        let (uo, uh) = (wo.sum(1)?, wh.sum(1)?);
+        if go.device().is_cpu() && go.dtype() == candle_core::DType::F32 {
+            // One operation over the [B, N, G + L] rows with bnfuse and the ReLU
+            // (grasptta_pointnet::fused::FuseRows).
+            let op = grasptta_pointnet::fused::FuseRows::new(train, bn.eps());
+            let stats = op.stats();
             let globals = Tensor::stack(&[go, gh], 1)?.contiguous()?;
-            let coef = Tensor::stack(&[wo.sum(1)?, wh.sum(1)?, bias], 0)?.contiguous()?;
-            return globals.apply_op3(&local.contiguous()?, &coef, grasptta_pointnet::fused::FuseRows);
+            let coef = Tensor::cat(
+                &[&Tensor::stack(&[&uo, &uh], 0)?, &bn.coefficients(dense.bias(), train)?],
+                0,
+            )?;
+            let y = globals.apply_op3(&local.contiguous()?, &coef, op)?;
+            if train {
+                bn.record_batch(stats, dense.bias(), b * (g + l))?;
+            }
+            return Ok(y);
         }
-        let col = |u: Tensor| u.reshape((1, n, 1));
-        let global = col(wo.sum(1)?)?
+        let col = |u: &Tensor| u.reshape((1, n, 1));
+        let global = col(&uo)?
             .broadcast_mul(&go.reshape((b, 1, g))?)?
-            .broadcast_add(&col(wh.sum(1)?)?.broadcast_mul(&gh.reshape((b, 1, g))?)?)?;
-        let y = Tensor::cat(&[&global, &local], 2)?.broadcast_add(&bias.reshape((1, n, 1))?)?;
-        let y = if train { bn.forward_t_axis1(&y, true)? } else { y };
-        y.relu()
+            .broadcast_add(&col(&uh)?.broadcast_mul(&gh.reshape((b, 1, g))?)?)?;
+        let z = Tensor::cat(&[&global, &local], 2)?;
+        if train {
+            bn.train_axis1(&z.broadcast_add(&col(dense.bias())?)?)?.relu()
+        } else {
+            let p = bn.coefficients(dense.bias(), false)?;
+            z.broadcast_mul(&col(&p.get(0)?)?)?
+                .broadcast_add(&col(&p.get(1)?)?)?
+                .relu()
+        }
     }
 }
 
@@ -334,13 +341,57 @@ pub fn contact_loss(pred: &Tensor, gt: &Tensor) -> Result<Tensor> {
     (pred - gt)?.sqr()?.mean_all()
 }
 
+/// MANO parameter vectors [B, 61] (reference layout: β 0..10, global rotation 10..13, 45 PCA
+/// pose coefficients 13..58, translation 58..61) with Gaussian noise of standard deviation
+/// `sigma` added to the pose coefficients only, drawn from `seed`: the hands a ContactNet for
+/// TTA-noise is trained on (the target map stays the ground truth's).
+pub fn noisy_pose(params: &Tensor, sigma: f64, seed: u64) -> Result<Tensor> {
+    use rand::SeedableRng;
+    use rand_distr::Distribution;
+    let (b, width) = params.dims2()?;
+    if width != 61 {
+        candle_core::bail!("MANO parameter vectors have 61 values, got {width}");
+    }
+    let normal = rand_distr::Normal::new(0.0f32, sigma as f32)
+        .map_err(|e| candle_core::Error::Msg(format!("pose noise σ = {sigma}: {e}")))?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut noise = vec![0f32; b * 61];
+    for row in noise.chunks_mut(61) {
+        for x in &mut row[13..58] {
+            *x = normal.sample(&mut rng);
+        }
+    }
+    let noise = Tensor::from_vec(noise, (b, 61), params.device())?.to_dtype(params.dtype())?;
+    params + noise
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use candle_core::{Device, Var};
 
     #[test]
-    fn contact_loss_is_the_mean_squared_error_with_its_gradient() {
+    fn pose_noise_has_the_given_spread_on_the_pose_coefficients_only() {
+        let b = 400;
+        let params = Tensor::rand(-1f32, 1.0, (b, 61), &Device::Cpu).unwrap();
+        let noisy = noisy_pose(&params, 0.3, 7).unwrap();
+        let d: Vec<Vec<f32>> = (&noisy - &params).unwrap().to_vec2().unwrap();
+        let pose: Vec<f64> = d.iter().flat_map(|r| r[13..58].iter().map(|&v| v as f64)).collect();
+        let n = pose.len() as f64;
+        let mean = pose.iter().sum::<f64>() / n;
+        let std = (pose.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n).sqrt();
+        // 18 000 draws: the standard error of the mean is 0.3/√18000 ≈ 0.0022.
+        assert!(mean.abs() < 0.01 && (std - 0.3).abs() < 0.01, "mean {mean}, std {std}");
+        assert!(d.iter().all(|r| r[..13].iter().chain(&r[58..]).all(|&v| v == 0.0)));
+        let again = noisy_pose(&params, 0.3, 7).unwrap();
+        assert_eq!(again.to_vec2::<f32>().unwrap(), noisy.to_vec2::<f32>().unwrap());
+        let other = noisy_pose(&params, 0.3, 8).unwrap();
+        assert_ne!(other.to_vec2::<f32>().unwrap(), noisy.to_vec2::<f32>().unwrap());
+        assert!(noisy_pose(&params.narrow(1, 0, 60).unwrap(), 0.3, 7).is_err());
+    }
+
+    #[test]
+    fn contact_loss_is_the_mean_squared_error_with_its_closed_form_gradient() {
         let dev = Device::Cpu;
         let pred: Vec<f64> = (0..8).map(|i| (i as f64 * 0.37).sin().abs()).collect();
         let gt: Vec<f64> = (0..8).map(|i| (i as f64 * 0.91).cos().abs()).collect();
@@ -358,14 +409,10 @@ mod tests {
             .unwrap()
             .to_vec1()
             .unwrap();
+        // The closed form: d/dp_i of Σ(p − g)²/8 is (p_i − g_i)/4.
         for i in 0..8 {
-            let h = 1e-6;
-            let (mut up, mut down) = (pred.clone(), pred.clone());
-            up[i] += h;
-            down[i] -= h;
-            let f = |v: &[f64]| contact_loss(&t(v), &t(&gt)).unwrap().to_scalar::<f64>().unwrap();
-            let fd = (f(&up) - f(&down)) / (2.0 * h);
-            assert!((fd - g[i]).abs() < 1e-8, "{i}: {} vs {fd}", g[i]);
+            let want = (pred[i] - gt[i]) / 4.0;
+            assert!((want - g[i]).abs() < 1e-15, "{i}: {} vs {want}", g[i]);
         }
     }
 

@@ -45,13 +45,7 @@ impl CvaeConfig {
     /// The `default` preset: narrower, sized to train on two CPU cores in about an hour
     /// (docs/training.md gives the measurements behind it).
     pub fn default_preset() -> Self {
-        let pointnet = |channels| PointNetConfig {
-            channels,
-            stn_channels: 3,
-            stn_widths: [32, 64, 256],
-            stn_fc: [128, 64],
-            widths: [64, 128, 512],
-        };
+        let pointnet = PointNetConfig::default_preset;
         CvaeConfig {
             object: pointnet(4),
             hand: pointnet(3),

@@ -107,9 +107,9 @@ pub struct CvaeTrainer<'a> {
     /// The hand model's layer.
     pub layer: &'a ManoLayer,
     /// The contact-prior vertex ids (six regions).
-    pub prior: Vec<u32>,
+    pub prior: &'a [u32],
     /// The objective.
-    pub objective: CvaeObjective,
+    pub objective: &'a CvaeObjective,
 }
 
 fn value(t: &Tensor) -> Result<f64> {
@@ -126,7 +126,7 @@ impl CvaeTrainer<'_> {
     /// The objective on `batch` with posterior noise `eps` [B, latent]; `train` selects
     /// BatchNorm's mode (evaluation mode for validation).
     pub fn losses(&self, batch: &GraspBatch, eps: &Tensor, train: bool) -> Result<Losses> {
-        let o = &self.objective;
+        let o = self.objective;
         let out = self.net.forward_t(&batch.object_input()?, &batch.hand, eps, train)?;
         let hand = self.hand_of(&out.params)?;
         let l_v = vertex_loss(&hand, &batch.hand)?;
@@ -134,7 +134,7 @@ impl CvaeTrainer<'_> {
         let l_beta = param_loss(&out.params.narrow(1, 0, 10)?, &batch.params.narrow(1, 0, 10)?)?;
         let l_kld = kld(&out.mu, &out.log_var)?;
         let faces = self.layer.faces();
-        let d = HandObjectDistances::new(&batch.object, &hand, faces, &self.prior)?;
+        let d = HandObjectDistances::new(&batch.object, &hand, faces, self.prior)?;
         let l_p = penetration_loss(&d, o.penetration)?;
         let mut total = ((((&l_v * o.lambda_v)? + (&l_theta * o.lambda_theta)?)? + (&l_beta * o.lambda_beta)?)?
             + (&l_kld * o.lambda_kld)?)?;
@@ -148,7 +148,7 @@ impl CvaeTrainer<'_> {
         ];
         if o.losses != LossSet::Base {
             let l_h = if o.lh_gt {
-                let gt = HandObjectDistances::new(&batch.object, &batch.hand, faces, &self.prior)?;
+                let gt = HandObjectDistances::new(&batch.object, &batch.hand, faces, self.prior)?;
                 hand_centric_gt_loss(&d.prior_sq, &gt.prior_sq, o.lh_threshold_m)?
             } else {
                 hand_centric_loss(
@@ -163,7 +163,7 @@ impl CvaeTrainer<'_> {
         }
         if o.losses == LossSet::BaseHO {
             let l_o = if o.lo_dist {
-                let gt = HandObjectDistances::new(&batch.object, &batch.hand, faces, &self.prior)?;
+                let gt = HandObjectDistances::new(&batch.object, &batch.hand, faces, self.prior)?;
                 object_distance_loss(&d.sq, &gt.sq)?
             } else {
                 object_centric_loss(&d.sq, &batch.contact)?
@@ -183,7 +183,7 @@ impl CvaeTrainer<'_> {
         let b = batch.len();
         let z = prior_latents(b, self.net.config().latent, seed, batch.object.device())?;
         let hand = self.hand_of(&self.net.sample(&batch.object_input()?, &z)?)?;
-        let d = HandObjectDistances::new(&batch.object, &hand, self.layer.faces(), &self.prior)?;
+        let d = HandObjectDistances::new(&batch.object, &hand, self.layer.faces(), self.prior)?;
         let near =
             d.sq.min(D::Minus1)?
                 .le(touch_m * touch_m)?

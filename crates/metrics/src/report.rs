@@ -175,19 +175,58 @@ fn register_font() {
     });
 }
 
-/// The paper's Fig. 9 for `sets`: each grasp a small dot, each set's mean a large disc, axes
-/// from 0 (closer to the origin is better). `width` × `height` pixels.
-pub fn scatter_image(sets: &[ScatterSet], width: u32, height: u32) -> Result<Image, String> {
+/// A drawing error as text.
+fn draw_error<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> String {
+    format!("cannot draw the plot: {e}")
+}
+
+/// A white `width` × `height` canvas (the bundled font registered) on which `draw` paints.
+fn plot_image(
+    width: u32,
+    height: u32,
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<(), String>,
+) -> Result<Image, String> {
     register_font();
     let mut rgb = vec![255u8; 3 * (width * height) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
+        draw(&root)?;
+        root.present().map_err(draw_error)?;
+    }
+    Ok(Image { width, height, rgb })
+}
+
+/// The legend both plots use: upper right, on translucent white with a black border.
+fn draw_legend<'a, CT: CoordTranslate>(chart: &mut ChartContext<'a, BitMapBackend<'a>, CT>) -> Result<(), String> {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(draw_error)
+}
+
+/// A drawn plot written to `path` as PNG.
+fn save_plot(path: &Path, image: Result<Image, String>) -> Result<(), GeometryError> {
+    image
+        .map_err(|reason| GeometryError::Invalid {
+            file: Some(path.to_path_buf()),
+            reason,
+        })?
+        .save_png(path)
+}
+
+/// The paper's Fig. 9 for `sets`: each grasp a small dot, each set's mean a large disc, axes
+/// from 0 (closer to the origin is better). `width` × `height` pixels.
+pub fn scatter_image(sets: &[ScatterSet], width: u32, height: u32) -> Result<Image, String> {
+    plot_image(width, height, |root| {
         let all = || sets.iter().flat_map(|s| s.points.iter());
         let x_max = all().map(|p| p.0).fold(0.0, f64::max).max(1e-3) * 1.08;
         // Headroom above the data for the legend in the upper right corner.
         let y_max = all().map(|p| p.1).fold(0.0, f64::max).max(1e-3) * (1.15 + 0.08 * sets.len() as f64);
-        let err = |e: DrawingAreaErrorKind<_>| format!("cannot draw the plot: {e}");
-        let mut chart = ChartBuilder::on(&root)
+        let mut chart = ChartBuilder::on(root)
             .caption(
                 "Penetration volume against displacement",
                 ("sans-serif", (width / 40).clamp(10, 22)),
@@ -196,19 +235,19 @@ pub fn scatter_image(sets: &[ScatterSet], width: u32, height: u32) -> Result<Ima
             .x_label_area_size(44)
             .y_label_area_size(56)
             .build_cartesian_2d(0.0..x_max, 0.0..y_max)
-            .map_err(err)?;
+            .map_err(draw_error)?;
         chart
             .configure_mesh()
             .x_desc("Penetration volume, surface voxels (cm³)")
             .y_desc("Simulation displacement (cm)")
             .label_style(("sans-serif", 14))
             .draw()
-            .map_err(err)?;
+            .map_err(draw_error)?;
         for (i, set) in sets.iter().enumerate() {
             let colour = SET_COLOURS[i % SET_COLOURS.len()];
             chart
                 .draw_series(set.points.iter().map(|&p| Circle::new(p, 3, colour.mix(0.45).filled())))
-                .map_err(err)?;
+                .map_err(draw_error)?;
             if set.points.is_empty() {
                 continue;
             }
@@ -219,30 +258,17 @@ pub fn scatter_image(sets: &[ScatterSet], width: u32, height: u32) -> Result<Ima
             );
             chart
                 .draw_series([Circle::new(mean, 9, colour.filled())])
-                .map_err(err)?
+                .map_err(draw_error)?
                 .label(format!("{} (mean of {})", set.label, set.points.len()))
                 .legend(move |(x, y)| Circle::new((x + 8, y), 6, colour.filled()));
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 15))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(err)?;
-        root.present().map_err(err)?;
-    }
-    Ok(Image { width, height, rgb })
+        draw_legend(&mut chart)
+    })
 }
 
 /// [`scatter_image`] at 900 × 650, written to `path` as PNG.
 pub fn write_scatter_png(path: &Path, sets: &[ScatterSet]) -> Result<(), GeometryError> {
-    let image = scatter_image(sets, 900, 650).map_err(|reason| GeometryError::Invalid {
-        file: Some(path.to_path_buf()),
-        reason,
-    })?;
-    image.save_png(path)
+    save_plot(path, scatter_image(sets, 900, 650))
 }
 
 /// One curve of [`curves_image`]: a label and (x, y) points.
@@ -257,10 +283,7 @@ pub struct Curve {
 /// Training curves (e.g. the training and validation loss per epoch) on a log-scale y axis,
 /// `width` × `height` pixels. Non-positive values are left out (a log axis cannot show them).
 pub fn curves_image(title: &str, y_label: &str, curves: &[Curve], width: u32, height: u32) -> Result<Image, String> {
-    register_font();
-    let mut rgb = vec![255u8; 3 * (width * height) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
+    plot_image(width, height, |root| {
         let all = || {
             curves
                 .iter()
@@ -272,14 +295,13 @@ pub fn curves_image(title: &str, y_label: &str, curves: &[Curve], width: u32, he
             .filter(|v| v.is_finite())
             .unwrap_or(1.0);
         let y_max = all().map(|p| p.1).fold(0.0, f64::max).max(y_min * 10.0);
-        let err = |e: DrawingAreaErrorKind<_>| format!("cannot draw the plot: {e}");
-        let mut chart = ChartBuilder::on(&root)
+        let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", (width / 40).clamp(10, 22)))
             .margin(16)
             .x_label_area_size(44)
             .y_label_area_size(70)
             .build_cartesian_2d(0.0..x_max, (y_min * 0.8..y_max * 1.25).log_scale())
-            .map_err(err)?;
+            .map_err(draw_error)?;
         chart
             .configure_mesh()
             .x_desc("Epoch")
@@ -296,7 +318,7 @@ pub fn curves_image(title: &str, y_label: &str, curves: &[Curve], width: u32, he
             })
             .label_style(("sans-serif", 14))
             .draw()
-            .map_err(err)?;
+            .map_err(draw_error)?;
         for (i, c) in curves.iter().enumerate() {
             let colour = SET_COLOURS[i % SET_COLOURS.len()];
             let pts: Vec<(f64, f64)> = c
@@ -307,33 +329,20 @@ pub fn curves_image(title: &str, y_label: &str, curves: &[Curve], width: u32, he
                 .collect();
             chart
                 .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))
-                .map_err(err)?
+                .map_err(draw_error)?
                 .label(c.label.clone())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
             chart
                 .draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))
-                .map_err(err)?;
+                .map_err(draw_error)?;
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 15))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(err)?;
-        root.present().map_err(err)?;
-    }
-    Ok(Image { width, height, rgb })
+        draw_legend(&mut chart)
+    })
 }
 
 /// [`curves_image`] at 900 × 600, written to `path` as PNG.
 pub fn write_curves_png(path: &Path, title: &str, y_label: &str, curves: &[Curve]) -> Result<(), GeometryError> {
-    let image = curves_image(title, y_label, curves, 900, 600).map_err(|reason| GeometryError::Invalid {
-        file: Some(path.to_path_buf()),
-        reason,
-    })?;
-    image.save_png(path)
+    save_plot(path, curves_image(title, y_label, curves, 900, 600))
 }
 
 #[cfg(test)]

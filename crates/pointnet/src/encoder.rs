@@ -39,6 +39,18 @@ impl PointNetConfig {
         }
     }
 
+    /// The `default` preset's widths for `channels` input channels: a quarter of the
+    /// reference's STN and half its last encoder layer, sized for training on two CPU cores.
+    pub fn default_preset(channels: usize) -> Self {
+        PointNetConfig {
+            channels,
+            stn_channels: 3,
+            stn_widths: [32, 64, 256],
+            stn_fc: [128, 64],
+            widths: [64, 128, 512],
+        }
+    }
+
     /// Width of the global feature.
     pub fn global(&self) -> usize {
         self.widths[2]

@@ -60,8 +60,8 @@ impl Dense {
     }
 
     /// The dense map followed by `bn`: in training the batch statistics of x·Wᵀ + b are used
-    /// (and the running statistics updated); in evaluation the BatchNorm is folded into the
-    /// weights (W' = s·W, b' = s·b + t), which is exact and saves a pass over the output.
+    /// (and the running statistics updated); in evaluation the BatchNorm is folded into a
+    /// per-channel scale and shift of x·Wᵀ ([`BatchNorm::coefficients`]), which is exact.
     pub fn forward_bn(&self, x: &Tensor, bn: &BatchNorm, train: bool) -> Result<Tensor> {
         self.forward_bn_act(x, bn, train, false)
     }
@@ -80,9 +80,7 @@ impl Dense {
             // left out of the product and only added to the running mean (exact; its gradient is 0).
             bn.train_shifted(&linear_map(x, &self.weight, None)?, Some(&self.bias), relu)
         } else {
-            let (s, t) = bn.scale_shift()?;
-            let w = self.weight.broadcast_mul(&s.unsqueeze(1)?)?;
-            let b = ((&self.bias * &s)? + t)?;
+            let (w, b) = self.folded(bn)?;
             let y = linear_map(x, &w, Some(&b))?;
             if relu {
                 y.relu()
@@ -90,6 +88,13 @@ impl Dense {
                 Ok(y)
             }
         }
+    }
+
+    /// Weight and bias with `bn`'s evaluation form folded in: W' = a·W, b' = c for the
+    /// coefficients (a, c) of [`BatchNorm::coefficients`].
+    pub fn folded(&self, bn: &BatchNorm) -> Result<(Tensor, Tensor)> {
+        let p = bn.coefficients(&self.bias, false)?;
+        Ok((self.weight.broadcast_mul(&p.get(0)?.unsqueeze(1)?)?, p.get(1)?))
     }
 
     /// The CPU form: the whole layer as one fused operation (see `fused::DenseOp`). In
@@ -100,25 +105,15 @@ impl Dense {
         let input = dims[dims.len() - 1];
         let rows = x.elem_count() / input;
         let flat = x.reshape((rows, input))?.contiguous()?;
-        let y = if train {
-            if rows < 2 {
-                candle_core::bail!("BatchNorm in training needs more than one value per channel, got {dims:?}");
-            }
-            let op = crate::fused::DenseOp::new(true, relu, bn.eps);
-            let stats = op.stats();
-            let p = Tensor::stack(&[&bn.weight, &bn.bias], 0)?;
-            let y = flat.apply_op3(&self.weight, &p, op)?;
-            let (mean, var) = stats.batch_stats().expect("forward ran");
-            let c = mean.len();
-            let dev = x.device();
-            let mean = (Tensor::from_vec(mean, c, dev)? + self.bias.detach())?;
-            bn.update_running(&mean, &Tensor::from_vec(var, c, dev)?, rows)?;
-            y
-        } else {
-            let (s, t) = bn.scale_shift()?;
-            let p = Tensor::stack(&[&s, &((&self.bias * &s)? + t)?], 0)?;
-            flat.apply_op3(&self.weight, &p, crate::fused::DenseOp::new(false, relu, bn.eps))?
-        };
+        if train && rows < 2 {
+            candle_core::bail!("BatchNorm in training needs more than one value per channel, got {dims:?}");
+        }
+        let op = crate::fused::DenseOp::new(train, relu, bn.eps);
+        let stats = op.stats();
+        let y = flat.apply_op3(&self.weight, &bn.coefficients(&self.bias, train)?, op)?;
+        if train {
+            bn.record_batch(stats, &self.bias, rows)?;
+        }
         let mut out = dims;
         *out.last_mut().expect("rank ≥ 1") = self.output();
         y.reshape(out)
@@ -127,17 +122,26 @@ impl Dense {
 
 impl Dense {
     /// max over points of [`Dense::forward_bn`] (with a ReLU when `relu`) for `x` [B, N, in] →
-    /// [B, out]: the layer that ends a PointNet. In evaluation on the CPU it is one pass that
-    /// never holds the [B, N, out] output.
+    /// [B, out]: the layer that ends a PointNet. On the CPU it is one operation
+    /// (`fused::DenseMax`) that never holds the [B, N, out] output in evaluation.
     pub fn forward_bn_max(&self, x: &Tensor, bn: &BatchNorm, train: bool, relu: bool) -> Result<Tensor> {
-        if !train && x.device().is_cpu() && x.dtype() == DType::F32 && x.rank() == 3 {
-            let (s, t) = bn.scale_shift()?;
-            let p = Tensor::stack(&[&s, &((&self.bias * &s)? + t)?], 0)?;
-            return x
-                .contiguous()?
-                .apply_op3(&self.weight, &p, crate::fused::DenseMax::new(relu));
+        if !(x.device().is_cpu() && x.dtype() == DType::F32 && x.rank() == 3) {
+            // Other devices: candle's maximum (its gradient goes to every tied maximum).
+            return self.forward_bn_act(x, bn, train, relu)?.max(1);
         }
-        max_over_points(&self.forward_bn_act(x, bn, train, relu)?)
+        let (b, n, _) = x.dims3()?;
+        if train && b * n < 2 {
+            candle_core::bail!("BatchNorm in training needs more than one value per channel, got {b} × {n}");
+        }
+        let op = crate::fused::DenseMax::new(train, relu, bn.eps);
+        let stats = op.stats();
+        let y = x
+            .contiguous()?
+            .apply_op3(&self.weight, &bn.coefficients(&self.bias, train)?, op)?;
+        if train {
+            bn.record_batch(stats, &self.bias, b * n)?;
+        }
+        Ok(y)
     }
 }
 
@@ -191,6 +195,33 @@ impl BatchNorm {
         Ok((s, t))
     }
 
+    /// Its ε (added to the variance).
+    pub fn eps(&self) -> f64 {
+        self.eps
+    }
+
+    /// The coefficients p = [a; c] ([2, C]) with which the fused CPU operations apply this
+    /// BatchNorm to z = x·Wᵀ of a dense map whose `bias` [C] is left out of z: in training
+    /// [γ; β] (the operation normalises z with its batch statistics; the bias would only shift
+    /// the batch mean, which BatchNorm removes), in evaluation the fold a = s, c = s·b + t.
+    pub fn coefficients(&self, bias: &Tensor, train: bool) -> Result<Tensor> {
+        if train {
+            return Tensor::stack(&[&self.weight, &self.bias], 0);
+        }
+        let (s, t) = self.scale_shift()?;
+        Tensor::stack(&[&s, &((bias * &s)? + t)?], 0)
+    }
+
+    /// Moves the running statistics towards the batch statistics a fused training-mode
+    /// operation computed over `rows` values per channel; `bias` [C] is the dense map's bias
+    /// that was left out of them (it shifts the mean).
+    pub fn record_batch(&self, stats: crate::fused::StatsHandle, bias: &Tensor, rows: usize) -> Result<()> {
+        let (mean, var) = stats.batch_stats().expect("a training-mode forward pass ran");
+        let (c, dev) = (mean.len(), bias.device());
+        let mean = (Tensor::from_vec(mean, c, dev)? + bias.detach())?;
+        self.update_running(&mean, &Tensor::from_vec(var, c, dev)?, rows)
+    }
+
     /// Normalises `x` [.., C]; `train` selects batch statistics (and updates the running ones).
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         if !train {
@@ -200,9 +231,9 @@ impl BatchNorm {
         self.train_shifted(x, None, false)
     }
 
-    /// Training mode on `x` [.., C]; the running mean records the batch mean plus `shift` [C]
-    /// (the bias of a preceding dense map that was left out of `x`).
-    fn train_shifted(&self, x: &Tensor, shift: Option<&Tensor>, relu: bool) -> Result<Tensor> {
+    /// Training mode on `x` [.., C], followed by a ReLU when `relu`; the running mean records
+    /// the batch mean plus `shift` [C] (the bias of a preceding dense map left out of `x`).
+    pub fn train_shifted(&self, x: &Tensor, shift: Option<&Tensor>, relu: bool) -> Result<Tensor> {
         let dims = x.dims().to_vec();
         let c = dims[dims.len() - 1];
         let rows = x.elem_count() / c;
@@ -211,23 +242,21 @@ impl BatchNorm {
         }
         let flat = x.reshape((rows, c))?.contiguous()?;
         let (y, mean, var) = if flat.device().is_cpu() && flat.dtype() == DType::F32 {
-            let (mean, var) = {
+            let stats = {
                 let (storage, layout) = flat.storage_and_layout();
                 let candle_core::Storage::Cpu(candle_core::CpuStorage::F32(v)) = &*storage else {
                     unreachable!("checked CPU f32")
                 };
                 let (a, b) = layout.contiguous_offsets().expect("contiguous");
-                crate::fused::batch_stats(&v[a..b], rows, c)
+                crate::fused::batch_stats(&v[a..b], rows, c, self.eps as f32)
             };
-            let inv_std = var.iter().map(|v| 1.0 / (v + self.eps as f32).sqrt()).collect();
-            let op = crate::fused::BnTrain {
-                mean: mean.clone(),
-                inv_std,
-                relu,
-            };
-            let y = flat.apply_op3(&self.weight, &self.bias, op)?;
             let dev = flat.device();
-            (y, Tensor::from_vec(mean, c, dev)?, Tensor::from_vec(var, c, dev)?)
+            let (mean, var) = (
+                Tensor::from_vec(stats.mean.clone(), c, dev)?,
+                Tensor::from_vec(stats.var.clone(), c, dev)?,
+            );
+            let y = flat.apply_op3(&self.weight, &self.bias, crate::fused::BnTrain { stats, relu })?;
+            (y, mean, var)
         } else {
             // Other devices: the same with tensor ops. Column sums as one matrix product.
             let ones = Tensor::ones((1, rows), x.dtype(), x.device())?;
@@ -262,26 +291,16 @@ impl BatchNorm {
             .set(&((self.running_var.as_tensor() * (1.0 - m))? + (unbiased * m)?)?)
     }
 
-    /// Normalises `x` [B, C, M] over its axis 1 (statistics over B and M) — for the reference
-    /// ContactNet's `bnfuse`, whose channels are the fused points.
-    pub fn forward_t_axis1(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+    /// Training mode on `x` [B, C, M] over its axis 1 (statistics over B and M), for the
+    /// reference ContactNet's `bnfuse` (whose channels are the fused points) on devices
+    /// without the fused CPU operation.
+    pub fn train_axis1(&self, x: &Tensor) -> Result<Tensor> {
         let (b, c, m) = x.dims3()?;
-        if !train {
-            let (s, t) = self.scale_shift()?;
-            return x
-                .broadcast_mul(&s.reshape((1, c, 1))?)?
-                .broadcast_add(&t.reshape((1, c, 1))?);
-        }
         let rows = (b * m) as f64;
         let mean = (x.sum_keepdim(2)?.sum_keepdim(0)? / rows)?;
         let centred = x.broadcast_sub(&mean)?;
         let var = (centred.sqr()?.sum_keepdim(2)?.sum_keepdim(0)? / rows)?;
-        let mo = self.momentum;
-        let unbiased = (var.detach().flatten_all()? * (rows / (rows - 1.0)))?;
-        self.running_mean
-            .set(&((self.running_mean.as_tensor() * (1.0 - mo))? + (mean.detach().flatten_all()? * mo)?)?)?;
-        self.running_var
-            .set(&((self.running_var.as_tensor() * (1.0 - mo))? + (unbiased * mo)?)?)?;
+        self.update_running(&mean.detach().flatten_all()?, &var.detach().flatten_all()?, b * m)?;
         centred
             .broadcast_div(&(var + self.eps)?.sqrt()?)?
             .broadcast_mul(&self.weight.reshape((1, c, 1))?)?
@@ -289,12 +308,55 @@ impl BatchNorm {
     }
 }
 
-/// The maximum over the points axis, [B, N, C] → [B, C]. On the CPU in f32 one fused pass that
-/// sends the gradient to the first maximum only (as PyTorch); elsewhere candle's `max`.
-pub fn max_over_points(x: &Tensor) -> Result<Tensor> {
-    if x.device().is_cpu() && x.dtype() == DType::F32 && x.rank() == 3 {
-        x.contiguous()?.apply_op1(crate::fused::MaxOverPoints::default())
-    } else {
-        x.max(1)
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+    use candle_nn::VarMap;
+
+    fn values(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().unwrap().to_vec1().unwrap()
+    }
+
+    #[test]
+    fn batch_norm_trains_with_batch_statistics_and_evaluates_with_running_ones() {
+        let vm = VarMap::new();
+        let bn = BatchNorm::new(VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu), 2).unwrap();
+        let x = Tensor::new(&[[1f32, -2.0], [3.0, 0.0], [5.0, 4.0], [7.0, 2.0]], &Device::Cpu).unwrap();
+        let y = values(&bn.forward_t(&x, true).unwrap());
+        // Column 0: mean 4, biased variance 5; column 1: mean 1, biased variance 5.
+        for (r, row) in [[1f32, -2.0], [3.0, 0.0], [5.0, 4.0], [7.0, 2.0]].iter().enumerate() {
+            for j in 0..2 {
+                let mean = [4.0f32, 1.0][j];
+                let want = (row[j] - mean) / (5.0f32 + 1e-5).sqrt();
+                assert!((y[r * 2 + j] - want).abs() < 1e-5, "row {r}, channel {j}");
+            }
+        }
+        // Running statistics: 0.9·initial + 0.1·batch, the variance unbiased (5·4/3).
+        let (run_mean, run_var) = (0.1 * 4.0, 0.9 + 0.1 * 20.0 / 3.0);
+        let e = values(&bn.forward_t(&x, false).unwrap());
+        let want = (1.0 - run_mean) / (run_var + 1e-5f32).sqrt();
+        assert!((e[0] - want).abs() < 1e-5, "{} vs {want}", e[0]);
+    }
+
+    #[test]
+    fn a_dense_layer_with_folded_batch_norm_equals_the_two_in_sequence() {
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+        let dense = Dense::conv(vb.pp("conv"), 3, 4).unwrap();
+        let bn = BatchNorm::new(vb.pp("bn"), 4).unwrap();
+        let x = Tensor::rand(-1f32, 1.0, (2, 5, 3), &Device::Cpu).unwrap();
+        // Running statistics away from (0, 1), so that the fold has something to fold.
+        for _ in 0..3 {
+            bn.forward_t(&dense.forward(&(&x * 3.0).unwrap()).unwrap(), true).unwrap();
+        }
+        let plain = bn.forward_t(&dense.forward(&x).unwrap(), false).unwrap();
+        for got in [
+            dense.forward_bn(&x, &bn, false).unwrap(),
+            linear_map(&x, &dense.folded(&bn).unwrap().0, Some(&dense.folded(&bn).unwrap().1)).unwrap(),
+        ] {
+            let d: f32 = (&got - &plain).unwrap().abs().unwrap().max_all().unwrap().to_scalar().unwrap();
+            assert!(d < 1e-5, "differs by {d}");
+        }
     }
 }
