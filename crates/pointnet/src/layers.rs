@@ -348,14 +348,22 @@ mod tests {
         let x = Tensor::rand(-1f32, 1.0, (2, 5, 3), &Device::Cpu).unwrap();
         // Running statistics away from (0, 1), so that the fold has something to fold.
         for _ in 0..3 {
-            bn.forward_t(&dense.forward(&(&x * 3.0).unwrap()).unwrap(), true).unwrap();
+            bn.forward_t(&dense.forward(&(&x * 3.0).unwrap()).unwrap(), true)
+                .unwrap();
         }
         let plain = bn.forward_t(&dense.forward(&x).unwrap(), false).unwrap();
         for got in [
             dense.forward_bn(&x, &bn, false).unwrap(),
             linear_map(&x, &dense.folded(&bn).unwrap().0, Some(&dense.folded(&bn).unwrap().1)).unwrap(),
         ] {
-            let d: f32 = (&got - &plain).unwrap().abs().unwrap().max_all().unwrap().to_scalar().unwrap();
+            let d: f32 = (&got - &plain)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar()
+                .unwrap();
             assert!(d < 1e-5, "differs by {d}");
         }
     }
