@@ -84,11 +84,7 @@ fn every_contactnet_variant_matches_pytorch() {
 
 #[test]
 fn contactnet_training_pass_and_gradients_match_pytorch() {
-    let ckpt = Checkpoint::read(&fixture("contactnet_paper.pth")).unwrap();
-    let (net, varmap) = ContactNet::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
-    let out = net.forward_t(&object(), Some(&npy("hand.npy")), true).unwrap();
-    let d = max_abs_diff(&out, &npy("contact_paper_train.npy"));
-    assert!(d < 1e-4, "train-mode output differs by {d}");
+    let (out, varmap) = train_pass("paper");
     assert_gradients_match(
         &out,
         &varmap,
@@ -97,6 +93,17 @@ fn contactnet_training_pass_and_gradients_match_pytorch() {
             ("feat_o.conv1.weight", "grad_paper_feat_o_conv1.npy"),
         ],
     );
+}
+
+/// A train-mode pass of the fixture ContactNet `variant`, its output checked against PyTorch's
+/// within 1e-4; the output and the network's variables.
+fn train_pass(variant: &str) -> (Tensor, VarMap) {
+    let ckpt = Checkpoint::read(&fixture(&format!("contactnet_{variant}.pth"))).unwrap();
+    let (net, varmap) = ContactNet::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
+    let out = net.forward_t(&object(), Some(&npy("hand.npy")), true).unwrap();
+    let d = max_abs_diff(&out, &npy(&format!("contact_{variant}_train.npy")));
+    assert!(d < 1e-4, "{variant}: train-mode output differs by {d}");
+    (out, varmap)
 }
 
 /// The gradients of Σ out·weights (the fixture's weights) for the named variables equal
@@ -160,11 +167,7 @@ fn a_state_dict_under_another_key_is_read_or_refused_never_zeroed() {
 
 #[test]
 fn the_reference_fuse_layer_trains_and_differentiates_as_pytorch_does() {
-    let ckpt = Checkpoint::read(&fixture("contactnet_reference.pth")).unwrap();
-    let (net, varmap) = ContactNet::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
-    let out = net.forward_t(&object(), Some(&npy("hand.npy")), true).unwrap();
-    let d = max_abs_diff(&out, &npy("contact_reference_train.npy"));
-    assert!(d < 1e-4, "train-mode output differs by {d}");
+    let (out, varmap) = train_pass("reference");
     let rv = varmap.data().lock().unwrap()["bnfuse.running_var"].as_tensor().clone();
     let d = max_abs_diff(&rv, &npy("contact_reference_train_bnfuse_var.npy"));
     assert!(d < 1e-4, "bnfuse running variance differs by {d}");
