@@ -13,9 +13,9 @@ use grasptta_contactnet::ContactNet;
 use grasptta_dataset::objects::Split;
 use grasptta_dataset::shards::{Grasp, GraspSet};
 use grasptta_grasp_cvae::{prior_latents, GraspCvae};
-use grasptta_mano::{format, LayerOptions, ManoLayer, ManoParams};
+use grasptta_mano::{format, LayerOptions, ManoLayer};
 use grasptta_metrics::{MetricsConfig, ObjectContext};
-use grasptta_pointnet::{training::seeded_init, with_scale_channel, Checkpoint};
+use grasptta_pointnet::{training::seeded_init, Checkpoint, ObjectPoints};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -47,10 +47,8 @@ fn prior_grasps(net: &GraspCvae, layer: &ManoLayer, objects: &[(Grasp, PathBuf)]
             .unwrap();
         let scale = Tensor::full(g.object_scale, k, &Device::Cpu).unwrap();
         let z = prior_latents(k, net.config().latent, g.object_id as u64, &Device::Cpu).unwrap();
-        let params = net.sample(&with_scale_channel(&points, &scale).unwrap(), &z).unwrap();
-        let hands = layer
-            .forward(&ManoParams::from_reference_vector(&params).unwrap())
-            .unwrap();
+        let params = net.sample(&ObjectPoints::new(points, scale).unwrap(), &z).unwrap();
+        let hands = layer.forward(&params).unwrap();
         let mesh = grasptta_geometry::io::read_mesh(path).unwrap();
         let ctx = ObjectContext::new(&mesh, MetricsConfig::default()).unwrap();
         for hand in hands.to_meshes(layer.faces()).unwrap() {
@@ -113,7 +111,7 @@ fn the_default_contactnet_explains_held_out_contact_maps_better_than_a_constant(
     let gt = stack(&|g| g.contact_map[..n].to_vec(), &[b, n]);
     let scale = stack(&|g| vec![g.object_scale], &[b]);
     let pred = net
-        .forward_t(&with_scale_channel(&points, &scale).unwrap(), Some(&hand), false)
+        .forward_t(&ObjectPoints::new(points, scale).unwrap(), Some(&hand), false)
         .unwrap();
     let err = |p: &Tensor, sq: bool| {
         let d = (p - &gt).unwrap();

@@ -8,7 +8,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarMap;
 use grasptta_contactnet::{ContactNet, Variant};
 use grasptta_grasp_cvae::GraspCvae;
-use grasptta_pointnet::{with_scale_channel, Checkpoint};
+use grasptta_pointnet::{Checkpoint, ObjectPoints};
 
 fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -32,8 +32,8 @@ fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
         .unwrap()
 }
 
-fn object() -> Tensor {
-    with_scale_channel(&npy("object.npy"), &npy("scale.npy")).unwrap()
+fn object() -> ObjectPoints {
+    ObjectPoints::new(npy("object.npy"), npy("scale.npy")).unwrap()
 }
 
 #[test]
@@ -42,7 +42,11 @@ fn cvae_matches_pytorch_in_eval_and_train_mode() {
     let (net, varmap) = GraspCvae::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
     assert_eq!(net.config().latent, 4);
     assert_eq!(net.config().object.widths, [8, 16, 32]);
-    let sample = net.sample(&object(), &npy("z.npy")).unwrap();
+    let sample = net
+        .sample(&object(), &npy("z.npy"))
+        .unwrap()
+        .to_reference_vector()
+        .unwrap();
     let d = max_abs_diff(&sample, &npy("cvae_sample.npy"));
     assert!(d < 1e-4, "eval-mode decoder output differs from PyTorch by {d}");
 
@@ -76,9 +80,21 @@ fn every_contactnet_variant_matches_pytorch() {
         let ckpt = Checkpoint::read(&fixture(&format!("contactnet_{file}.pth"))).unwrap();
         let (net, _) = ContactNet::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
         assert_eq!(net.config().variant, variant, "variant read from the keys of {file}");
+        // The released network's encoders have no STN and read xyz only (SPEC, correction).
+        let released = variant == Variant::Reference;
+        assert_eq!(net.config().object.stn, !released, "{file}: STN detected from the keys");
+        assert_eq!(net.config().object.channels, if released { 3 } else { 4 });
         let out = net.forward_t(&object(), Some(&hand), false).unwrap();
         let d = max_abs_diff(&out, &npy(&format!("contact_{file}.npy")));
         assert!(d < 1e-4, "{file}: eval-mode contact map differs from PyTorch by {d}");
+        // TTA's path: the object's branch computed once, then only the hand's.
+        let branch = net.object_branch(&object()).unwrap();
+        let cached = net.contact_map_with(&branch, &hand).unwrap();
+        let d = max_abs_diff(cached.values(), &npy(&format!("contact_{file}.npy")));
+        assert!(
+            d < 1e-4,
+            "{file}: the cached object branch's map differs from PyTorch by {d}"
+        );
     }
 }
 

@@ -66,7 +66,7 @@ type Converter =
 
 /// Loads the hand, runs `convert` with a progress bar and says what it wrote.
 fn run_with(common: &CommonArgs, meshes: &Path, convert: Converter) -> Result<()> {
-    let model = crate::hand::load_hand(Some(&common.hand))?;
+    let model = grasptta_mano::format::load_hand(Some(&common.hand))?;
     let bar = indicatif::ProgressBar::new(0);
     let options = ConvertOptions {
         split: common.split.clone(),

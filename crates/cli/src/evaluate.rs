@@ -97,36 +97,77 @@ pub struct ReportArgs {
     outputs: ReportOutputs,
 }
 
-#[derive(serde::Serialize, serde::Deserialize)]
-struct GraspReport {
-    file: String,
+/// One grasp of `evaluate --json` (and of `generate`'s grasps.json).
+#[derive(serde::Serialize, serde::Deserialize, Clone)]
+pub struct GraspReport {
+    /// The grasp's file (or name).
+    pub file: String,
+    /// Its metrics.
     #[serde(flatten)]
-    metrics: GraspMetrics,
+    pub metrics: GraspMetrics,
     /// The 21 joints, m, of a grasp with the hand model's topology (for the diversity).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    joints: Option<Vec<[f32; 3]>>,
+    pub joints: Option<Vec<[f32; 3]>>,
+    /// The grasp's MANO parameters in the reference's 61-D layout, the object mesh's frame
+    /// (`generate`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mano_params: Option<Vec<f32>>,
+    /// Whether the released script's keep-filter keeps it (`generate --tta released`); the
+    /// summary counts only kept grasps when this is present.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kept: Option<bool>,
 }
 
+/// The JSON of `evaluate --json`; `generate` writes the same with its TTA record.
 #[derive(serde::Serialize, serde::Deserialize)]
-struct Report {
-    object: String,
+pub struct Report {
+    /// The object mesh.
+    pub object: String,
     /// The parameters the metrics were computed with.
     #[serde(default)]
-    config: MetricsConfig,
-    grasps: Vec<GraspReport>,
-    summary: Option<Summary>,
+    pub config: MetricsConfig,
+    /// Every grasp.
+    pub grasps: Vec<GraspReport>,
+    /// Means, standard deviations and the diversity of the (kept) grasps.
+    pub summary: Option<Summary>,
+    /// `generate`: the adaptation settings, time, losses and the grasps before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tta: Option<crate::generate::TtaRecord>,
 }
 
 impl Report {
-    fn new(object: String, config: MetricsConfig, grasps: Vec<GraspReport>) -> Self {
-        let joints: Vec<Vec<[f32; 3]>> = grasps.iter().filter_map(|g| g.joints.clone()).collect();
-        let summary = summarize(&grasps.iter().map(|g| g.metrics.clone()).collect::<Vec<_>>(), &joints);
+    /// The report of `grasps` of `object`, with their summary.
+    pub fn new(object: String, config: MetricsConfig, grasps: Vec<GraspReport>) -> Self {
+        let summary = Self::summary_of(&grasps);
         Report {
             object,
             config,
             grasps,
             summary,
+            tta: None,
         }
+    }
+
+    /// The summary of the grasps that are kept (all of them when none carries a flag).
+    pub fn summary_of(grasps: &[GraspReport]) -> Option<Summary> {
+        let kept: Vec<&GraspReport> = grasps.iter().filter(|g| g.kept != Some(false)).collect();
+        let joints: Vec<Vec<[f32; 3]>> = kept.iter().filter_map(|g| g.joints.clone()).collect();
+        summarize(&kept.iter().map(|g| g.metrics.clone()).collect::<Vec<_>>(), &joints)
+    }
+
+    /// The metrics of the kept grasps.
+    pub fn kept_metrics(&self) -> Vec<GraspMetrics> {
+        self.grasps
+            .iter()
+            .filter(|g| g.kept != Some(false))
+            .map(|g| g.metrics.clone())
+            .collect()
+    }
+
+    /// The same report with `generate`'s record.
+    pub fn with_tta(mut self, tta: crate::generate::TtaRecord) -> Self {
+        self.tta = Some(tta);
+        self
     }
 
     fn read(path: &Path) -> Result<Self> {
@@ -146,6 +187,10 @@ pub fn run_merge(args: MergeArgs) -> Result<()> {
             m.objects.len(),
             args.out.display()
         );
+        return Ok(());
+    }
+    if let Some(merged) = merge_generate_runs(&args.results)? {
+        write_atomic(&args.out, serde_json::to_string_pretty(&merged)?.as_bytes())?;
         return Ok(());
     }
     let first_path = &args.results[0];
@@ -168,6 +213,36 @@ pub fn run_merge(args: MergeArgs) -> Result<()> {
     let merged = Report::new(object, config, grasps);
     write_atomic(&args.out, serde_json::to_string_pretty(&merged)?.as_bytes())?;
     Ok(())
+}
+
+/// `generate --shard` parts (their all.json) joined, objects in name order; `None` when the
+/// results are not `generate` runs.
+fn merge_generate_runs(parts: &[PathBuf]) -> Result<Option<crate::generate::RunReport>> {
+    let mut objects = Vec::new();
+    let mut failed = Vec::new();
+    for (i, path) in parts.iter().enumerate() {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read '{}'", path.display()))?;
+        let value: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("'{}' is not JSON", path.display()))?;
+        if value.get("objects").is_none() {
+            if i == 0 {
+                return Ok(None);
+            }
+            bail!(
+                "'{}' is not the all.json of `grasptta generate` like the first part",
+                path.display()
+            );
+        }
+        let run: crate::generate::RunReport = serde_json::from_value(value)
+            .with_context(|| format!("'{}' is not the all.json of `grasptta generate`", path.display()))?;
+        objects.extend(run.objects);
+        failed.extend(run.failed);
+    }
+    objects.sort_by(|a: &Report, b: &Report| a.object.cmp(&b.object));
+    if objects.windows(2).any(|w| w[0].object == w[1].object) {
+        bail!("the parts share an object: merge the parts of one `generate --shard` run, each once");
+    }
+    Ok(Some(crate::generate::RunReport::new(objects, failed)))
 }
 
 /// The metric parameters of `--config` (a file or inline JSON) and `--gravity`.
@@ -283,7 +358,7 @@ fn hand_from(path: &Path, model: &ManoModel) -> Result<Mesh> {
 pub fn run(args: EvaluateArgs) -> Result<()> {
     args.outputs.check()?;
     let config = metrics_config(args.config.as_deref(), args.gravity.as_deref())?;
-    let model = crate::hand::load_hand(args.hand.as_deref())?;
+    let model = grasptta_mano::format::load_hand(args.hand.as_deref())?;
     let mut object = read_mesh(&args.object)?;
     check_metres(&mut object, &args.object, args.scale)?;
     let files: Vec<PathBuf> = match (&args.hand_mesh, &args.params, &args.dir) {
@@ -326,6 +401,8 @@ pub fn run(args: EvaluateArgs) -> Result<()> {
                 file: f.display().to_string(),
                 metrics,
                 joints: (hand.vertices.len() == model.num_vertices()).then(|| model.joints_of(&hand.vertices)),
+                mano_params: None,
+                kept: None,
             })
         })
         .collect();

@@ -8,7 +8,7 @@ use candle_core::{DType, Device, Tensor};
 use clap::Args;
 use grasptta_contactnet::ContactNet;
 use grasptta_grasp_cvae::{prior_latents, GraspCvae};
-use grasptta_pointnet::{bounding_box_diagonal, with_scale_channel, Checkpoint};
+use grasptta_pointnet::{bounding_box_diagonal, Checkpoint, ObjectPoints};
 
 /// Options of `forward`.
 #[derive(Args)]
@@ -75,7 +75,7 @@ pub fn run(args: ForwardArgs) -> Result<()> {
         Some(s) => bail!("--scale must be a positive length in metres, got {s}"),
         None => bounding_box_diagonal(&points)?,
     };
-    let object = with_scale_channel(&points, &scale)?;
+    let object = ObjectPoints::new(points, scale)?;
     let hand = match &args.hand {
         Some(p) => {
             let (h, _) = read_batched(p, 2, "hand vertices")?;

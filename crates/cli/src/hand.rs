@@ -2,9 +2,9 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use candle_core::{DType, Device, Tensor};
-use clap::{Args, Subcommand, ValueEnum};
+use clap::{Subcommand, ValueEnum};
 use grasptta_geometry::render::{render_views, RenderItem, View};
 use grasptta_geometry::{io::write_mesh, topology::edge_report, Mesh};
 use grasptta_mano::params::ParamsFile;
@@ -12,7 +12,6 @@ use grasptta_mano::procedural::poses::{random_pca_coefficients, NamedPose};
 use grasptta_mano::{format, import, procedural, LayerOptions, ManoLayer, ManoModel, ManoParams, PoseSpace, Side};
 
 /// The default hand, embedded so the tool works from any directory.
-const DEFAULT_HAND: &[u8] = include_bytes!("../../../data/hands/procedural_right.safetensors");
 
 #[derive(Subcommand)]
 pub enum HandCommand {
@@ -94,14 +93,6 @@ pub enum PoseArg {
     Random,
 }
 
-/// Options of `grasptta demo`.
-#[derive(Args)]
-pub struct DemoArgs {
-    /// Output folder.
-    #[arg(long, default_value = "out")]
-    out: PathBuf,
-}
-
 pub fn run(cmd: HandCommand) -> Result<()> {
     match cmd {
         HandCommand::Import { pkl, out, side } => {
@@ -138,7 +129,7 @@ pub fn run(cmd: HandCommand) -> Result<()> {
             Ok(())
         }
         HandCommand::Info { file, json } => {
-            let model = load_hand(file.as_deref())?;
+            let model = format::load_hand(file.as_deref())?;
             let info = hand_info(&model)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&info)?);
@@ -148,7 +139,7 @@ pub fn run(cmd: HandCommand) -> Result<()> {
             Ok(())
         }
         HandCommand::Export { hand, params, out } => {
-            let model = load_hand(hand.as_deref())?;
+            let model = format::load_hand(hand.as_deref())?;
             let p = ParamsFile::read(&params)?;
             let layer = ManoLayer::new(&model, p.layer_options()?, DType::F64, &Device::Cpu)?;
             let mesh = posed_mesh(&layer, &p.to_params(model.num_betas, DType::F64, &Device::Cpu)?)?;
@@ -164,21 +155,13 @@ pub fn run(cmd: HandCommand) -> Result<()> {
             size,
             out,
         } => {
-            let model = load_hand(hand.as_deref())?;
+            let model = format::load_hand(hand.as_deref())?;
             let mesh = pose_mesh(&model, pose, seed)?;
             render_hand(&model, &mesh, regions, size, &out)?;
             println!("wrote {}", out.display());
             Ok(())
         }
     }
-}
-
-/// The hand at `path`, or the bundled procedural hand.
-pub fn load_hand(path: Option<&Path>) -> Result<ManoModel> {
-    Ok(match path {
-        Some(p) => format::load(p)?,
-        None => format::from_bytes(DEFAULT_HAND).context("the bundled default hand is unreadable")?,
-    })
 }
 
 fn is_procedural(model: &ManoModel) -> bool {
@@ -241,7 +224,7 @@ const REGION_COLOURS: [[u8; 3]; 6] = [
     [240, 110, 170],
 ];
 
-fn render_hand(model: &ManoModel, mesh: &Mesh, regions: bool, size: u32, out: &Path) -> Result<()> {
+pub fn render_hand(model: &ManoModel, mesh: &Mesh, regions: bool, size: u32, out: &Path) -> Result<()> {
     let colours: Option<Vec<[u8; 3]>> = regions.then(|| {
         let mut c = vec![[200u8, 170, 150]; mesh.vertices.len()];
         for (k, name) in grasptta_mano::model::REGION_NAMES.iter().enumerate() {
@@ -264,7 +247,7 @@ fn render_hand(model: &ManoModel, mesh: &Mesh, regions: bool, size: u32, out: &P
 }
 
 #[derive(serde::Serialize)]
-struct HandInfo {
+pub struct HandInfo {
     name: String,
     side: String,
     source: String,
@@ -283,7 +266,7 @@ struct HandInfo {
     fingertips: [u32; 5],
 }
 
-fn hand_info(model: &ManoModel) -> Result<HandInfo> {
+pub fn hand_info(model: &ManoModel) -> Result<HandInfo> {
     let mesh = model.template_mesh();
     let r = edge_report(&mesh);
     let v = model.num_vertices();
@@ -312,7 +295,7 @@ fn hand_info(model: &ManoModel) -> Result<HandInfo> {
     })
 }
 
-fn print_info(i: &HandInfo) {
+pub fn print_info(i: &HandInfo) {
     println!(
         "{} ({} hand)\n  source:  {}\n  licence: {}",
         i.name, i.side, i.source, i.licence
@@ -342,26 +325,4 @@ fn print_info(i: &HandInfo) {
     println!("  contact-prior regions: {}", list(&i.regions));
     println!("  finger sets: {}", list(&i.fingers));
     println!("  fingertips (thumb, index, middle, ring, pinky): {:?}", i.fingertips);
-}
-
-/// The demo of this stage: the default hand's information, renders of flat, fist, pinch and a
-/// random PCA pose, and their meshes, in `out/`.
-pub fn demo(args: DemoArgs) -> Result<()> {
-    let model = load_hand(None)?;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create '{}'", args.out.display()))?;
-    print_info(&hand_info(&model)?);
-    for (name, pose) in [
-        ("flat", PoseArg::Flat),
-        ("fist", PoseArg::Fist),
-        ("pinch", PoseArg::Pinch),
-        ("random", PoseArg::Random),
-    ] {
-        let mesh = pose_mesh(&model, pose, 0)?;
-        let png = args.out.join(format!("hand_{name}.png"));
-        render_hand(&model, &mesh, true, 400, &png)?;
-        write_mesh(&args.out.join(format!("hand_{name}.obj")), &mesh, None)?;
-        println!("wrote {} and hand_{name}.obj", png.display());
-    }
-    // Until the networks land, the grasps come from the synthesiser.
-    crate::synth::demo(&model, &args.out)
 }

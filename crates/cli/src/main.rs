@@ -3,8 +3,10 @@
 mod args;
 mod bench;
 mod convert;
+mod demo;
 mod evaluate;
 mod forward;
+mod generate;
 mod hand;
 mod presets;
 mod synth;
@@ -26,9 +28,13 @@ enum Command {
     /// Hand models: import MANO, build the default hand, inspect, pose, render.
     #[command(subcommand)]
     Hand(hand::HandCommand),
-    /// Runs the bundled demo (the default hand; grasps of two procedural objects from the
-    /// synthesiser and from the bundled GraspCVAE, their metrics) and writes its outputs to `out/`.
-    Demo(hand::DemoArgs),
+    /// Runs the main job on the bundled defaults: the default hand, two real objects → 10
+    /// GraspCVAE grasps each → test-time adaptation → metrics; outputs in `out/`.
+    Demo(demo::DemoArgs),
+    /// Grasps of a mesh or a folder of meshes: GraspCVAE → test-time adaptation → metrics.
+    Generate(Box<generate::GenerateArgs>),
+    /// The paper's Table 4: `generate` over folders of objects once per TTA mode, one row each.
+    Table4(Box<generate::Table4Args>),
     /// Grasp metrics of one grasp or a folder of grasps of one object.
     Evaluate(Box<evaluate::EvaluateArgs>),
     /// The paper's Table 1 and Fig. 9 from several `evaluate --json` results.
@@ -53,7 +59,9 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Hand(cmd) => hand::run(cmd),
-        Command::Demo(args) => hand::demo(args),
+        Command::Demo(args) => demo::run(args),
+        Command::Generate(args) => generate::run(*args),
+        Command::Table4(args) => generate::run_table4(*args),
         Command::Evaluate(args) => evaluate::run(*args),
         Command::Report(args) => evaluate::run_report(args),
         Command::Merge(args) => evaluate::run_merge(args),

@@ -6,10 +6,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use grasptta_dataset::objects::{generate, split, Family, Split, FAMILIES};
-use grasptta_dataset::shards::{contact_map, object_scale, Grasp, HandRef, SetWriter};
+use grasptta_dataset::shards::{contact_map, Grasp, HandRef, SetWriter};
 use grasptta_dataset::synth::{synthesize, SynthConfig, SynthGrasp};
 use grasptta_geometry::io::{read_mesh, write_atomic, write_mesh};
-use grasptta_geometry::render::{render_views, Image, RenderItem, View};
+use grasptta_geometry::render::{grasp_views, tile, Image, View};
 use grasptta_geometry::{sampling, units::check_metres, Mesh};
 use grasptta_metrics::summary::summarize;
 use grasptta_metrics::{report, MetricsConfig, ObjectContext};
@@ -107,7 +107,7 @@ fn jobs(args: &SynthArgs) -> Result<Vec<Job>> {
 
 /// Runs the command.
 pub fn run(args: SynthArgs) -> Result<()> {
-    let model = crate::hand::load_hand(args.hand.as_deref())?;
+    let model = grasptta_mano::format::load_hand(args.hand.as_deref())?;
     let config: SynthConfig = match &args.config {
         None => SynthConfig::default(),
         Some(text) => crate::args::json_arg(text, "synthesiser configuration")?,
@@ -167,7 +167,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
             write_mesh(&args.out.join(&job.path), &job.mesh, None)?;
             let id = writer.add_object(job.path.clone(), job.family.map(|f| f.name().to_string()), job.split);
             let points = sampling::sample_surface(&job.mesh, args.points, job.seed).points;
-            let scale = object_scale(&job.mesh);
+            let scale = job.mesh.bounding_box_diagonal();
             for g in grasps {
                 all_metrics.push(g.metrics.clone());
                 all_joints.push(model.joints_of(&g.hand.vertices));
@@ -229,113 +229,15 @@ pub fn run(args: SynthArgs) -> Result<()> {
     Ok(())
 }
 
-/// The demo's grasp part: grasps of a procedural bottle and mug with the default hand — planned by
-/// the synthesiser and decoded by the bundled GraspCVAE — their meshes, a sheet of renders
-/// each, their metrics (JSON) and Table 1 of them (printed).
-pub fn demo(model: &grasptta_mano::ManoModel, out: &Path) -> Result<()> {
-    let cvae = crate::weights::default_cvae(&candle_core::Device::Cpu)?;
-    let layer = grasptta_mano::ManoLayer::new(
-        model,
-        grasptta_mano::LayerOptions::reference(),
-        candle_core::DType::F32,
-        &candle_core::Device::Cpu,
-    )?;
-    let mut columns = Vec::new();
-    let mut records = Vec::new();
-    for family in [Family::Bottle, Family::Mug] {
-        let name = family.name();
-        let object = generate(family, 0);
-        let ctx = ObjectContext::new(&object, MetricsConfig::default())?;
-        let r =
-            synthesize(&object, &ctx, model, &SynthConfig::default(), 0).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
-        let grasps: Vec<&SynthGrasp> = r.grasps.iter().take(4).collect();
-        write_mesh(&out.join(format!("{name}.ply")), &object, None)?;
-        for (k, g) in grasps.iter().enumerate() {
-            write_mesh(&out.join(format!("{name}_grasp_{k}.ply")), &g.hand, None)?;
-            records.push(serde_json::json!({
-                "object": format!("{name}.ply"), "hand": format!("{name}_grasp_{k}.ply"),
-                "grasp_type": g.grasp_type, "mano_params": g.mano_params.to_vec(), "metrics": g.metrics,
-            }));
-        }
-        if !grasps.is_empty() {
-            let pairs: Vec<(Mesh, Mesh)> = grasps.iter().map(|g| (object.clone(), g.hand.clone())).collect();
-            write_sheet(&out.join(format!("{name}_grasps.png")), &pairs)?;
-        }
-        let metrics: Vec<_> = grasps.iter().map(|g| g.metrics.clone()).collect();
-        if let Some(s) = summarize(&metrics, &[]) {
-            columns.push((
-                format!("{name}: synthesiser ({} of {} planned)", grasps.len(), r.candidates),
-                s,
-            ));
-        }
-        println!("wrote {name}.ply, {} grasps of it and {name}_grasps.png", grasps.len());
-        // The same object, grasps decoded by the bundled GraspCVAE from its prior (no TTA yet).
-        let decoded = crate::weights::prior_grasps(&cvae, &layer, &object, 1024, 8, 0)?;
-        let mut metrics = Vec::new();
-        for (k, (hand, params)) in decoded.iter().enumerate() {
-            let m = ctx.evaluate(hand, Some(&model.fingers))?;
-            write_mesh(&out.join(format!("{name}_cvae_{k}.ply")), hand, None)?;
-            records.push(serde_json::json!({
-                "object": format!("{name}.ply"), "hand": format!("{name}_cvae_{k}.ply"),
-                "source": "graspcvae-prior", "mano_params": params, "metrics": m,
-            }));
-            metrics.push(m);
-        }
-        let pairs: Vec<(Mesh, Mesh)> = decoded.iter().map(|(h, _)| (object.clone(), h.clone())).collect();
-        write_sheet(&out.join(format!("{name}_cvae.png")), &pairs)?;
-        if let Some(s) = summarize(&metrics, &[]) {
-            columns.push((format!("{name}: GraspCVAE prior ({})", metrics.len()), s));
-        }
-        println!("wrote {} GraspCVAE grasps of {name} and {name}_cvae.png", decoded.len());
-    }
-    write_atomic(
-        &out.join("grasps.json"),
-        serde_json::to_string_pretty(&records)?.as_bytes(),
-    )?;
-    println!("\n{}", report::table1_markdown(&columns));
-    Ok(())
-}
-
 /// A 4-column sheet of grasps, each from the first of the hand views (object blue).
 fn write_sheet(path: &Path, grasps: &[(Mesh, Mesh)]) -> Result<()> {
     let view = &View::hand_views()[..1];
     let tiles: Vec<Image> = grasps
         .iter()
-        .map(|(object, hand)| {
-            let blue = vec![[90u8, 140, 220]; object.vertices.len()];
-            render_views(
-                &[
-                    RenderItem {
-                        mesh: object,
-                        colours: Some(&blue),
-                    },
-                    RenderItem {
-                        mesh: hand,
-                        colours: None,
-                    },
-                ],
-                view,
-                240,
-            )
-        })
+        .map(|(object, hand)| grasp_views(object, hand, view, 240))
         .collect();
-    let (w, h) = (tiles[0].width, tiles[0].height);
-    let cols = 4.min(tiles.len()) as u32;
-    let rows = (tiles.len() as u32).div_ceil(cols);
-    let mut rgb = vec![255u8; (3 * w * cols * h * rows) as usize];
-    for (i, t) in tiles.iter().enumerate() {
-        let (cx, cy) = (i as u32 % cols, i as u32 / cols);
-        for y in 0..h {
-            let dst = (3 * ((cy * h + y) * w * cols + cx * w)) as usize;
-            let src = (3 * y * w) as usize;
-            rgb[dst..dst + 3 * w as usize].copy_from_slice(&t.rgb[src..src + 3 * w as usize]);
-        }
+    if let Some(sheet) = tile(&tiles, 4, 0) {
+        sheet.save_png(path)?;
     }
-    Image {
-        width: w * cols,
-        height: h * rows,
-        rgb,
-    }
-    .save_png(path)?;
     Ok(())
 }

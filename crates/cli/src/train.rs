@@ -357,7 +357,7 @@ impl Step<'_> {
                 } else {
                     batch.hand.clone()
                 };
-                let pred = cn.forward_t(&batch.object_input()?, Some(&hand), train)?;
+                let pred = cn.forward_t(&batch.object_points()?, Some(&hand), train)?;
                 let loss = contact_loss(&pred, &batch.contact)?;
                 let mae = (&pred - &batch.contact)?.abs()?.mean_all()?.to_scalar::<f32>()? as f64;
                 let l = loss.to_scalar::<f32>()? as f64;
@@ -405,7 +405,7 @@ impl Means {
 /// Runs `train`.
 pub fn run(args: TrainArgs) -> Result<()> {
     let dev = crate::args::device(&args.device)?;
-    let model = crate::hand::load_hand(args.hand.as_deref())?;
+    let model = grasptta_mano::format::load_hand(args.hand.as_deref())?;
     let options = run_options(&args, &model)?;
     let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &dev)?;
     let (train, val) = read_grasps(&options)?;

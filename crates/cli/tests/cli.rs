@@ -575,60 +575,179 @@ fn synth_plans_on_a_folder_of_real_open_and_split_meshes() {
     assert!(grasps.iter().all(|g| Acceptance::default().accepts(&g.metrics)));
 }
 
-#[test]
-fn the_demo_plans_and_measures_grasps_of_two_objects() {
-    let dir = tmp("demo");
-    let out = grasptta(&["demo", "--out", dir.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.contains("| Penetration | Depth (cm) ↓ |"), "{stdout}");
-    let records: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("grasps.json")).unwrap()).unwrap();
-    assert!(!records.is_empty());
-    let model = grasptta_mano::format::from_bytes(
-        &std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/hands/procedural_right.safetensors"))
-            .unwrap(),
-    )
-    .unwrap();
-    let dev = candle_core::Device::Cpu;
-    let layer = grasptta_mano::ManoLayer::new(
+/// The reference-layout MANO layer of the bundled hand.
+fn bundled_layer() -> grasptta_mano::ManoLayer {
+    let model = grasptta_mano::format::load_hand(None).unwrap();
+    grasptta_mano::ManoLayer::new(
         &model,
         grasptta_mano::LayerOptions::reference(),
         candle_core::DType::F32,
-        &dev,
+        &candle_core::Device::Cpu,
     )
-    .unwrap();
-    let mut decoded = 0;
-    for r in &records {
-        let hand = grasptta_geometry::io::read_mesh(&dir.join(r["hand"].as_str().unwrap())).unwrap();
-        assert_eq!(hand.vertices.len(), 778);
-        if r["source"] == "graspcvae-prior" {
-            // The GraspCVAE's grasps: the written hand is what its parameters give.
-            let p: Vec<f32> = r["mano_params"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|x| x.as_f64().unwrap() as f32)
-                .collect();
-            let p = candle_core::Tensor::from_vec(p, (1, 61), &dev).unwrap();
-            let v = layer
-                .forward(&grasptta_mano::ManoParams::from_reference_vector(&p).unwrap())
-                .unwrap()
-                .vertices;
-            let v: Vec<Vec<f32>> = v.squeeze(0).unwrap().to_vec2().unwrap();
-            for (a, b) in v.iter().zip(&hand.vertices) {
-                assert!((0..3).all(|k| (a[k] - b[k]).abs() < 1e-5));
-            }
-            decoded += 1;
-            continue;
+    .unwrap()
+}
+
+/// Checks one object's `generate` output: every written hand is what its parameters give, and
+/// its metrics are what the metrics crate gives on the written meshes.
+fn check_generated(dir: &Path, grasps: usize, iterations: usize) -> serde_json::Value {
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("grasps.json")).unwrap()).unwrap();
+    let object = grasptta_geometry::io::read_mesh(&dir.join("object.ply")).unwrap();
+    let ctx = grasptta_metrics::ObjectContext::new(&object, grasptta_metrics::MetricsConfig::default()).unwrap();
+    let layer = bundled_layer();
+    let list = report["grasps"].as_array().unwrap();
+    assert_eq!(list.len(), grasps);
+    for g in list {
+        let hand = grasptta_geometry::io::read_mesh(&dir.join(g["file"].as_str().unwrap())).unwrap();
+        let p: Vec<f32> = g["mano_params"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap() as f32)
+            .collect();
+        let p = candle_core::Tensor::from_vec(p, (1, 61), &candle_core::Device::Cpu).unwrap();
+        let v = layer
+            .forward(&grasptta_mano::ManoParams::from_reference_vector(&p).unwrap())
+            .unwrap()
+            .vertices;
+        let v: Vec<Vec<f32>> = v.squeeze(0).unwrap().to_vec2().unwrap();
+        for (a, b) in v.iter().zip(&hand.vertices) {
+            assert!((0..3).all(|k| (a[k] - b[k]).abs() < 1e-5), "{a:?} vs {b:?}");
         }
-        let m = &r["metrics"];
-        assert!(m["penetration_depth_cm"].as_f64().unwrap() < 0.5);
-        assert!(m["simulation_displacement_cm"].as_f64().unwrap() < 2.0);
-        assert!(m["fingers_in_contact"].as_u64().unwrap() >= 3);
+        let m = ctx.evaluate(&hand, None).unwrap();
+        let depth = g["penetration_depth_cm"].as_f64().unwrap();
+        assert!(
+            (depth - m.penetration_depth_cm).abs() < 1e-3,
+            "{depth} vs {}",
+            m.penetration_depth_cm
+        );
     }
-    assert_eq!(decoded, 16, "8 GraspCVAE grasps of each object");
-    for f in ["bottle.ply", "mug.ply", "hand_pinch.png", "mug_cvae.png"] {
-        assert!(dir.join(f).is_file(), "{f}");
+    let tta = &report["tta"];
+    assert_eq!(tta["losses"].as_array().unwrap().len(), iterations);
+    assert_eq!(tta["before"].as_array().unwrap().len(), grasps);
+    assert!(dir.join("sheet.png").is_file());
+    report
+}
+
+#[test]
+fn the_demo_adapts_and_measures_grasps_of_two_real_objects() {
+    let dir = tmp("demo");
+    let out = grasptta(&["demo", "--out", dir.to_str().unwrap(), "--grasps", "3"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("| Penetration | Depth (cm) ↓ |") && stdout.contains("TTA (offline)"),
+        "{stdout}"
+    );
+    for name in ["pybullet_mug", "soda_can"] {
+        let r = check_generated(&dir.join(name), 3, 10);
+        assert_eq!(r["tta"]["config"]["mode"], "offline");
     }
+    let all: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("all.json")).unwrap()).unwrap();
+    assert_eq!(all["objects"].as_array().unwrap().len(), 2);
+    assert_eq!(all["summary"]["grasps"], 6);
+    assert!(dir.join("hand_pinch.png").is_file());
+}
+
+#[test]
+fn generate_skips_bad_objects_says_why_and_its_shards_merge() {
+    let objects = tmp("gen_objects");
+    std::fs::create_dir_all(&objects).unwrap();
+    let real = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/objects");
+    for f in ["lemon.obj", "soda_can.obj"] {
+        std::fs::copy(real.join(f), objects.join(f)).unwrap();
+    }
+    let fast = ["--grasps", "2", "--iterations", "2", "--tta-batch", "4", "--quiet"];
+    let run = |extra: &[&str], out: &Path| {
+        let mut a = vec![
+            "generate",
+            "--objects",
+            objects.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        a.extend(fast);
+        a.extend(extra);
+        grasptta(&a)
+    };
+    let whole = tmp("gen_whole");
+    assert!(run(&[], &whole).status.success());
+    check_generated(&whole.join("lemon"), 2, 2);
+    let parts: Vec<PathBuf> = (0..2)
+        .map(|i| {
+            let out = tmp(&format!("gen_part{i}"));
+            let shard = format!("{i}/2");
+            assert!(run(&["--shard", &shard], &out).status.success());
+            out.join("all.json")
+        })
+        .collect();
+    let merged = tmp("gen_merged.json");
+    let m = grasptta(&[
+        "merge",
+        parts[0].to_str().unwrap(),
+        parts[1].to_str().unwrap(),
+        "-o",
+        merged.to_str().unwrap(),
+    ]);
+    assert!(m.status.success(), "{}", String::from_utf8_lossy(&m.stderr));
+    let read = |p: &Path| -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap() };
+    let (merged, whole_all) = (read(&merged), read(&whole.join("all.json")));
+    // The merged shards are the whole run (to rounding: the metrics sum in parallel).
+    fn close(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+        match (a, b) {
+            (serde_json::Value::Object(x), serde_json::Value::Object(y)) => {
+                x.len() == y.len() && x.iter().all(|(k, v)| y.get(k).is_some_and(|w| close(v, w)))
+            }
+            (serde_json::Value::Number(x), serde_json::Value::Number(y)) => {
+                let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+                (x - y).abs() <= 1e-9 * (1.0 + x.abs())
+            }
+            _ => a == b,
+        }
+    }
+    assert!(
+        close(&merged["summary"], &whole_all["summary"]),
+        "{} vs {}",
+        merged["summary"],
+        whole_all["summary"]
+    );
+    assert_eq!(merged["objects"].as_array().unwrap().len(), 2);
+    // A merged part given twice is refused.
+    let twice = grasptta(&[
+        "merge",
+        parts[0].to_str().unwrap(),
+        parts[0].to_str().unwrap(),
+        "-o",
+        tmp("x.json").to_str().unwrap(),
+    ]);
+    assert!(!twice.status.success());
+
+    // A broken mesh and one in millimetres: reported by name, skipped, the rest still run.
+    std::fs::write(objects.join("broken.obj"), "v 0 0 0\nf 1 2 3\n").unwrap();
+    let mm = grasptta_geometry::io::read_mesh(&real.join("lemon.obj")).unwrap();
+    let scaled = grasptta_geometry::Mesh {
+        vertices: mm.vertices.iter().map(|v| v.map(|c| c * 1000.0)).collect(),
+        triangles: mm.triangles.clone(),
+    };
+    grasptta_geometry::io::write_mesh(&objects.join("lemon_mm.ply"), &scaled, None).unwrap();
+    let out_dir = tmp("gen_bad");
+    let out = run(&[], &out_dir);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "a failed object must fail the run");
+    assert!(
+        stderr.contains("broken.obj") && stderr.contains("lemon_mm.ply") && stderr.contains("--scale"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("2 of 4 objects failed"), "{stderr}");
+    check_generated(&out_dir.join("soda_can"), 2, 2);
+    let one = grasptta(&[
+        "generate",
+        "--object",
+        objects.join("lemon.obj").to_str().unwrap(),
+        "--tta",
+        "sideways",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(String::from_utf8_lossy(&one.stderr).contains("--tta 'sideways'"));
 }

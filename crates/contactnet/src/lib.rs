@@ -10,7 +10,11 @@ use std::collections::HashMap;
 
 use candle_core::{Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use grasptta_pointnet::{BatchNorm, Checkpoint, CheckpointError, Dense, PointNetConfig, PointNetEncoder};
+use grasptta_mano::HandOutput;
+use grasptta_pointnet::{
+    BatchNorm, Checkpoint, CheckpointError, ContactMap, Dense, ObjectPoints, PointFeatures, PointNetConfig,
+    PointNetEncoder,
+};
 use serde::{Deserialize, Serialize};
 
 /// How hand and object features are fused.
@@ -73,12 +77,22 @@ pub struct ContactNetConfig {
 }
 
 impl ContactNetConfig {
-    /// The paper's widths for `variant` with N = 3000.
+    /// The paper's widths for `variant` with N = 3000. The reference variant is the released
+    /// network: encoders without STN, the object as xyz only (SPEC "Networks", correction);
+    /// the others keep the paper's STN encoders and the scale channel.
     pub fn reference(variant: Variant) -> Self {
+        let (object, hand) = if variant == Variant::Reference {
+            (
+                PointNetConfig::reference_without_stn(),
+                PointNetConfig::reference_without_stn(),
+            )
+        } else {
+            (PointNetConfig::reference(4), PointNetConfig::reference(3))
+        };
         ContactNetConfig {
             variant,
-            object: PointNetConfig::reference(4),
-            hand: (variant != Variant::ObjectOnly).then(|| PointNetConfig::reference(3)),
+            object,
+            hand: (variant != Variant::ObjectOnly).then_some(hand),
             head: vec![512, 256, 128],
             object_points: 3000,
             hand_points: 778,
@@ -215,12 +229,71 @@ impl ContactNet {
         &self.config
     }
 
-    /// The contact map Ω^c ∈ (0, 1), [B, N], of `object` [B, N, channels] (xyz metres, then
-    /// the scale channel) given `hand` vertices [B, 778, 3] (metres, same frame; not used by
-    /// object-only). `train` selects BatchNorm's mode.
-    pub fn forward_t(&self, object: &Tensor, hand: Option<&Tensor>, train: bool) -> Result<Tensor> {
-        let (b, n, _) = object.dims3()?;
-        let fo = self.feat_o.forward_t(object, train)?;
+    /// The contact map Ω^c ∈ (0, 1), [B, N], of `object` given `hand` vertices [B, 778, 3]
+    /// (metres, the object's frame; not used by object-only). `train` selects BatchNorm's mode.
+    pub fn forward_t(&self, object: &ObjectPoints, hand: Option<&Tensor>, train: bool) -> Result<Tensor> {
+        let fo = self
+            .feat_o
+            .forward_t(&object.input(self.config.object.channels)?, train)?;
+        let branch = ObjectBranch {
+            mixed: self.mixed_object_rows(&fo)?,
+            local_share: None,
+            fo,
+        };
+        self.head_pass(&branch, hand, train)
+    }
+
+    /// Evaluation-mode contact map of `object` for the hands `hand` (same batch and frame).
+    pub fn contact_map(&self, object: &ObjectPoints, hand: &HandOutput) -> Result<ContactMap> {
+        self.contact_map_with(&self.object_branch(object)?, &hand.vertices)
+    }
+
+    /// What the network computes from the object alone in evaluation mode (its encoder's
+    /// features and their share of the first mixing layer): fixed while only the hand
+    /// changes, as across the iterations of test-time adaptation.
+    pub fn object_branch(&self, object: &ObjectPoints) -> Result<ObjectBranch> {
+        let fo = self
+            .feat_o
+            .forward_t(&object.input(self.config.object.channels)?, false)?;
+        let local_share = match self.config.variant {
+            Variant::Paper | Variant::ObjectOnly => Some(self.local_share(&fo.local)?),
+            Variant::GlobalOnly | Variant::Reference => None,
+        };
+        Ok(ObjectBranch {
+            mixed: self.mixed_object_rows(&fo)?,
+            local_share,
+            fo,
+        })
+    }
+
+    /// Evaluation-mode contact map from a cached [`ObjectBranch`] and hand vertices `hand`
+    /// [B, 778, 3] (metres): the same values as [`ContactNet::contact_map`] on the branch's
+    /// object.
+    pub fn contact_map_with(&self, branch: &ObjectBranch, hand: &Tensor) -> Result<ContactMap> {
+        ContactMap::new(self.head_pass(branch, Some(hand), false)?)
+    }
+
+    /// The reference variant's object rows mixed by `convfuse`'s object columns (W_o·L_o,
+    /// [B, N, L]); `None` for the other variants.
+    fn mixed_object_rows(&self, fo: &PointFeatures) -> Result<Option<Tensor>> {
+        let Some((dense, _)) = &self.fuse else {
+            return Ok(None);
+        };
+        let (_, n, _) = fo.local.dims3()?;
+        if n != self.config.object_points {
+            candle_core::bail!(
+                "the reference ContactNet takes exactly {} object points, got {n}",
+                self.config.object_points
+            );
+        }
+        let wo = dense.weight().narrow(1, 0, n)?.contiguous()?;
+        Ok(Some(mix_points(&wo, &fo.local)?))
+    }
+
+    /// Everything after the object encoder: the hand encoder, the fusion and the head → [B, N].
+    fn head_pass(&self, branch: &ObjectBranch, hand: Option<&Tensor>, train: bool) -> Result<Tensor> {
+        let fo = &branch.fo;
+        let (b, n, _) = fo.local.dims3()?;
         let fh = match (&self.feat_h, hand) {
             (Some(net), Some(h)) => Some(net.forward_t(h, train)?),
             (Some(_), None) => candle_core::bail!("this ContactNet ({}) needs the hand", self.config.variant.name()),
@@ -230,13 +303,16 @@ impl ContactNet {
             let fh = fh.as_ref().expect("hand features");
             &fh.global + &fo.global
         };
-        let mut x = match self.config.variant {
-            Variant::Paper => self.first_layer(&summed()?, Some(&fo.local), train)?,
-            Variant::ObjectOnly => self.first_layer(&fo.global, Some(&fo.local), train)?,
-            Variant::GlobalOnly => self.first_layer(&summed()?, None, train)?,
-            Variant::Reference => {
+        let mut x = match (self.config.variant, &branch.local_share) {
+            (Variant::Paper, Some(share)) if !train => self.first_layer_with(&summed()?, share)?,
+            (Variant::ObjectOnly, Some(share)) if !train => self.first_layer_with(&fo.global, share)?,
+            (Variant::Paper, _) => self.first_layer(&summed()?, Some(&fo.local), train)?,
+            (Variant::ObjectOnly, _) => self.first_layer(&fo.global, Some(&fo.local), train)?,
+            (Variant::GlobalOnly, _) => self.first_layer(&summed()?, None, train)?,
+            (Variant::Reference, _) => {
                 let fh = fh.as_ref().expect("hand features");
-                let fused = self.fuse(&fo.global, &fo.local, &fh.global, &fh.local, train)?;
+                let mixed = branch.mixed.as_ref().expect("reference branch has its mixed rows");
+                let fused = self.fuse(&fo.global, mixed, &fh.global, &fh.local, train)?;
                 self.head[0].forward_bn_relu(&fused, &self.bns[0], train)?
             }
         };
@@ -278,13 +354,32 @@ impl ContactNet {
         }
     }
 
+    /// Evaluation mode: the local features' share of the head's first layer, L·W_lᵀ + b with
+    /// BatchNorm folded in, [B, N, C]: it does not depend on the hand.
+    fn local_share(&self, local: &Tensor) -> Result<Tensor> {
+        let (w, b) = self.head[0].folded(&self.bns[0])?;
+        let l = local.dims()[2];
+        let wl = w.narrow(1, w.dims()[1] - l, l)?.contiguous()?;
+        grasptta_pointnet::layers::linear_map(local, &wl, Some(&b))
+    }
+
+    /// Evaluation mode: the head's first layer from the global feature `global` [B, G] and a
+    /// cached [`ContactNet::local_share`] → [B, N, C]; equal to [`ContactNet::first_layer`].
+    fn first_layer_with(&self, global: &Tensor, share: &Tensor) -> Result<Tensor> {
+        let (w, _) = self.head[0].folded(&self.bns[0])?;
+        let g = global.dims()[1];
+        let shared = global.matmul(&w.narrow(1, 0, g)?.contiguous()?.t()?)?.unsqueeze(1)?;
+        share.broadcast_add(&shared)?.relu()
+    }
+
     /// The reference fusion: rows [global ; local] of the N object points and the hand's
     /// points, mixed across the points axis by `convfuse` (W [N, N + V]), `bnfuse`, ReLU →
     /// [B, N, G + L]. The repeated global features make W's product with them rank one:
-    /// (W_o·1) g_oᵀ + (W_h·1) g_hᵀ.
-    fn fuse(&self, go: &Tensor, lo: &Tensor, gh: &Tensor, lh: &Tensor, train: bool) -> Result<Tensor> {
+    /// (W_o·1) g_oᵀ + (W_h·1) g_hᵀ; the object's local rows come already mixed (W_o·L_o,
+    /// `mixed_o`), since they do not depend on the hand.
+    fn fuse(&self, go: &Tensor, mixed_o: &Tensor, gh: &Tensor, lh: &Tensor, train: bool) -> Result<Tensor> {
         let (dense, bn) = self.fuse.as_ref().expect("reference variant has convfuse");
-        let (b, n, l) = lo.dims3()?;
+        let (b, n, l) = mixed_o.dims3()?;
         let v = lh.dims()[1];
         if n != self.config.object_points || v != self.config.hand_points {
             candle_core::bail!(
@@ -296,12 +391,8 @@ impl ContactNet {
         let w = dense.weight();
         let (wo, wh) = (w.narrow(1, 0, n)?.contiguous()?, w.narrow(1, n, v)?.contiguous()?);
         let g = go.dims()[1];
-        // Points first, so that one product covers the whole batch: [P, B·L]. No bias: it is
-        // applied with bnfuse below.
-        let points_first = |x: &Tensor, p: usize| x.permute((1, 0, 2))?.contiguous()?.reshape((p, b * l));
-        let local = (wo.matmul(&points_first(lo, n)?)? + wh.matmul(&points_first(lh, v)?)?)?
-            .reshape((n, b, l))?
-            .permute((1, 0, 2))?;
+        // No bias: it is applied with bnfuse below.
+        let local = (mixed_o + mix_points(&wh, lh)?)?;
         let (uo, uh) = (wo.sum(1)?, wh.sum(1)?);
         if go.device().is_cpu() && go.dtype() == candle_core::DType::F32 {
             // One operation over the [B, N, G + L] rows with bnfuse and the ReLU
@@ -335,6 +426,27 @@ impl ContactNet {
     }
 }
 
+/// What ContactNet computes from the object alone ([`ContactNet::object_branch`]).
+#[derive(Debug, Clone)]
+pub struct ObjectBranch {
+    /// The object encoder's features (global [B, G], local [B, N, L]).
+    fo: PointFeatures,
+    /// Reference variant: the local rows mixed by `convfuse`'s object columns, [B, N, L].
+    mixed: Option<Tensor>,
+    /// Paper and object-only variants: the local features' share of the first head layer.
+    local_share: Option<Tensor>,
+}
+
+/// Rows `x` [B, P, L] mixed across the points axis by `w` [N, P] → [B, N, L]: points first,
+/// so that one product covers the whole batch ([N, P]·[P, B·L]).
+fn mix_points(w: &Tensor, x: &Tensor) -> Result<Tensor> {
+    let (b, p, l) = x.dims3()?;
+    let n = w.dims()[0];
+    w.matmul(&x.permute((1, 0, 2))?.contiguous()?.reshape((p, b * l))?)?
+        .reshape((n, b, l))?
+        .permute((1, 0, 2))
+}
+
 /// The ContactNet loss: the squared error to the ground-truth map, mean over points and
 /// batch; `pred`, `gt` [B, N].
 pub fn contact_loss(pred: &Tensor, gt: &Tensor) -> Result<Tensor> {
@@ -346,22 +458,23 @@ pub fn contact_loss(pred: &Tensor, gt: &Tensor) -> Result<Tensor> {
 /// `sigma` added to the pose coefficients only, drawn from `seed`: the hands a ContactNet for
 /// TTA-noise is trained on (the target map stays the ground truth's).
 pub fn noisy_pose(params: &Tensor, sigma: f64, seed: u64) -> Result<Tensor> {
+    use grasptta_mano::reference_layout as l;
     use rand::SeedableRng;
     use rand_distr::Distribution;
     let (b, width) = params.dims2()?;
-    if width != 61 {
+    if width != l::LEN {
         candle_core::bail!("MANO parameter vectors have 61 values, got {width}");
     }
     let normal = rand_distr::Normal::new(0.0f32, sigma as f32)
         .map_err(|e| candle_core::Error::Msg(format!("pose noise σ = {sigma}: {e}")))?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let mut noise = vec![0f32; b * 61];
-    for row in noise.chunks_mut(61) {
-        for x in &mut row[13..58] {
+    let mut noise = vec![0f32; b * l::LEN];
+    for row in noise.chunks_mut(l::LEN) {
+        for x in &mut row[l::HAND_POSE] {
             *x = normal.sample(&mut rng);
         }
     }
-    let noise = Tensor::from_vec(noise, (b, 61), params.device())?.to_dtype(params.dtype())?;
+    let noise = Tensor::from_vec(noise, (b, l::LEN), params.device())?.to_dtype(params.dtype())?;
     params + noise
 }
 

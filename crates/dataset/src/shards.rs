@@ -36,8 +36,8 @@ use crate::objects::Split;
 pub const FORMAT: &str = "grasptta-grasps";
 /// The version this code writes and reads.
 pub const FORMAT_VERSION: u32 = 1;
-/// Length of the reference parameter vector.
-pub const PARAMS: usize = 61;
+/// Length of the reference parameter vector (`grasptta_mano::reference_layout`).
+pub const PARAMS: usize = grasptta_mano::reference_layout::LEN;
 
 /// Errors reading or writing a set.
 #[derive(Debug, thiserror::Error)]
@@ -318,12 +318,6 @@ pub fn reference_params(betas: &[f64; 10], global_orient: &[f64; 3], pca: &[f64]
     p
 }
 
-/// An object's scale as the sets store it: its bounding-box diagonal, m.
-pub fn object_scale(mesh: &grasptta_geometry::Mesh) -> f32 {
-    let (lo, hi) = mesh.bounds();
-    (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt()
-}
-
 /// What the converters of real data sets (`ho3d`, `obman`) share.
 pub struct ConvertOptions {
     /// The split folder to read.
@@ -369,7 +363,7 @@ impl PreparedObject {
         Ok(PreparedObject {
             id,
             points: grasptta_geometry::sampling::sample_surface(mesh, points, 0).points,
-            scale: object_scale(mesh),
+            scale: mesh.bounding_box_diagonal(),
             ctx: grasptta_metrics::ObjectContext::new(mesh, grasptta_metrics::MetricsConfig::default())?,
         })
     }

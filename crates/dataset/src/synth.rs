@@ -368,10 +368,11 @@ pub fn synthesize(
         if !distinct {
             continue;
         }
-        let mut mano_params = [0f32; 61];
-        mano_params[10..13].copy_from_slice(&g[c]);
-        mano_params[13..58].copy_from_slice(&p[c]);
-        mano_params[58..61].copy_from_slice(&t[c]);
+        use grasptta_mano::reference_layout as l;
+        let mut mano_params = [0f32; l::LEN];
+        mano_params[l::GLOBAL_ORIENT].copy_from_slice(&g[c]);
+        mano_params[l::HAND_POSE].copy_from_slice(&p[c]);
+        mano_params[l::TRANSL].copy_from_slice(&t[c]);
         kept_joints.push(joints);
         kept.push(SynthGrasp {
             mano_params,

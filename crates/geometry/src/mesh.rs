@@ -108,6 +108,12 @@ impl Mesh {
         [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]]
     }
 
+    /// Diagonal of the bounding box, metres: the object scale the networks take as their
+    /// fourth input channel (SPEC "Networks").
+    pub fn bounding_box_diagonal(&self) -> f32 {
+        self.extent().iter().map(|e| e * e).sum::<f32>().sqrt()
+    }
+
     /// Enclosed volume by the divergence theorem, m³ (meaningful for closed, outward-oriented meshes).
     pub fn signed_volume(&self) -> f64 {
         self.triangles

@@ -99,6 +99,53 @@ fn png_err(path: &Path, e: png::EncodingError) -> GeometryError {
     }
 }
 
+/// Colour of an object beside a hand in grasp renders.
+pub const OBJECT_COLOUR: [u8; 3] = [90, 140, 220];
+
+/// A grasp from each of `views`: the object in [`OBJECT_COLOUR`], the hand in the default skin
+/// colour, panels `size`×`size`.
+pub fn grasp_views(object: &Mesh, hand: &Mesh, views: &[View], size: u32) -> Image {
+    let blue = vec![OBJECT_COLOUR; object.vertices.len()];
+    let items = [
+        RenderItem {
+            mesh: object,
+            colours: Some(&blue),
+        },
+        RenderItem {
+            mesh: hand,
+            colours: None,
+        },
+    ];
+    render_views(&items, views, size)
+}
+
+/// Images of one size laid out row by row, `cols` to a row, `gap` background pixels between
+/// columns; `None` when there are none or their sizes differ.
+pub fn tile(images: &[Image], cols: usize, gap: u32) -> Option<Image> {
+    let first = images.first()?;
+    let (w, h) = (first.width, first.height);
+    if cols == 0 || images.iter().any(|i| i.width != w || i.height != h) {
+        return None;
+    }
+    let cols = cols.min(images.len()) as u32;
+    let rows = (images.len() as u32).div_ceil(cols);
+    let width = cols * w + (cols - 1) * gap;
+    let mut rgb = BACKGROUND.repeat((width * h * rows) as usize);
+    for (i, img) in images.iter().enumerate() {
+        let (cx, cy) = (i as u32 % cols, i as u32 / cols);
+        for y in 0..h {
+            let dst = (3 * ((cy * h + y) * width + cx * (w + gap))) as usize;
+            let src = (3 * y * w) as usize;
+            rgb[dst..dst + 3 * w as usize].copy_from_slice(&img.rgb[src..src + 3 * w as usize]);
+        }
+    }
+    Some(Image {
+        width,
+        height: h * rows,
+        rgb,
+    })
+}
+
 /// Background colour.
 pub const BACKGROUND: [u8; 3] = [255, 255, 255];
 /// Colour of faces seen from behind (inverted or inside-out triangles).
@@ -226,6 +273,34 @@ fn normalize(a: [f32; 3]) -> [f32; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tiles_sit_row_by_row_with_the_gap_between_columns() {
+        let solid = |c: u8| Image {
+            width: 2,
+            height: 1,
+            rgb: vec![c; 6],
+        };
+        let sheet = tile(&[solid(10), solid(20), solid(30)], 2, 1).unwrap();
+        assert_eq!((sheet.width, sheet.height), (5, 2));
+        let row = |y: u32| (0..5).map(|x| sheet.pixel(x, y)[0]).collect::<Vec<_>>();
+        assert_eq!(row(0), [10, 10, 255, 20, 20]);
+        assert_eq!(row(1), [30, 30, 255, 255, 255]);
+        assert!(tile(
+            &[
+                solid(1),
+                Image {
+                    width: 1,
+                    height: 1,
+                    rgb: vec![0; 3]
+                }
+            ],
+            2,
+            0
+        )
+        .is_none());
+        assert!(tile(&[], 2, 0).is_none());
+    }
 
     /// A 64-pixel render looking down −z.
     fn front_view(mesh: &Mesh) -> Image {

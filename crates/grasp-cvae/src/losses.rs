@@ -4,8 +4,8 @@
 //! Per-point sums and means follow SPEC where it is explicit; where the paper leaves the
 //! normalisation open the choice is written on the function (and in docs/training.md).
 
-use candle_core::{DType, Result, Tensor, D};
-use grasptta_geometry::contact::{contact_map, gather_points, nearest_indices, nearest_sq_distances};
+use candle_core::{DType, Result, Tensor};
+use grasptta_geometry::contact::{contact_map, interior_mask, nearest_indices, nearest_sq_distances};
 use grasptta_geometry::normals::vertex_normals;
 use grasptta_geometry::Mesh;
 
@@ -57,12 +57,7 @@ impl HandObjectDistances {
         let prior_idx = nearest_indices(object, &prior_hand)?;
         let prior_sq = nearest_sq_distances(object, &prior_hand, &prior_idx)?;
         let normals = hand_normals(hand, faces)?;
-        let v = gather_points(&hand.detach(), &idx)?;
-        let n = gather_points(&normals, &idx)?;
-        let inside = ((v - object.detach())? * n)?
-            .sum(D::Minus1)?
-            .gt(0.0)?
-            .to_dtype(hand.dtype())?;
+        let inside = interior_mask(&object.detach(), &hand.detach(), &normals, &idx)?.to_dtype(hand.dtype())?;
         Ok(HandObjectDistances { sq, prior_sq, inside })
     }
 }

@@ -6,7 +6,8 @@ use std::collections::HashMap;
 
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use grasptta_pointnet::{Checkpoint, CheckpointError, Dense, PointNetConfig, PointNetEncoder};
+use grasptta_mano::ManoParams;
+use grasptta_pointnet::{Checkpoint, CheckpointError, Dense, ObjectPoints, PointNetConfig, PointNetEncoder};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -153,9 +154,22 @@ impl GraspCvae {
         &self.config
     }
 
-    /// F_o, [B, global]: the object feature of `object` [B, N, 4] (xyz metres + scale channel).
-    pub fn object_feature(&self, object: &Tensor, train: bool) -> Result<Tensor> {
-        Ok(self.obj_encoder.forward_t(object, train)?.global)
+    /// F_o, [B, global]: the object feature of `object` (xyz and the scale channel).
+    pub fn object_feature(&self, object: &ObjectPoints, train: bool) -> Result<Tensor> {
+        Ok(self.obj_encoder.forward_t(&object.input(4)?, train)?.global)
+    }
+
+    /// The decoder's variables with their names (`cvae.decoder.MLP.L{i}.{weight,bias}`): what
+    /// test-time adaptation updates.
+    pub fn decoder_vars(varmap: &VarMap) -> Vec<(String, candle_core::Var)> {
+        let data = varmap.data().lock().expect("VarMap lock");
+        let mut vars: Vec<(String, candle_core::Var)> = data
+            .iter()
+            .filter(|(name, _)| name.starts_with("cvae.decoder."))
+            .map(|(name, var)| (name.clone(), var.clone()))
+            .collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        vars
     }
 
     /// Posterior (μ, logσ²), [B, latent] each, of hand vertices `hand` [B, 778, 3] (metres,
@@ -186,7 +200,7 @@ impl GraspCvae {
 
     /// Training pass (hand reconstruction): encode, reparameterise z = μ + exp(½·logσ²)·ε with
     /// the given noise `eps` [B, latent], decode. `train` selects BatchNorm's mode.
-    pub fn forward_t(&self, object: &Tensor, hand: &Tensor, eps: &Tensor, train: bool) -> Result<CvaeOutput> {
+    pub fn forward_t(&self, object: &ObjectPoints, hand: &Tensor, eps: &Tensor, train: bool) -> Result<CvaeOutput> {
         let f_o = self.object_feature(object, train)?;
         let (mu, log_var) = self.encode(hand, &f_o, train)?;
         let z = (&mu + (log_var.affine(0.5, 0.0)?.exp()? * eps)?)?;
@@ -197,11 +211,11 @@ impl GraspCvae {
         })
     }
 
-    /// Test-time generation (evaluation mode): parameters [B, 61] for `object` [B, N, 4] and
-    /// latents `z` [B, latent] (see [`prior_latents`]).
-    pub fn sample(&self, object: &Tensor, z: &Tensor) -> Result<Tensor> {
+    /// Test-time generation (evaluation mode): MANO parameters (reference layout, PCA-45) of
+    /// `object` for latents `z` [B, latent] (see [`prior_latents`]).
+    pub fn sample(&self, object: &ObjectPoints, z: &Tensor) -> Result<ManoParams> {
         let f_o = self.object_feature(object, false)?;
-        self.decode(z, &f_o)
+        ManoParams::from_reference_vector(&self.decode(z, &f_o)?).map_err(candle_core::Error::wrap)
     }
 }
 

@@ -126,12 +126,16 @@ impl CvaeTrainer<'_> {
     /// The objective on `batch` with posterior noise `eps` [B, latent]; `train` selects
     /// BatchNorm's mode (evaluation mode for validation).
     pub fn losses(&self, batch: &GraspBatch, eps: &Tensor, train: bool) -> Result<Losses> {
+        use grasptta_mano::reference_layout as l;
         let o = self.objective;
-        let out = self.net.forward_t(&batch.object_input()?, &batch.hand, eps, train)?;
+        let out = self.net.forward_t(&batch.object_points()?, &batch.hand, eps, train)?;
         let hand = self.hand_of(&out.params)?;
         let l_v = vertex_loss(&hand, &batch.hand)?;
-        let l_theta = param_loss(&out.params.narrow(1, 10, 48)?, &batch.params.narrow(1, 10, 48)?)?;
-        let l_beta = param_loss(&out.params.narrow(1, 0, 10)?, &batch.params.narrow(1, 0, 10)?)?;
+        // θ: the global rotation and the pose coefficients, adjacent in the 61-D layout.
+        let theta = |p: &Tensor| p.narrow(1, l::GLOBAL_ORIENT.start, l::HAND_POSE.end - l::GLOBAL_ORIENT.start);
+        let beta = |p: &Tensor| p.narrow(1, l::BETAS.start, l::BETAS.len());
+        let l_theta = param_loss(&theta(&out.params)?, &theta(&batch.params)?)?;
+        let l_beta = param_loss(&beta(&out.params)?, &beta(&batch.params)?)?;
         let l_kld = kld(&out.mu, &out.log_var)?;
         let faces = self.layer.faces();
         let d = HandObjectDistances::new(&batch.object, &hand, faces, self.prior)?;
@@ -182,7 +186,8 @@ impl CvaeTrainer<'_> {
     pub fn prior_contact(&self, batch: &GraspBatch, seed: u64, touch_m: f64) -> Result<(f64, f64)> {
         let b = batch.len();
         let z = prior_latents(b, self.net.config().latent, seed, batch.object.device())?;
-        let hand = self.hand_of(&self.net.sample(&batch.object_input()?, &z)?)?;
+        let params = self.net.sample(&batch.object_points()?, &z)?;
+        let hand = self.layer.forward(&params).map_err(candle_core::Error::wrap)?.vertices;
         let d = HandObjectDistances::new(&batch.object, &hand, self.layer.faces(), self.prior)?;
         let near =
             d.sq.min(D::Minus1)?

@@ -65,6 +65,21 @@ impl LayerOptions {
     }
 }
 
+/// The reference checkpoints' 61-D parameter vector (SPEC "Hand model"): where each part lies.
+pub mod reference_layout {
+    use std::ops::Range;
+    /// Shape coefficients β.
+    pub const BETAS: Range<usize> = 0..10;
+    /// Global rotation, axis-angle, radians.
+    pub const GLOBAL_ORIENT: Range<usize> = 10..13;
+    /// 45 PCA pose coefficients (flat hand mean, all components).
+    pub const HAND_POSE: Range<usize> = 13..58;
+    /// Translation, metres.
+    pub const TRANSL: Range<usize> = 58..61;
+    /// Length of the vector.
+    pub const LEN: usize = 61;
+}
+
 /// MANO parameters for a batch of B hands. Angles in radians, translation in metres.
 #[derive(Debug, Clone)]
 pub struct ManoParams {
@@ -136,18 +151,20 @@ impl ManoParams {
     /// Reads the reference's 61-D vector [β 0:10 | global_orient 10:13 | 45 PCA 13:58 | transl
     /// 58:61], [B, 61] (SPEC "Hand model").
     pub fn from_reference_vector(v: &Tensor) -> Result<Self, ManoError> {
+        use reference_layout as l;
         let (_, w) = v.dims2()?;
-        if w != 61 {
+        if w != l::LEN {
             return Err(bad(format!(
                 "reference parameter vectors are [B, 61], got {:?}",
                 v.dims()
             )));
         }
+        let part = |r: std::ops::Range<usize>| v.narrow(1, r.start, r.len());
         Self::new(
-            v.narrow(1, 0, 10)?,
-            v.narrow(1, 10, 3)?,
-            v.narrow(1, 13, 45)?,
-            v.narrow(1, 58, 3)?,
+            part(l::BETAS)?,
+            part(l::GLOBAL_ORIENT)?,
+            part(l::HAND_POSE)?,
+            part(l::TRANSL)?,
             PoseSpace::Pca(45),
         )
     }

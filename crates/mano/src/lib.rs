@@ -20,7 +20,7 @@ pub mod pickle;
 pub mod procedural;
 pub mod rodrigues;
 
-pub use lbs::{HandOutput, LayerOptions, ManoLayer, ManoParams, PoseSpace};
+pub use lbs::{reference_layout, HandOutput, LayerOptions, ManoLayer, ManoParams, PoseSpace};
 pub use model::{ManoModel, Side};
 
 use std::path::Path;

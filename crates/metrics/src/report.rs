@@ -119,6 +119,36 @@ pub fn table1_markdown(columns: &[(String, Summary)]) -> String {
     out + "\n"
 }
 
+/// The paper's Table 4 as Markdown: one row per `(method, summary)`, its columns (penetration
+/// depth and surface volume, displacement mean ± standard deviation, contact ratio, object and
+/// hand vertices in contact, fingers, CMap score), then our solid volume and the grasp count.
+pub fn table4_markdown(rows: &[(String, Summary)]) -> String {
+    let mut out = String::from(
+        "| | Depth (cm) ↓ | Volume (cm³) ↓ | Displacement (cm) ↓ | Contact ratio (%) ↑ | Obj verts (%) ↑ | \
+         Hand verts (%) ↑ | # Finger ↑ | CMap ↑ | Volume, solid (cm³) ↓ | Grasps |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for (label, s) in rows {
+        let fingers = s
+            .fingers_in_contact
+            .map_or("–".to_string(), |f| format!("{:.2}", f.mean));
+        let _ = writeln!(
+            out,
+            "| {label} | {:.2} | {:.2} | {:.2} ± {:.2} | {:.2} | {:.2} | {:.2} | {fingers} | {:.2} | {:.2} | {} |",
+            s.penetration_depth_cm.mean,
+            s.penetration_volume_surface_cm3.mean,
+            s.simulation_displacement_cm.mean,
+            s.simulation_displacement_cm.std,
+            s.contact_ratio_pct,
+            s.object_contact_pct.mean,
+            s.hand_contact_pct.mean,
+            s.cmap_score.mean,
+            s.penetration_volume_solid_cm3.mean,
+            s.grasps
+        );
+    }
+    out
+}
+
 /// Table 1 as CSV: a `metric` column, then one column per `(label, summary)`.
 pub fn table1_csv(columns: &[(String, Summary)]) -> String {
     let mut out = String::from("metric");
@@ -410,6 +440,35 @@ mod tests {
         assert!(lines.contains(&"\"Perceptual Score: {1, ..., 5} ↑\",,"), "{csv}");
         assert!(lines.contains(&"Diversity: Entropy ↑,,"), "{csv}");
         assert_eq!(lines.len(), 11);
+    }
+
+    #[test]
+    fn table4_has_a_row_per_method_with_the_papers_columns() {
+        // Displacements 1, 2, 6: mean 3, sample std √7; one grasp of three without contact.
+        let a = [
+            grasp(0.1, 2.0, 1.0, true),
+            grasp(0.3, 4.0, 2.0, true),
+            grasp(0.5, 9.0, 6.0, false),
+        ];
+        let rows = vec![("w/o TTA".to_string(), summarize(&a, &[]).unwrap())];
+        let md = table4_markdown(&rows);
+        let lines: Vec<&str> = md.lines().collect();
+        assert_eq!(lines.len(), 3, "{md}");
+        let header: Vec<&str> = lines[0].split('|').map(str::trim).collect();
+        assert_eq!(header[2..5], ["Depth (cm) ↓", "Volume (cm³) ↓", "Displacement (cm) ↓"]);
+        let cells: Vec<&str> = lines[2].split('|').map(str::trim).collect();
+        assert_eq!(cells.len(), header.len());
+        assert_eq!(
+            cells[1..6],
+            [
+                "w/o TTA",
+                "0.30",
+                "5.00",
+                &format!("3.00 ± {:.2}", 7f64.sqrt()),
+                "66.67"
+            ]
+        );
+        assert_eq!(cells[cells.len() - 2], "3");
     }
 
     #[test]

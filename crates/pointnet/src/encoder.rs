@@ -16,6 +16,11 @@ pub struct PointNetConfig {
     /// Input channels per point: xyz, then extra channels (the object encoder's bounding-box
     /// diagonal) that bypass the spatial transform.
     pub channels: usize,
+    /// Whether the encoder starts with the spatial transformer. The GraspCVAE encoders have
+    /// one; the released ContactNet's do not (SPEC "Networks", correction). Without it the
+    /// `stn_*` widths are unused.
+    #[serde(default = "yes")]
+    pub stn: bool,
     /// Channels the STN sees: 3 (xyz only, as SPEC says) or all of them.
     pub stn_channels: usize,
     /// The STN's point-wise widths (reference 64, 128, 1024).
@@ -32,6 +37,7 @@ impl PointNetConfig {
     pub fn reference(channels: usize) -> Self {
         PointNetConfig {
             channels,
+            stn: true,
             stn_channels: 3,
             stn_widths: [64, 128, 1024],
             stn_fc: [512, 256],
@@ -44,10 +50,19 @@ impl PointNetConfig {
     pub fn default_preset(channels: usize) -> Self {
         PointNetConfig {
             channels,
+            stn: true,
             stn_channels: 3,
             stn_widths: [32, 64, 256],
             stn_fc: [128, 64],
             widths: [64, 128, 512],
+        }
+    }
+
+    /// The released ContactNet's encoders: no STN, xyz only (3 channels), reference widths.
+    pub fn reference_without_stn() -> Self {
+        PointNetConfig {
+            stn: false,
+            ..Self::reference(3)
         }
     }
 
@@ -62,7 +77,8 @@ impl PointNetConfig {
     }
 
     /// Reads the widths from the shapes of a state dict's tensors under `prefix` (e.g.
-    /// `obj_encoder.`); `None` when the keys are not there.
+    /// `obj_encoder.`); `None` when the keys are not there. The STN is detected from the keys:
+    /// no `{prefix}stn.*` tensor means none (the released ContactNet).
     pub fn infer(tensors: &HashMap<String, Tensor>, prefix: &str) -> Option<Self> {
         let shape = |name: &str| {
             tensors
@@ -70,20 +86,31 @@ impl PointNetConfig {
                 .map(|t| t.dims().to_vec())
         };
         let out_in = |name: &str| shape(name).map(|d| (d[0], d[1]));
+        let (w1, channels) = out_in("conv1")?;
+        let (w2, _) = out_in("conv2")?;
+        let (w3, _) = out_in("conv3")?;
+        let stn_prefix = format!("{prefix}stn.");
+        let widths = [w1, w2, w3];
+        if !tensors.keys().any(|k| k.starts_with(&stn_prefix)) {
+            return Some(PointNetConfig {
+                channels,
+                stn: false,
+                widths,
+                ..Self::reference(channels)
+            });
+        }
         let (s1, stn_channels) = out_in("stn.conv1")?;
         let (s2, _) = out_in("stn.conv2")?;
         let (s3, _) = out_in("stn.conv3")?;
         let (f1, _) = out_in("stn.fc1")?;
         let (f2, _) = out_in("stn.fc2")?;
-        let (w1, channels) = out_in("conv1")?;
-        let (w2, _) = out_in("conv2")?;
-        let (w3, _) = out_in("conv3")?;
         Some(PointNetConfig {
             channels,
+            stn: true,
             stn_channels,
             stn_widths: [s1, s2, s3],
             stn_fc: [f1, f2],
-            widths: [w1, w2, w3],
+            widths,
         })
     }
 }
@@ -156,12 +183,12 @@ impl PointFeatures {
     }
 }
 
-/// The PointNet encoder: STN on xyz, the extra channels appended, three point-wise layers,
-/// max-pool.
+/// The PointNet encoder: STN on xyz (when configured), the extra channels appended, three
+/// point-wise layers, max-pool.
 #[derive(Debug, Clone)]
 pub struct PointNetEncoder {
     config: PointNetConfig,
-    stn: Stn3d,
+    stn: Option<Stn3d>,
     conv1: Dense,
     conv2: Dense,
     conv3: Dense,
@@ -181,7 +208,7 @@ impl PointNetEncoder {
         let [w1, w2, w3] = config.widths;
         Ok(PointNetEncoder {
             config: config.clone(),
-            stn: Stn3d::new(vb.pp("stn"), config)?,
+            stn: config.stn.then(|| Stn3d::new(vb.pp("stn"), config)).transpose()?,
             conv1: Dense::conv(vb.pp("conv1"), config.channels, w1)?,
             conv2: Dense::conv(vb.pp("conv2"), w1, w2)?,
             conv3: Dense::conv(vb.pp("conv3"), w2, w3)?,
@@ -206,10 +233,11 @@ impl PointNetEncoder {
                 self.config.channels
             );
         }
-        let trans = self
-            .stn
-            .forward_t(&points.narrow(2, 0, self.config.stn_channels)?, train)?;
-        let xyz = points.narrow(2, 0, 3)?.contiguous()?.matmul(&trans)?;
+        let xyz = points.narrow(2, 0, 3)?.contiguous()?;
+        let xyz = match &self.stn {
+            Some(stn) => xyz.matmul(&stn.forward_t(&points.narrow(2, 0, self.config.stn_channels)?, train)?)?,
+            None => xyz,
+        };
         let x = if c > 3 {
             Tensor::cat(&[&xyz, &points.narrow(2, 3, c - 3)?], 2)?
         } else {
@@ -224,19 +252,7 @@ impl PointNetEncoder {
     }
 }
 
-/// The object encoder's input (SPEC "Networks"): xyz `points` [B, N, 3] (metres) with the
-/// object's bounding-box diagonal `scale` [B] (metres) appended to every point → [B, N, 4].
-pub fn with_scale_channel(points: &Tensor, scale: &Tensor) -> Result<Tensor> {
-    let (b, n, _) = points.dims3()?;
-    let s = scale
-        .reshape((b, 1, 1))?
-        .broadcast_as((b, n, 1))?
-        .to_dtype(points.dtype())?;
-    Tensor::cat(&[points, &s], 2)
-}
-
-/// The bounding-box diagonal of each cloud `points` [B, N, 3] → [B], metres (what the object
-/// scale channel holds when no mesh is at hand).
-pub fn bounding_box_diagonal(points: &Tensor) -> Result<Tensor> {
-    (points.max(1)? - points.min(1)?)?.sqr()?.sum(1)?.sqrt()
+/// Serde's default for [`PointNetConfig::stn`]: configs written before the field existed had one.
+fn yes() -> bool {
+    true
 }

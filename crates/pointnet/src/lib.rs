@@ -4,15 +4,18 @@
 //! `Conv1d` and `Linear` weights, BatchNorm with running statistics) and checkpoint I/O
 //! (PyTorch `.pth` state dicts with the reference key names, and our safetensors).
 //!
-//! Main types: [`PointNetEncoder`] with its [`PointNetConfig`], [`PointFeatures`],
+//! Main types: [`ObjectPoints`] and [`ContactMap`] (the object-side boundary types),
+//! [`PointNetEncoder`] with its [`PointNetConfig`], [`PointFeatures`],
 //! [`layers::Dense`], [`layers::BatchNorm`], [`checkpoint::Checkpoint`].
 
 pub mod checkpoint;
 pub mod encoder;
 pub mod fused;
 pub mod layers;
+pub mod object_points;
 pub mod training;
 
 pub use checkpoint::{Checkpoint, CheckpointError};
-pub use encoder::{bounding_box_diagonal, with_scale_channel, PointFeatures, PointNetConfig, PointNetEncoder, Stn3d};
+pub use encoder::{PointFeatures, PointNetConfig, PointNetEncoder, Stn3d};
 pub use layers::{BatchNorm, Dense};
+pub use object_points::{bounding_box_diagonal, ContactMap, ObjectPoints};

@@ -35,9 +35,9 @@ impl GraspBatch {
         self.len() == 0
     }
 
-    /// The object encoder's input [B, N, 4] (xyz and the scale channel).
-    pub fn object_input(&self) -> Result<Tensor> {
-        crate::encoder::with_scale_channel(&self.object, &self.scale)
+    /// The object points with their scales.
+    pub fn object_points(&self) -> Result<crate::ObjectPoints> {
+        crate::ObjectPoints::new(self.object.clone(), self.scale.clone())
     }
 }
 

@@ -1,0 +1,786 @@
+//! `grasptta generate`: grasps of one mesh or a folder of meshes from the GraspCVAE, adapted at
+//! test time (grasptta-tta), measured with every metric, written as meshes, renders and JSON.
+//! This file parses, loops over objects and writes; the method lives in `grasptta-tta`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use candle_core::{DType, Device};
+use clap::Args;
+use grasptta_contactnet::ContactNet;
+use grasptta_geometry::contact::{contact_value, CONTACT_FAR_CM};
+use grasptta_geometry::io::{read_mesh, write_atomic, write_mesh};
+use grasptta_geometry::neighbours::PointCloud;
+use grasptta_geometry::render::{grasp_views, tile, Image, View};
+use grasptta_geometry::{units::check_metres, Mesh};
+use grasptta_grasp_cvae::losses::HandCentric;
+use grasptta_grasp_cvae::GraspCvae;
+use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams};
+use grasptta_metrics::report;
+use grasptta_metrics::summary::{summarize, Summary};
+use grasptta_metrics::{GraspMetrics, MetricsConfig, ObjectContext};
+use grasptta_pointnet::ObjectPoints;
+use grasptta_tta::{centred, Adapter, KeepFilter, Mode, Networks, Terms, TtaConfig, TtaWeights};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::evaluate::{GraspReport, Report};
+use crate::weights::BundledContactNet;
+
+/// Options of `grasptta generate`.
+#[derive(Args)]
+pub struct GenerateArgs {
+    /// One object mesh (OBJ, PLY, STL, OFF), metres; open and multi-part meshes work.
+    #[arg(long, conflicts_with = "objects")]
+    pub object: Option<PathBuf>,
+    /// A folder of object meshes (sorted by name: the sequence of `--tta online`).
+    #[arg(long)]
+    pub objects: Option<PathBuf>,
+    /// Scale applied to every mesh first (e.g. 0.001 for millimetres).
+    #[arg(long)]
+    pub scale: Option<f32>,
+    /// Grasps per object.
+    #[arg(long, default_value_t = 10)]
+    pub grasps: usize,
+    /// Seed of the object samples, the latents and the TTA batch.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Test-time adaptation: none, offline, optm, noise, online or released.
+    #[arg(long, default_value = "offline")]
+    pub tta: String,
+    /// Hand model (default: the bundled procedural hand).
+    #[arg(long)]
+    pub hand: Option<PathBuf>,
+    /// GraspCVAE weights (ours or the reference's .pth; default: the bundled ones).
+    #[arg(long)]
+    pub cvae: Option<PathBuf>,
+    /// ContactNet weights (default: the bundled ones; `--tta noise` the bundled noise-trained ones).
+    #[arg(long)]
+    pub contactnet: Option<PathBuf>,
+    /// Object points the networks see (default: ContactNet's N for the reference variant, else 1024).
+    #[arg(long)]
+    pub points: Option<usize>,
+    #[command(flatten)]
+    pub settings: TtaArgs,
+    /// Generate only part I of N of the folder (every N-th object from I); `grasptta merge`
+    /// joins the parts' all.json.
+    #[arg(long, value_parser = crate::args::parse_shard)]
+    pub shard: Option<(usize, usize)>,
+    /// Output folder: one folder per object, and all.json + table.md for a folder of objects.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Print the JSON of the run instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// The TTA settings as flags (missing ones keep the mode's defaults: the paper's, or the
+/// released script's for `released`).
+#[derive(Args, Clone, Default)]
+pub struct TtaArgs {
+    /// Starting values of the settings below: `measured` (what improves the shipped networks'
+    /// grasps; docs/tta.md) or `paper` (§ 4.1: λ_O = 5, λ_H = 1, λ_p = 5, ±5 cm copies).
+    #[arg(long, default_value = "measured", value_parser = ["measured", "paper"])]
+    pub preset: String,
+    /// λ_O, weight of the consistency L_refine (measured 5e-5; paper 5; released 1e-4).
+    #[arg(long)]
+    pub lambda_refine: Option<f64>,
+    /// λ_H, weight of the hand-centric L_H (paper 1; released 2.5).
+    #[arg(long)]
+    pub lambda_h: Option<f64>,
+    /// λ_p, weight of L_penetr (measured 20; paper 5; released 840).
+    #[arg(long)]
+    pub lambda_p: Option<f64>,
+    /// L_H's form: `paper` (T = 1 cm to the prior vertices) or `reference` (T = 2 cm to any vertex).
+    #[arg(long, value_parser = ["paper", "reference"])]
+    pub lh: Option<String>,
+    /// L_H's threshold T, metres.
+    #[arg(long)]
+    pub lh_threshold: Option<f64>,
+    /// Augmented copies of the object per TTA iteration (paper 32).
+    #[arg(long)]
+    pub tta_batch: Option<usize>,
+    /// TTA iterations per object (paper 10; released 300).
+    #[arg(long)]
+    pub iterations: Option<usize>,
+    /// SGD learning rate (paper 6.25e-6).
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// SGD momentum (paper 0.8).
+    #[arg(long)]
+    pub momentum: Option<f64>,
+    /// Random translation of each copy, U[−t, t] per axis, metres (measured 0; paper 0.05).
+    #[arg(long)]
+    pub translation: Option<f64>,
+    /// Released mode: largest penetration volume kept, cm³ (4).
+    #[arg(long)]
+    pub keep_volume: Option<f64>,
+    /// Released mode: largest simulation displacement kept, cm (3).
+    #[arg(long)]
+    pub keep_displacement: Option<f64>,
+}
+
+impl TtaArgs {
+    /// The configuration for `mode` with these flags applied.
+    pub fn config(&self, mode: Mode) -> Result<TtaConfig> {
+        let mut c = match self.preset.as_str() {
+            "paper" => TtaConfig::paper(mode),
+            _ => TtaConfig::measured(mode),
+        };
+        let w: &mut TtaWeights = &mut c.weights;
+        if let Some(v) = self.lambda_refine {
+            w.lambda_refine = v;
+        }
+        if let Some(v) = self.lambda_h {
+            w.lambda_h = v;
+        }
+        if let Some(v) = self.lambda_p {
+            w.lambda_p = v;
+        }
+        let threshold = |h: HandCentric| match h {
+            HandCentric::Paper { threshold_m } | HandCentric::Reference { threshold_m } => threshold_m,
+        };
+        let t = self.lh_threshold.unwrap_or(match self.lh.as_deref() {
+            Some("paper") => 0.01,
+            Some("reference") => 0.02,
+            _ => threshold(w.hand_centric),
+        });
+        w.hand_centric = match (self.lh.as_deref(), w.hand_centric) {
+            (Some("paper"), _) | (None, HandCentric::Paper { .. }) => HandCentric::Paper { threshold_m: t },
+            _ => HandCentric::Reference { threshold_m: t },
+        };
+        if !(t.is_finite() && t > 0.0 && t <= 0.2) {
+            bail!("--lh-threshold must be a distance in (0, 0.2] metres, got {t}");
+        }
+        c.batch = self.tta_batch.unwrap_or(c.batch);
+        c.iterations = self.iterations.unwrap_or(c.iterations);
+        c.lr = self.lr.unwrap_or(c.lr);
+        c.momentum = self.momentum.unwrap_or(c.momentum);
+        c.translation_m = self.translation.unwrap_or(c.translation_m);
+        if self.keep_volume.is_some() || self.keep_displacement.is_some() {
+            let k = c.keep.get_or_insert(KeepFilter {
+                max_volume_cm3: 4.0,
+                max_displacement_cm: 3.0,
+                require_contact: true,
+            });
+            k.max_volume_cm3 = self.keep_volume.unwrap_or(k.max_volume_cm3);
+            k.max_displacement_cm = self.keep_displacement.unwrap_or(k.max_displacement_cm);
+        }
+        c.check().map_err(|e| anyhow::anyhow!("TTA settings: {e}"))?;
+        Ok(c)
+    }
+}
+
+/// What `generate` records about the adaptation of one object, beside the metrics.
+#[derive(Serialize, Deserialize, Clone)]
+pub struct TtaRecord {
+    /// The settings.
+    pub config: TtaConfig,
+    /// Object points the networks saw.
+    pub points: usize,
+    /// The seed.
+    pub seed: u64,
+    /// The centre subtracted from the mesh before the networks saw it (bounding-box centre),
+    /// metres; grasps are written in the mesh's own frame.
+    pub centre_m: [f32; 3],
+    /// Seconds for the cascade and the adaptation of this object (metrics not included).
+    pub seconds: f64,
+    /// L_TTA's terms at each iteration.
+    pub losses: Vec<Terms>,
+    /// The grasps before adaptation (the GraspCVAE's prior, same latents), with their metrics.
+    pub before: Vec<GraspReport>,
+    /// Their summary.
+    pub summary_before: Option<Summary>,
+}
+
+/// The loaded networks and hand, shared by every object of a run.
+pub struct Pipeline {
+    model: ManoModel,
+    layer: ManoLayer,
+    cvae: GraspCvae,
+    cvae_vars: candle_nn::VarMap,
+    contactnet: ContactNet,
+    prior: Vec<u32>,
+    points: usize,
+}
+
+impl Pipeline {
+    /// Loads the hand and the weights for `mode`, checking that they fit each other.
+    pub fn load(
+        hand: Option<&Path>,
+        cvae: Option<&Path>,
+        contactnet: Option<&Path>,
+        mode: Mode,
+        points: Option<usize>,
+    ) -> Result<Self> {
+        let dev = Device::Cpu;
+        let model = grasptta_mano::format::load_hand(hand)?;
+        let (cvae, cvae_vars) = crate::weights::cvae(cvae, &dev)?;
+        let bundled = if mode == Mode::Noise {
+            BundledContactNet::Noise
+        } else {
+            BundledContactNet::Plain
+        };
+        let contactnet = crate::weights::contactnet(contactnet, bundled, &dev)?;
+        let cn = contactnet.config();
+        if model.num_betas != 10 {
+            bail!(
+                "the GraspCVAE's 61-D output needs a hand with 10 shape components; '{}' has {}",
+                hand.map(|p| p.display().to_string())
+                    .unwrap_or_else(|| "the bundled hand".into()),
+                model.num_betas
+            );
+        }
+        if cn.variant == grasptta_contactnet::Variant::Reference && cn.hand_points != model.num_vertices() {
+            bail!(
+                "this ContactNet was trained for hands of {} vertices; the hand has {}: pass the hand it was trained with (--hand)",
+                cn.hand_points,
+                model.num_vertices()
+            );
+        }
+        let points = match (points, cn.variant) {
+            (Some(n), grasptta_contactnet::Variant::Reference) if n != cn.object_points => {
+                bail!(
+                    "the reference ContactNet takes exactly {} object points, not --points {n}",
+                    cn.object_points
+                )
+            }
+            (Some(n), _) if !(16..=20_000).contains(&n) => bail!("--points must be 16 to 20000, got {n}"),
+            (Some(n), _) => n,
+            (None, grasptta_contactnet::Variant::Reference) => cn.object_points,
+            (None, _) => 1024,
+        };
+        let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &dev)?;
+        let prior = model.contact_prior_vertices();
+        if prior.is_empty() {
+            bail!("the hand model has no contact-prior regions (region.* tensors); TTA's L_H needs them");
+        }
+        Ok(Pipeline {
+            model,
+            layer,
+            cvae,
+            cvae_vars,
+            contactnet,
+            prior,
+            points,
+        })
+    }
+
+    /// The adapter for one sequence of objects.
+    pub fn adapter(&self, config: TtaConfig) -> Result<Adapter<'_>> {
+        Ok(Adapter::new(
+            Networks {
+                cvae: &self.cvae,
+                cvae_vars: &self.cvae_vars,
+                contactnet: &self.contactnet,
+                layer: &self.layer,
+                prior: &self.prior,
+            },
+            config,
+        )?)
+    }
+
+    /// The hand model.
+    pub fn model(&self) -> &ManoModel {
+        &self.model
+    }
+}
+
+/// Reads and checks one object mesh.
+pub fn read_object(path: &Path, scale: Option<f32>) -> Result<Mesh> {
+    let mut mesh = read_mesh(path)?;
+    if mesh.triangles.is_empty() || mesh.vertices.is_empty() {
+        bail!("'{}' has no triangles: give a surface mesh", path.display());
+    }
+    check_metres(&mut mesh, path, scale)?;
+    Ok(mesh)
+}
+
+/// Hand meshes of parameter vectors, moved by `offset` (metres) back into the mesh's frame.
+fn hand_meshes(layer: &ManoLayer, params: &ManoParams, offset: [f32; 3]) -> Result<Vec<Mesh>> {
+    let mut meshes = layer.forward(params)?.to_meshes(layer.faces())?;
+    for m in &mut meshes {
+        for v in &mut m.vertices {
+            for k in 0..3 {
+                v[k] += offset[k];
+            }
+        }
+    }
+    Ok(meshes)
+}
+
+/// Rows of a [K, 61] parameter tensor with the translation moved by `offset` (the mesh's frame).
+fn parameter_rows(params: &ManoParams, offset: [f32; 3]) -> Result<Vec<Vec<f32>>> {
+    let mut rows: Vec<Vec<f32>> = params.to_reference_vector()?.to_dtype(DType::F32)?.to_vec2()?;
+    for r in &mut rows {
+        for k in 0..3 {
+            r[grasptta_mano::reference_layout::TRANSL.start + k] += offset[k];
+        }
+    }
+    Ok(rows)
+}
+
+/// Blue (0) → red (1) colour of a contact value.
+fn heat(v: f32) -> [u8; 3] {
+    let v = v.clamp(0.0, 1.0);
+    [
+        (60.0 + 195.0 * v) as u8,
+        (110.0 * (1.0 - v) + 40.0) as u8,
+        (220.0 * (1.0 - v) + 30.0) as u8,
+    ]
+}
+
+/// Each hand vertex coloured by the pseudo contact value Ω of its distance to the object's
+/// surface samples `cloud`.
+fn hand_contact_colours(hand: &Mesh, cloud: &PointCloud) -> Vec<[u8; 3]> {
+    hand.vertices
+        .iter()
+        .map(|v| {
+            let d_cm = 100.0 * (cloud.nearest(v).1 as f64).sqrt();
+            heat(contact_value(d_cm.min(CONTACT_FAR_CM)) as f32)
+        })
+        .collect()
+}
+
+/// Three views of each grasp before (left) and after (right) adaptation, one row per grasp.
+fn write_sheet(path: &Path, object: &Mesh, before: &[Mesh], after: &[Mesh], size: u32) -> Result<()> {
+    let views = View::hand_views();
+    let panels: Vec<Image> = before
+        .par_iter()
+        .zip(after)
+        .flat_map(|(b, a)| {
+            [
+                grasp_views(object, b, &views, size),
+                grasp_views(object, a, &views, size),
+            ]
+        })
+        .collect();
+    if let Some(sheet) = tile(&panels, 2, 8) {
+        sheet.save_png(path)?;
+    }
+    Ok(())
+}
+
+/// Measures `hands` of `object` in parallel; `file` names each grasp.
+fn measure(
+    ctx: &ObjectContext,
+    model: &ManoModel,
+    hands: &[Mesh],
+    rows: &[Vec<f32>],
+    file: &(dyn Fn(usize) -> String + Sync),
+) -> Result<Vec<GraspReport>> {
+    let fingers = (!model.fingers.is_empty()).then_some(&model.fingers);
+    hands
+        .par_iter()
+        .zip(rows)
+        .enumerate()
+        .map(|(i, (hand, row))| {
+            Ok(GraspReport {
+                file: file(i),
+                metrics: ctx.evaluate(hand, fingers)?,
+                joints: Some(model.joints_of(&hand.vertices)),
+                mano_params: Some(row.clone()),
+                kept: None,
+            })
+        })
+        .collect()
+}
+
+/// Whether a grasp passes the released script's keep-filter.
+fn keeps(filter: &KeepFilter, m: &GraspMetrics) -> bool {
+    m.penetration_volume_cm3.surface < filter.max_volume_cm3
+        && m.simulation_displacement_cm < filter.max_displacement_cm
+        && (m.contact || !filter.require_contact)
+}
+
+/// What every object of a run shares.
+pub struct RunSettings {
+    /// Grasps per object.
+    pub grasps: usize,
+    /// The seed of the samples, latents and TTA batch.
+    pub seed: u64,
+    /// Pixels per panel of the render sheet.
+    pub tile: u32,
+    /// Whether the grasps before TTA are measured too (`table4` measures them once).
+    pub measure_before: bool,
+}
+
+/// Generates, adapts, measures and writes the grasps of one object into `dir`.
+pub fn run_object(
+    pipeline: &Pipeline,
+    adapter: &mut Adapter<'_>,
+    path: &Path,
+    mesh: &Mesh,
+    settings: &RunSettings,
+    dir: &Path,
+) -> Result<Report> {
+    let (k, seed) = (settings.grasps, settings.seed);
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create '{}'", dir.display()))?;
+    let start = Instant::now();
+    let (object, centre) = centred(mesh);
+    let points = ObjectPoints::sample(&object, pipeline.points, seed, DType::F32, &Device::Cpu)?;
+    let adapted = adapter
+        .adapt(&points, k, seed)
+        .with_context(|| format!("object '{}'", path.display()))?;
+    let seconds = start.elapsed().as_secs_f64();
+    let layer = &pipeline.layer;
+    let before = hand_meshes(layer, &adapted.before, centre)?;
+    let after = hand_meshes(layer, &adapted.after, centre)?;
+    let after_rows = parameter_rows(&adapted.after, centre)?;
+    let before_rows = parameter_rows(&adapted.before, centre)?;
+
+    // ContactNet's map of the adapted grasps (their mean), on the object's vertices.
+    let after_hands = layer.forward(&adapted.after)?.vertices;
+    let maps: Vec<Vec<f32>> = adapter.predicted_maps(&points, &after_hands)?.values().to_vec2()?;
+    let mean_map: Vec<f32> = (0..pipeline.points)
+        .map(|i| maps.iter().map(|m| m[i]).sum::<f32>() / maps.len() as f32)
+        .collect();
+    let sample: Vec<[f32; 3]> = points
+        .xyz()
+        .squeeze(0)?
+        .to_vec2::<f32>()?
+        .into_iter()
+        .map(|p| [p[0] + centre[0], p[1] + centre[1], p[2] + centre[2]])
+        .collect();
+    let cloud = PointCloud::new(&sample);
+    let object_colours: Vec<[u8; 3]> = mesh
+        .vertices
+        .iter()
+        .map(|v| heat(mean_map[cloud.nearest(v).0]))
+        .collect();
+    write_mesh(&dir.join("object.ply"), mesh, Some(&object_colours))?;
+    for (i, hand) in after.iter().enumerate() {
+        write_mesh(
+            &dir.join(format!("grasp_{i:03}.ply")),
+            hand,
+            Some(&hand_contact_colours(hand, &cloud)),
+        )?;
+    }
+    write_sheet(&dir.join("sheet.png"), mesh, &before, &after, settings.tile)?;
+
+    let ctx = ObjectContext::new(mesh, MetricsConfig::default())?;
+    let model = pipeline.model();
+    let before_reports = if settings.measure_before {
+        measure(&ctx, model, &before, &before_rows, &|i| format!("prior_{i:03}"))?
+    } else {
+        Vec::new()
+    };
+    let mut grasps = measure(&ctx, model, &after, &after_rows, &|i| format!("grasp_{i:03}.ply"))?;
+    let config = *adapter.config();
+    if let Some(filter) = &config.keep {
+        for g in &mut grasps {
+            g.kept = Some(keeps(filter, &g.metrics));
+        }
+    }
+    let summary_before = Report::summary_of(&before_reports);
+    let tta = TtaRecord {
+        config,
+        points: pipeline.points,
+        seed,
+        centre_m: centre,
+        seconds,
+        losses: adapted.losses,
+        before: before_reports,
+        summary_before,
+    };
+    let report = Report::new(path.display().to_string(), ctx.config().clone(), grasps).with_tta(tta);
+    write_atomic(
+        &dir.join("grasps.json"),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    Ok(report)
+}
+
+/// The JSON of a run over a folder (`all.json`): each object's report and the failures.
+#[derive(Serialize, Deserialize, Default)]
+pub struct RunReport {
+    /// Reports of the objects that ran.
+    pub objects: Vec<Report>,
+    /// Objects that failed, with the reason.
+    pub failed: Vec<(String, String)>,
+    /// Summary over every grasp of every object before adaptation.
+    pub summary_before: Option<Summary>,
+    /// The same after adaptation.
+    pub summary: Option<Summary>,
+}
+
+impl RunReport {
+    /// Pooled summaries of `objects`.
+    pub fn new(objects: Vec<Report>, failed: Vec<(String, String)>) -> Self {
+        let pool =
+            |f: &dyn Fn(&Report) -> Vec<GraspMetrics>| -> Vec<GraspMetrics> { objects.iter().flat_map(f).collect() };
+        let after = pool(&|r| r.kept_metrics());
+        let before = pool(&|r| {
+            r.tta
+                .as_ref()
+                .map(|t| t.before.iter().map(|g| g.metrics.clone()).collect())
+                .unwrap_or_default()
+        });
+        RunReport {
+            summary_before: summarize(&before, &[]),
+            summary: summarize(&after, &[]),
+            objects,
+            failed,
+        }
+    }
+
+    /// Table 1 with the pooled columns before and after adaptation.
+    pub fn table(&self, mode: &str) -> String {
+        let mut columns = Vec::new();
+        if let Some(s) = &self.summary_before {
+            columns.push(("w/o TTA".to_string(), s.clone()));
+        }
+        if let Some(s) = &self.summary {
+            columns.push((format!("TTA ({mode})"), s.clone()));
+        }
+        report::table1_markdown(&columns)
+    }
+}
+
+/// The name of an object's output folder: its file stem.
+fn stem(path: &Path) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "object".into())
+}
+
+/// Runs the command.
+pub fn run(args: GenerateArgs) -> Result<()> {
+    let mode = Mode::parse(&args.tta).with_context(|| {
+        format!(
+            "--tta '{}': use none, offline, optm, noise, online or released",
+            args.tta
+        )
+    })?;
+    if args.grasps == 0 || args.grasps > 10_000 {
+        bail!("--grasps must be 1 to 10000, got {}", args.grasps);
+    }
+    let config = args.settings.config(mode)?;
+    let files: Vec<PathBuf> = match (&args.object, &args.objects) {
+        (Some(f), None) => vec![f.clone()],
+        (None, Some(d)) => {
+            let mut f = crate::args::files_in(d, &["obj", "ply", "stl", "off"], "meshes")?;
+            if let Some((i, n)) = args.shard {
+                f = f.into_iter().skip(i).step_by(n).collect();
+                if f.is_empty() {
+                    bail!("shard {i}/{n} of '{}' has no meshes", d.display());
+                }
+            }
+            f
+        }
+        _ => bail!("give --object MESH or --objects DIR"),
+    };
+    if args.shard.is_some() && args.objects.is_none() {
+        bail!("--shard splits a --objects folder");
+    }
+    let pipeline = Pipeline::load(
+        args.hand.as_deref(),
+        args.cvae.as_deref(),
+        args.contactnet.as_deref(),
+        mode,
+        args.points,
+    )?;
+    let mut adapter = pipeline.adapter(config)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create '{}'", args.out.display()))?;
+    let bar = if args.quiet || args.json {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(files.len() as u64)
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} objects ({msg}), {per_sec}, ETA {eta}")
+            .expect("valid template"),
+    );
+    let settings = RunSettings {
+        grasps: args.grasps,
+        seed: args.seed,
+        tile: 200,
+        measure_before: true,
+    };
+    let (mut reports, mut failed) = (Vec::new(), Vec::new());
+    let current = std::rc::Rc::new(std::cell::RefCell::new(String::new()));
+    let (b, c) = (bar.clone(), current.clone());
+    adapter.set_progress(move |i, n| b.set_message(format!("{}, TTA iteration {i}/{n}", c.borrow())));
+    for path in &files {
+        let name = stem(path);
+        current.replace(name.clone());
+        bar.set_message(name.clone());
+        let result = read_object(path, args.scale)
+            .and_then(|mesh| run_object(&pipeline, &mut adapter, path, &mesh, &settings, &args.out.join(&name)));
+        match result {
+            Ok(r) => reports.push(r),
+            Err(e) if files.len() > 1 => {
+                bar.suspend(|| eprintln!("skipped '{}': {e:#}", path.display()));
+                failed.push((path.display().to_string(), format!("{e:#}")));
+            }
+            Err(e) => return Err(e),
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let run = RunReport::new(reports, failed);
+    if args.objects.is_some() {
+        write_atomic(
+            &args.out.join("all.json"),
+            serde_json::to_string_pretty(&run)?.as_bytes(),
+        )?;
+        write_atomic(&args.out.join("table.md"), run.table(mode.name()).as_bytes())?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&run)?);
+    } else {
+        for r in &run.objects {
+            print_object(r);
+        }
+        println!("\n{}", run.table(mode.name()));
+        println!("outputs in {}", args.out.display());
+    }
+    if !run.failed.is_empty() {
+        bail!("{} of {} objects failed (see above)", run.failed.len(), files.len());
+    }
+    Ok(())
+}
+
+/// One line per object: the means before and after.
+pub fn print_object(r: &Report) {
+    let line = |s: &Summary| {
+        format!(
+            "depth {:.2} cm, volume {:.2} cm³, displacement {:.2} cm, contact {:.0} %",
+            s.penetration_depth_cm.mean,
+            s.penetration_volume_surface_cm3.mean,
+            s.simulation_displacement_cm.mean,
+            s.contact_ratio_pct
+        )
+    };
+    let before = r.tta.as_ref().and_then(|t| t.summary_before.as_ref());
+    let secs = r.tta.as_ref().map(|t| t.seconds).unwrap_or(0.0);
+    println!("{} ({} grasps, TTA {secs:.1} s)", r.object, r.grasps.len());
+    if let Some(b) = before {
+        println!("  before: {}", line(b));
+    }
+    if let Some(a) = &r.summary {
+        println!("  after:  {}", line(a));
+    }
+}
+
+/// Options of `grasptta table4`.
+#[derive(Args)]
+pub struct Table4Args {
+    /// Folders of object meshes; every mesh of each, in name order, folder after folder (the
+    /// sequence of TTA-online).
+    #[arg(long)]
+    pub objects: Vec<PathBuf>,
+    /// Grasp sets (from `synth`) whose `--split` objects follow the folders' meshes.
+    #[arg(long)]
+    pub set: Vec<PathBuf>,
+    /// The split of `--set` to use: train, val, test or out_of_domain.
+    #[arg(long, default_value = "out_of_domain")]
+    pub split: String,
+    /// Grasps per object.
+    #[arg(long, default_value_t = 20)]
+    pub grasps: usize,
+    /// Seed (the same latents for every row).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Modes after "w/o TTA", comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "offline,optm,noise,online,released")]
+    pub modes: Vec<String>,
+    #[command(flatten)]
+    pub settings: TtaArgs,
+    /// Output folder: one generate run per mode, table4.md and table4.json.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Runs `grasptta table4`: `generate` over the objects once per mode, and the paper's Table 4
+/// of them (the "w/o TTA" row is the prior grasps of the first mode's run: the same latents).
+pub fn run_table4(args: Table4Args) -> Result<()> {
+    let modes: Vec<Mode> = args
+        .modes
+        .iter()
+        .map(|m| Mode::parse(m).with_context(|| format!("--modes: '{m}' is not a TTA mode")))
+        .collect::<Result<_>>()?;
+    let mut files = Vec::new();
+    for d in &args.objects {
+        files.extend(crate::args::files_in(d, &["obj", "ply", "stl", "off"], "meshes")?);
+    }
+    for root in &args.set {
+        let set = grasptta_dataset::shards::GraspSet::open(root)?;
+        let before = files.len();
+        for o in &set.manifest.objects {
+            if serde_json::to_value(o.split)?.as_str() == Some(args.split.as_str()) {
+                files.push(root.join(&o.path));
+            }
+        }
+        if files.len() == before {
+            bail!("'{}' has no objects in split '{}'", root.display(), args.split);
+        }
+    }
+    if files.is_empty() {
+        bail!("give --objects DIR or --set DIR");
+    }
+    let mut rows: Vec<(String, Summary)> = Vec::new();
+    let mut runs = Vec::new();
+    let mut settings = RunSettings {
+        grasps: args.grasps,
+        seed: args.seed,
+        tile: 160,
+        measure_before: true,
+    };
+    for mode in modes {
+        let pipeline = Pipeline::load(None, None, None, mode, None)?;
+        let mut adapter = pipeline.adapter(args.settings.config(mode)?)?;
+        let bar = indicatif::ProgressBar::new(files.len() as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{prefix} {bar:30} {pos}/{len} objects ({msg}), ETA {eta}")
+                .expect("valid template"),
+        );
+        bar.set_prefix(mode.name());
+        let mut reports = Vec::new();
+        for path in &files {
+            let name = stem(path);
+            bar.set_message(name.clone());
+            let mesh = read_object(path, None)?;
+            let dir = args.out.join(mode.name()).join(&name);
+            settings.measure_before = rows.is_empty();
+            reports.push(run_object(&pipeline, &mut adapter, path, &mesh, &settings, &dir)?);
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        let run = RunReport::new(reports, Vec::new());
+        if rows.is_empty() {
+            if let Some(s) = &run.summary_before {
+                rows.push(("w/o TTA".into(), s.clone()));
+            }
+        }
+        if let Some(s) = &run.summary {
+            rows.push((format!("TTA-{}", mode.name()), s.clone()));
+        }
+        write_atomic(
+            &args.out.join(mode.name()).join("all.json"),
+            serde_json::to_string_pretty(&run)?.as_bytes(),
+        )?;
+        runs.push((
+            mode.name(),
+            run.objects
+                .iter()
+                .map(|r| r.tta.as_ref().map(|t| t.config))
+                .next()
+                .flatten(),
+        ));
+        println!("{}", report::table4_markdown(&rows));
+    }
+    let table = report::table4_markdown(&rows);
+    write_atomic(&args.out.join("table4.md"), table.as_bytes())?;
+    let json = serde_json::json!({ "rows": rows, "settings": runs, "objects": files, "grasps": args.grasps, "seed": args.seed });
+    write_atomic(
+        &args.out.join("table4.json"),
+        serde_json::to_string_pretty(&json)?.as_bytes(),
+    )?;
+    println!("{table}");
+    Ok(())
+}

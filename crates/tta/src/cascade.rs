@@ -1,0 +1,449 @@
+//! The test-time cascade (paper Fig. 2, right): object → GraspCVAE decoder (z ~ N(0, I)) → MANO
+//! → ContactNet → target map, and the adaptation of the grasps to that target.
+//!
+//! Tensors here are in the frame the networks see: the object centred at its bounding-box
+//! centre (see [`centred`]), metres.
+
+use candle_core::{DType, Device, Result, Tensor, Var};
+use candle_nn::VarMap;
+use grasptta_contactnet::{ContactNet, ObjectBranch};
+use grasptta_geometry::Mesh;
+use grasptta_grasp_cvae::GraspCvae;
+use grasptta_mano::{reference_layout as layout, ManoLayer, ManoParams, PoseSpace};
+use grasptta_pointnet::{ContactMap, ObjectPoints};
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::loss::{tta_loss, TtaWeights};
+use crate::sgd::SgdMomentum;
+
+/// How grasps are adapted (paper § 4.5.3 and the released script).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// The GraspCVAE's prior grasps as they are.
+    None,
+    /// The decoder adapted per object, reset before each one.
+    Offline,
+    /// The networks frozen; the 45 pose coefficients of each grasp optimised directly.
+    Optm,
+    /// As offline, with a ContactNet trained on hands with noisy poses (the caller loads it).
+    Noise,
+    /// The decoder reset once per sequence; its weights carry over from object to object.
+    Online,
+    /// The released script: each grasp's 61-D vector optimised directly with its loss.
+    Released,
+}
+
+impl Mode {
+    /// Every mode, in Table 4's order.
+    pub const ALL: [Mode; 6] = [
+        Mode::None,
+        Mode::Offline,
+        Mode::Optm,
+        Mode::Noise,
+        Mode::Online,
+        Mode::Released,
+    ];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::None => "none",
+            Mode::Offline => "offline",
+            Mode::Optm => "optm",
+            Mode::Noise => "noise",
+            Mode::Online => "online",
+            Mode::Released => "released",
+        }
+    }
+
+    /// Parses [`Mode::name`].
+    pub fn parse(s: &str) -> Option<Mode> {
+        Mode::ALL.into_iter().find(|m| m.name() == s)
+    }
+}
+
+/// The keep-filter of the released script: a grasp is kept when its penetration volume and
+/// simulation displacement are under these and it touches the object.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeepFilter {
+    /// Largest penetration volume kept, cm³ (4).
+    pub max_volume_cm3: f64,
+    /// Largest simulation displacement kept, cm (3).
+    pub max_displacement_cm: f64,
+    /// Whether a kept grasp must touch the object.
+    pub require_contact: bool,
+}
+
+/// Everything that decides a TTA run; recorded in every output.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TtaConfig {
+    /// The mode.
+    pub mode: Mode,
+    /// The loss.
+    pub weights: TtaWeights,
+    /// Augmented copies of the object per iteration (learning modes; paper 32).
+    pub batch: usize,
+    /// Optimisation steps per object (paper 10; the released script 300).
+    pub iterations: usize,
+    /// SGD learning rate (paper 6.25e-6).
+    pub lr: f64,
+    /// SGD momentum (paper 0.8).
+    pub momentum: f64,
+    /// Each copy is moved by U[−t, t] per axis, metres (paper 0.05).
+    pub translation_m: f64,
+    /// The released script's keep-filter (applied by the caller, which has the metrics).
+    pub keep: Option<KeepFilter>,
+}
+
+impl TtaConfig {
+    /// The settings `generate` uses unless told otherwise: the paper's optimiser, batch and
+    /// iterations with the loss weights measured to improve the shipped networks' grasps
+    /// (docs/tta.md): λ_O = 5e-5 on L_refine (the paper's 5 throws the hand metres away in one
+    /// step on this sum over points), λ_p = 20, λ_H = 1, and no translation of the copies (the
+    /// networks were trained on centred objects only; ±5 cm made the adapted grasps worse).
+    /// TTA-optm steps its pose coefficients with lr 1: at the decoder's 6.25e-6 they do not
+    /// move at all. [`Mode::Released`] keeps the released script's settings.
+    pub fn measured(mode: Mode) -> Self {
+        let mut c = Self::paper(mode);
+        if mode != Mode::Released {
+            c.weights.lambda_refine = 5e-5;
+            c.weights.lambda_p = 20.0;
+            c.translation_m = 0.0;
+        }
+        if mode == Mode::Optm {
+            c.lr = 1.0;
+        }
+        c
+    }
+
+    /// The paper's settings for `mode` (§ 4.1, appendix B.3.2), or the released script's for
+    /// [`Mode::Released`].
+    pub fn paper(mode: Mode) -> Self {
+        let released = mode == Mode::Released;
+        TtaConfig {
+            mode,
+            weights: if released {
+                TtaWeights::released()
+            } else {
+                TtaWeights::paper()
+            },
+            batch: 32,
+            iterations: if released { 300 } else { 10 },
+            lr: 6.25e-6,
+            momentum: 0.8,
+            translation_m: 0.05,
+            keep: released.then_some(KeepFilter {
+                max_volume_cm3: 4.0,
+                max_displacement_cm: 3.0,
+                require_contact: true,
+            }),
+        }
+    }
+
+    /// Refuses settings that cannot run.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        let w = &self.weights;
+        let finite = [
+            w.lambda_refine,
+            w.lambda_h,
+            w.lambda_p,
+            self.lr,
+            self.momentum,
+            self.translation_m,
+        ];
+        if finite.iter().any(|x| !x.is_finite() || *x < 0.0) {
+            return Err("TTA weights, learning rate, momentum and translation must be finite and ≥ 0".into());
+        }
+        if self.batch == 0 || self.batch > 4096 {
+            return Err(format!("TTA batch must be 1 to 4096, got {}", self.batch));
+        }
+        if self.iterations > 100_000 {
+            return Err(format!(
+                "TTA iterations must be at most 100000, got {}",
+                self.iterations
+            ));
+        }
+        if self.momentum >= 1.0 {
+            return Err(format!("SGD momentum must be below 1, got {}", self.momentum));
+        }
+        Ok(())
+    }
+}
+
+/// The networks and hand model of the cascade.
+pub struct Networks<'a> {
+    /// GraspCVAE (its decoder is what the learning modes adapt).
+    pub cvae: &'a GraspCvae,
+    /// The GraspCVAE's variables.
+    pub cvae_vars: &'a VarMap,
+    /// ContactNet (frozen).
+    pub contactnet: &'a ContactNet,
+    /// The MANO layer in the reference layout (PCA-45, flat hand mean).
+    pub layer: &'a ManoLayer,
+    /// The hand's contact-prior vertex ids.
+    pub prior: &'a [u32],
+}
+
+/// One iteration's loss terms (unweighted, and the weighted total).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Terms {
+    /// L_TTA.
+    pub total: f64,
+    /// L_refine.
+    pub refine: f64,
+    /// L_H, m².
+    pub hand_centric: f64,
+    /// L_penetr, m².
+    pub penetration: f64,
+}
+
+/// The grasps of one object before and after adaptation.
+#[derive(Debug, Clone)]
+pub struct Adapted {
+    /// The prior grasps (no TTA), K of them, reference layout.
+    pub before: ManoParams,
+    /// The same latents after TTA (equal to `before` for [`Mode::None`]).
+    pub after: ManoParams,
+    /// The loss at each iteration, before its step.
+    pub losses: Vec<Terms>,
+}
+
+/// A mesh moved so that its bounding-box centre is the origin (the frame the networks were
+/// trained in: the grasp sets' objects are centred so); orientation is kept. Returns the
+/// moved mesh and the centre (add it back to return to the mesh's own frame), metres.
+pub fn centred(mesh: &Mesh) -> (Mesh, [f32; 3]) {
+    let (lo, hi) = mesh.bounds();
+    let c = [0, 1, 2].map(|k| 0.5 * (lo[k] + hi[k]));
+    let vertices = mesh.vertices.iter().map(|v| [0, 1, 2].map(|k| v[k] - c[k])).collect();
+    (
+        Mesh {
+            vertices,
+            triangles: mesh.triangles.clone(),
+        },
+        c,
+    )
+}
+
+/// `b` latents of size `latent` from N(0, I), drawn from `rng`: [b, latent].
+fn normal(rng: &mut rand_chacha::ChaCha8Rng, shape: (usize, usize), dtype: DType, dev: &Device) -> Result<Tensor> {
+    let v: Vec<f32> = (0..shape.0 * shape.1).map(|_| StandardNormal.sample(rng)).collect();
+    Tensor::from_vec(v, shape, dev)?.to_dtype(dtype)
+}
+
+/// Test-time adaptation over a sequence of objects. Holds the decoder's weights before any
+/// adaptation (to reset to) and, in online mode, the optimiser that carries over.
+pub struct Adapter<'a> {
+    nets: Networks<'a>,
+    config: TtaConfig,
+    decoder: Vec<Var>,
+    initial: Vec<Tensor>,
+    online: Option<SgdMomentum>,
+    progress: Option<Box<dyn Fn(usize, usize) + 'a>>,
+}
+
+impl<'a> Adapter<'a> {
+    /// Keeps a copy of the decoder's weights as they are now.
+    pub fn new(nets: Networks<'a>, config: TtaConfig) -> Result<Self> {
+        config.check().map_err(candle_core::Error::Msg)?;
+        let decoder: Vec<Var> = GraspCvae::decoder_vars(nets.cvae_vars)
+            .into_iter()
+            .map(|(_, v)| v)
+            .collect();
+        if decoder.is_empty() {
+            candle_core::bail!("the GraspCVAE has no cvae.decoder.* variables to adapt");
+        }
+        let initial = decoder.iter().map(|v| v.as_tensor().copy()).collect::<Result<_>>()?;
+        Ok(Adapter {
+            nets,
+            config,
+            decoder,
+            initial,
+            online: None,
+            progress: None,
+        })
+    }
+
+    /// Calls `f(done, total)` after each optimisation step (for a progress bar).
+    pub fn set_progress(&mut self, f: impl Fn(usize, usize) + 'a) {
+        self.progress = Some(Box::new(f));
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &TtaConfig {
+        &self.config
+    }
+
+    /// Restores the decoder's weights to what they were at [`Adapter::new`] and forgets the
+    /// online optimiser: the start of a new sequence.
+    pub fn reset(&mut self) -> Result<()> {
+        for (var, init) in self.decoder.iter().zip(&self.initial) {
+            var.set(init)?;
+        }
+        self.online = None;
+        Ok(())
+    }
+
+    /// ContactNet's map of `object` [1, N, 3] for each hand of `hands` [K, V, 3] (metres, the
+    /// object's frame): [K, N].
+    pub fn predicted_maps(&self, object: &ObjectPoints, hands: &Tensor) -> Result<ContactMap> {
+        let k = hands.dims()[0];
+        let branch = self.nets.contactnet.object_branch(&object.repeat(k)?)?;
+        self.nets.contactnet.contact_map_with(&branch, hands)
+    }
+
+    /// Hand vertices [B, V, 3] of reference parameter vectors [B, 61].
+    fn hands(&self, params: &ManoParams) -> Result<Tensor> {
+        Ok(self
+            .nets
+            .layer
+            .forward(params)
+            .map_err(candle_core::Error::wrap)?
+            .vertices)
+    }
+
+    /// K = `k` grasps of `object` (a batch of one, centred), before and after adaptation, all
+    /// randomness (latents, translations) drawn from `seed`.
+    pub fn adapt(&mut self, object: &ObjectPoints, k: usize, seed: u64) -> Result<Adapted> {
+        if object.batch() != 1 {
+            candle_core::bail!("adapt takes one object at a time, got a batch of {}", object.batch());
+        }
+        if k == 0 {
+            candle_core::bail!("ask for at least one grasp");
+        }
+        let (dtype, dev) = (object.xyz().dtype(), object.xyz().device().clone());
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let latent = self.nets.cvae.config().latent;
+        let z = normal(&mut rng, (k, latent), dtype, &dev)?;
+        let objects = object.repeat(k)?;
+        let f_o = self.nets.cvae.object_feature(&objects, false)?.detach();
+        let decode = |z: &Tensor, f_o: &Tensor| -> Result<ManoParams> {
+            ManoParams::from_reference_vector(&self.nets.cvae.decode(z, f_o)?.detach())
+                .map_err(candle_core::Error::wrap)
+        };
+        let before = decode(&z, &f_o)?;
+        let (after, losses) = match self.config.mode {
+            Mode::None => (before.clone(), Vec::new()),
+            Mode::Offline | Mode::Noise | Mode::Online => {
+                if self.config.mode != Mode::Online {
+                    self.reset()?;
+                }
+                let losses = self.learn(object, &mut rng)?;
+                (decode(&z, &f_o)?, losses)
+            }
+            Mode::Optm | Mode::Released => self.optimise(&objects, &before)?,
+        };
+        Ok(Adapted { before, after, losses })
+    }
+
+    /// The learning modes: the object under `batch` random translations, the decoder updated
+    /// by SGD on L_TTA for `iterations` steps. Object features and ContactNet's object branch
+    /// do not change across iterations (the encoders are frozen), so they are computed once.
+    fn learn(&mut self, object: &ObjectPoints, rng: &mut rand_chacha::ChaCha8Rng) -> Result<Vec<Terms>> {
+        let c = self.config;
+        let (dtype, dev) = (object.xyz().dtype(), object.xyz().device().clone());
+        let t: Vec<f32> = (0..c.batch * 3)
+            .map(|_| rng.random_range(-c.translation_m..=c.translation_m) as f32)
+            .collect();
+        let t = Tensor::from_vec(t, (c.batch, 3), &dev)?.to_dtype(dtype)?;
+        let z = normal(rng, (c.batch, self.nets.cvae.config().latent), dtype, &dev)?;
+        let batch = object.repeat(c.batch)?.translated(&t)?;
+        let f_o = self.nets.cvae.object_feature(&batch, false)?.detach();
+        let branch = self.nets.contactnet.object_branch(&batch)?;
+        let mut opt = match (c.mode, self.online.take()) {
+            (Mode::Online, Some(opt)) => opt,
+            _ => SgdMomentum::new(self.decoder.clone(), c.lr, c.momentum),
+        };
+        let mut losses = Vec::with_capacity(c.iterations);
+        for i in 0..c.iterations {
+            let params = ManoParams::from_reference_vector(&self.nets.cvae.decode(&z, &f_o)?)
+                .map_err(candle_core::Error::wrap)?;
+            let hand = self.hands(&params)?;
+            let terms = self.step(&batch, &branch, &hand, &mut opt, i)?;
+            losses.push(terms);
+        }
+        if c.mode == Mode::Online {
+            self.online = Some(opt);
+        }
+        Ok(losses)
+    }
+
+    /// The direct modes: optm optimises each grasp's 45 pose coefficients, released its whole
+    /// 61-D vector, on the object itself (no augmentation: each grasp is its own variable).
+    fn optimise(&self, objects: &ObjectPoints, start: &ManoParams) -> Result<(ManoParams, Vec<Terms>)> {
+        let c = self.config;
+        let branch = self.nets.contactnet.object_branch(objects)?;
+        let full = start.to_reference_vector().map_err(candle_core::Error::wrap)?;
+        let var = match c.mode {
+            Mode::Optm => Var::from_tensor(&start.hand_pose)?,
+            _ => Var::from_tensor(&full)?,
+        };
+        let params_of = |v: &Tensor| -> Result<ManoParams> {
+            let p = if c.mode == Mode::Optm {
+                ManoParams::new(
+                    start.betas.clone(),
+                    start.global_orient.clone(),
+                    v.clone(),
+                    start.transl.clone(),
+                    PoseSpace::Pca(layout::HAND_POSE.len()),
+                )
+            } else {
+                ManoParams::from_reference_vector(v)
+            };
+            p.map_err(candle_core::Error::wrap)
+        };
+        let mut opt = SgdMomentum::new(vec![var.clone()], c.lr, c.momentum);
+        let mut losses = Vec::with_capacity(c.iterations);
+        for i in 0..c.iterations {
+            let hand = self.hands(&params_of(var.as_tensor())?)?;
+            losses.push(self.step(objects, &branch, &hand, &mut opt, i)?);
+        }
+        Ok((params_of(&var.as_tensor().detach())?, losses))
+    }
+
+    /// One SGD step on L_TTA of `hand` [B, V, 3] against `objects` (same batch): the target is
+    /// ContactNet's map of the current hands, normalised per sample, without gradient.
+    fn step(
+        &self,
+        objects: &ObjectPoints,
+        branch: &ObjectBranch,
+        hand: &Tensor,
+        opt: &mut SgdMomentum,
+        iteration: usize,
+    ) -> Result<Terms> {
+        let target = self
+            .nets
+            .contactnet
+            .contact_map_with(branch, &hand.detach())?
+            .normalised()?;
+        let loss = tta_loss(
+            objects.xyz(),
+            hand,
+            self.nets.layer.faces(),
+            self.nets.prior,
+            &target,
+            &self.config.weights,
+        )?;
+        let value = |t: &Tensor| -> Result<f64> { t.to_dtype(DType::F64)?.to_scalar::<f64>() };
+        let terms = Terms {
+            total: value(&loss.total)?,
+            refine: value(&loss.refine)?,
+            hand_centric: value(&loss.hand_centric)?,
+            penetration: value(&loss.penetration)?,
+        };
+        if !terms.total.is_finite() {
+            candle_core::bail!(
+                "the TTA loss is not finite at iteration {iteration} ({terms:?}): lower --lr or the loss weights"
+            );
+        }
+        opt.step(&loss.total.backward()?)?;
+        if let Some(f) = &self.progress {
+            f(iteration + 1, self.config.iterations);
+        }
+        Ok(terms)
+    }
+}

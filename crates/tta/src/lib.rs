@@ -1,0 +1,14 @@
+//! Test-time adaptation for GraspTTA (paper § 3.3, SPEC "Test-time adaptation"): the cascade
+//! GraspCVAE decoder → MANO → ContactNet, and the self-supervised contact-consistency loss that
+//! adapts the grasps it proposes to the object at hand.
+//!
+//! Main types: [`Adapter`] (one sequence of objects in any [`Mode`]), [`TtaConfig`] with its
+//! [`TtaWeights`], and [`SgdMomentum`] (PyTorch's momentum SGD, which candle lacks).
+
+pub mod cascade;
+pub mod loss;
+pub mod sgd;
+
+pub use cascade::{centred, Adapted, Adapter, KeepFilter, Mode, Networks, Terms, TtaConfig};
+pub use loss::{tta_loss, TtaLoss, TtaWeights};
+pub use sgd::SgdMomentum;

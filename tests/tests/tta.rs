@@ -1,0 +1,410 @@
+//! Test-time adaptation (grasptta-tta): the momentum SGD against PyTorch's, L_TTA's gradients
+//! against central differences, and the properties each mode promises.
+
+use std::path::PathBuf;
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use grasptta_contactnet::{ContactNet, ContactNetConfig};
+use grasptta_grasp_cvae::{CvaeConfig, GraspCvae};
+use grasptta_mano::{format, LayerOptions, ManoLayer, ManoModel, ManoParams, PoseSpace};
+use grasptta_pointnet::training::seeded_init;
+use grasptta_pointnet::{Checkpoint, ObjectPoints, PointNetConfig};
+use grasptta_tta::{centred, tta_loss, Adapter, Mode, Networks, SgdMomentum, TtaConfig};
+
+fn fixture(path: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(path)
+}
+
+/// A small PointNet so that the tests run in seconds.
+fn tiny_pointnet(channels: usize) -> PointNetConfig {
+    PointNetConfig {
+        channels,
+        stn: true,
+        stn_channels: 3,
+        stn_widths: [8, 16, 32],
+        stn_fc: [16, 8],
+        widths: [8, 16, 32],
+    }
+}
+
+/// Seeded tiny networks in `dtype` (their VarMaps keep them alive).
+struct Tiny {
+    cvae: GraspCvae,
+    cvae_vars: VarMap,
+    contactnet: ContactNet,
+    contactnet_vars: VarMap,
+}
+
+fn tiny(dtype: DType) -> Tiny {
+    let dev = Device::Cpu;
+    let cvae_vars = VarMap::new();
+    let config = CvaeConfig {
+        object: tiny_pointnet(4),
+        hand: tiny_pointnet(3),
+        encoder: vec![32, 16],
+        latent: 8,
+        decoder: vec![32, 16],
+        params: 61,
+    };
+    let cvae = GraspCvae::new(VarBuilder::from_varmap(&cvae_vars, dtype, &dev), &config).unwrap();
+    seeded_init(&cvae_vars, 1).unwrap();
+    let contactnet_vars = VarMap::new();
+    let cn_config = ContactNetConfig {
+        object: tiny_pointnet(4),
+        hand: Some(tiny_pointnet(3)),
+        head: vec![16, 8],
+        object_points: 128,
+        ..ContactNetConfig::default_preset()
+    };
+    let contactnet = ContactNet::new(VarBuilder::from_varmap(&contactnet_vars, dtype, &dev), &cn_config).unwrap();
+    seeded_init(&contactnet_vars, 2).unwrap();
+    // The decoder's last layer scaled down so that the random hands sit near the object.
+    let data = cvae_vars.data().lock().unwrap();
+    for (name, var) in data.iter() {
+        if name.starts_with("cvae.decoder.MLP.L2") {
+            var.set(&(var.as_tensor() * 0.05).unwrap()).unwrap();
+        }
+    }
+    drop(data);
+    Tiny {
+        cvae,
+        cvae_vars,
+        contactnet,
+        contactnet_vars,
+    }
+}
+
+fn hand() -> ManoModel {
+    format::load_hand(None).unwrap()
+}
+
+fn object(name: &str, n: usize, seed: u64, dtype: DType) -> ObjectPoints {
+    let mesh = grasptta_geometry::io::read_mesh(&fixture(&format!("objects/{name}"))).unwrap();
+    ObjectPoints::sample(&centred(&mesh).0, n, seed, dtype, &Device::Cpu).unwrap()
+}
+
+/// Every variable's values, by name, as f64.
+fn snapshot(vars: &VarMap) -> Vec<(String, Vec<f64>)> {
+    let data = vars.data().lock().unwrap();
+    let mut out: Vec<(String, Vec<f64>)> = data
+        .iter()
+        .map(|(k, v)| {
+            let flat = v.as_tensor().flatten_all().unwrap().to_dtype(DType::F64).unwrap();
+            (k.clone(), flat.to_vec1().unwrap())
+        })
+        .collect();
+    out.sort_by(|a, b| a.0.cmp(&b.0));
+    out
+}
+
+fn small_config(mode: Mode) -> TtaConfig {
+    TtaConfig {
+        batch: 4,
+        iterations: 3,
+        lr: 1e-3,
+        translation_m: 0.02,
+        ..TtaConfig::paper(mode)
+    }
+}
+
+fn params_bytes(p: &ManoParams) -> Vec<f32> {
+    p.to_reference_vector()
+        .unwrap()
+        .to_dtype(DType::F32)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap()
+}
+
+#[test]
+fn momentum_sgd_follows_torch_optim_sgd() {
+    // The function and the trajectory: tests/fixtures/tta/make_sgd_fixture.py (PyTorch).
+    let rows: Vec<Vec<f64>> = Tensor::read_npy(fixture("tta/sgd_trajectory.npy"))
+        .unwrap()
+        .to_dtype(DType::F64)
+        .unwrap()
+        .to_vec2()
+        .unwrap();
+    let dev = Device::Cpu;
+    let a = Var::new(&rows[0][..6], &dev).unwrap();
+    let b = Var::from_tensor(&Tensor::new(&rows[0][6..], &dev).unwrap().reshape((2, 2)).unwrap()).unwrap();
+    let mut opt = SgdMomentum::new(vec![a.clone(), b.clone()], 0.02, 0.8);
+    for row in &rows[1..] {
+        let (at, bt) = (a.as_tensor(), b.as_tensor());
+        let fa = ((at.powf(4.0).unwrap() / 4.0).unwrap() + at.sin().unwrap())
+            .unwrap()
+            .sum_all()
+            .unwrap();
+        let fb = (bt.sqr().unwrap() * bt.neg().unwrap().exp().unwrap())
+            .unwrap()
+            .sum_all()
+            .unwrap();
+        let cross = (at.sum_all().unwrap() * bt.sum_all().unwrap()).unwrap().sqr().unwrap() / 10.0;
+        let f = ((fa + fb).unwrap() + cross.unwrap()).unwrap();
+        opt.step(&f.backward().unwrap()).unwrap();
+        let mut got: Vec<f64> = a.as_tensor().to_vec1().unwrap();
+        got.extend(b.as_tensor().flatten_all().unwrap().to_vec1::<f64>().unwrap());
+        for (g, w) in got.iter().zip(row) {
+            assert!((g - w).abs() < 1e-12, "{got:?} vs torch {row:?}");
+        }
+    }
+}
+
+#[test]
+fn tta_loss_gradients_match_central_differences() {
+    let nets = tiny(DType::F64);
+    let model = hand();
+    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F64, &Device::Cpu).unwrap();
+    let prior = model.contact_prior_vertices();
+    let obj = object("lemon.obj", 128, 3, DType::F64).repeat(2).unwrap();
+    let z = Tensor::new(
+        &[
+            [0.3f64, -1.0, 0.5, 0.2, -0.4, 1.1, 0.0, -0.7],
+            [1.0, 0.1, -0.3, 0.8, 0.6, -1.2, 0.4, 0.2],
+        ],
+        &Device::Cpu,
+    )
+    .unwrap();
+    let f_o = nets.cvae.object_feature(&obj, false).unwrap();
+    let weights = grasptta_tta::TtaWeights {
+        lambda_refine: 0.5,
+        lambda_h: 30.0,
+        lambda_p: 40.0,
+        ..grasptta_tta::TtaWeights::paper()
+    };
+    let hands_of = |params: &ManoParams| layer.forward(params).unwrap().vertices;
+    let params0 = ManoParams::from_reference_vector(&nets.cvae.decode(&z, &f_o).unwrap()).unwrap();
+    // The target is held fixed, as in TTA (ContactNet's map has no gradient).
+    let target = nets
+        .contactnet
+        .contact_map(&obj, &layer.forward(&params0).unwrap())
+        .unwrap()
+        .normalised()
+        .unwrap();
+    let loss_of = |hand: &Tensor| -> f64 {
+        tta_loss(obj.xyz(), hand, layer.faces(), &prior, &target, &weights)
+            .unwrap()
+            .total
+            .to_scalar::<f64>()
+            .unwrap()
+    };
+    let terms = tta_loss(obj.xyz(), &hands_of(&params0), layer.faces(), &prior, &target, &weights).unwrap();
+    assert!(terms.refine.to_scalar::<f64>().unwrap() > 0.0 && terms.hand_centric.to_scalar::<f64>().unwrap() > 0.0);
+
+    // With respect to decoder weights.
+    let decoder = GraspCvae::decoder_vars(&nets.cvae_vars);
+    let loss = tta_loss(
+        obj.xyz(),
+        &hands_of(&ManoParams::from_reference_vector(&nets.cvae.decode(&z, &f_o).unwrap()).unwrap()),
+        layer.faces(),
+        &prior,
+        &target,
+        &weights,
+    )
+    .unwrap();
+    let grads = loss.total.backward().unwrap();
+    let mut checked = 0;
+    for (name, var) in &decoder {
+        let g: Vec<f64> = grads
+            .get(var.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let w0 = var.as_tensor().copy().unwrap();
+        let shape = w0.dims().to_vec();
+        let flat: Vec<f64> = w0.flatten_all().unwrap().to_vec1().unwrap();
+        // The largest gradients of each tensor, where a wrong one would show. The step is
+        // small because L_penetr's interior mask and L_H's threshold make the loss piecewise
+        // smooth: a larger one crosses a jump now and then.
+        let mut order: Vec<usize> = (0..flat.len()).collect();
+        order.sort_by(|&i, &j| g[j].abs().partial_cmp(&g[i].abs()).unwrap());
+        for &i in order.iter().take(3) {
+            let h = 1e-8;
+            let eval = |delta: f64| {
+                let mut v = flat.clone();
+                v[i] += delta;
+                var.set(&Tensor::from_vec(v, shape.clone(), &Device::Cpu).unwrap())
+                    .unwrap();
+                let p = ManoParams::from_reference_vector(&nets.cvae.decode(&z, &f_o).unwrap()).unwrap();
+                loss_of(&hands_of(&p))
+            };
+            let fd = (eval(h) - eval(-h)) / (2.0 * h);
+            var.set(&w0).unwrap();
+            assert!(
+                (fd - g[i]).abs() <= 1e-4 * (1.0 + fd.abs()),
+                "{name}[{i}]: analytic {} vs central difference {fd}",
+                g[i]
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked >= 6);
+
+    // With respect to the 45 pose coefficients (TTA-optm's variable).
+    let pose = Var::from_tensor(&params0.hand_pose).unwrap();
+    let with_pose = |p: &Tensor| {
+        ManoParams::new(
+            params0.betas.clone(),
+            params0.global_orient.clone(),
+            p.clone(),
+            params0.transl.clone(),
+            PoseSpace::Pca(45),
+        )
+        .unwrap()
+    };
+    let loss = tta_loss(
+        obj.xyz(),
+        &hands_of(&with_pose(pose.as_tensor())),
+        layer.faces(),
+        &prior,
+        &target,
+        &weights,
+    )
+    .unwrap();
+    let g: Vec<Vec<f64>> = loss
+        .total
+        .backward()
+        .unwrap()
+        .get(pose.as_tensor())
+        .unwrap()
+        .to_vec2()
+        .unwrap();
+    let p0: Vec<Vec<f64>> = params0.hand_pose.to_vec2().unwrap();
+    for (b, c) in [(0, 0), (0, 7), (1, 3), (1, 44)] {
+        let h = 1e-8;
+        let eval = |delta: f64| {
+            let mut v = p0.clone();
+            v[b][c] += delta;
+            loss_of(&hands_of(&with_pose(&Tensor::new(v, &Device::Cpu).unwrap())))
+        };
+        let fd = (eval(h) - eval(-h)) / (2.0 * h);
+        assert!(
+            (fd - g[b][c]).abs() <= 1e-4 * (1.0 + fd.abs()),
+            "pose [{b}, {c}]: analytic {} vs central difference {fd}",
+            g[b][c]
+        );
+    }
+}
+
+#[test]
+fn optm_leaves_every_network_weight_bit_identical() {
+    let nets = tiny(DType::F32);
+    let model = hand();
+    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &Device::Cpu).unwrap();
+    let prior = model.contact_prior_vertices();
+    let (cvae_before, cn_before) = (snapshot(&nets.cvae_vars), snapshot(&nets.contactnet_vars));
+    let mut adapter = Adapter::new(
+        Networks {
+            cvae: &nets.cvae,
+            cvae_vars: &nets.cvae_vars,
+            contactnet: &nets.contactnet,
+            layer: &layer,
+            prior: &prior,
+        },
+        small_config(Mode::Optm),
+    )
+    .unwrap();
+    let out = adapter.adapt(&object("lemon.obj", 128, 0, DType::F32), 3, 5).unwrap();
+    assert_eq!(snapshot(&nets.cvae_vars), cvae_before);
+    assert_eq!(snapshot(&nets.contactnet_vars), cn_before);
+    // The pose moved, nothing else did.
+    let (b, a) = (params_bytes(&out.before), params_bytes(&out.after));
+    let changed: Vec<usize> = (0..b.len()).filter(|&i| a[i] != b[i]).map(|i| i % 61).collect();
+    assert!(!changed.is_empty(), "optm changed nothing");
+    assert!(changed.iter().all(|c| (13..58).contains(c)), "optm changed {changed:?}");
+}
+
+#[test]
+fn offline_is_order_free_online_is_not_and_seeds_repeat() {
+    let nets = tiny(DType::F32);
+    let model = hand();
+    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &Device::Cpu).unwrap();
+    let prior = model.contact_prior_vertices();
+    let networks = || Networks {
+        cvae: &nets.cvae,
+        cvae_vars: &nets.cvae_vars,
+        contactnet: &nets.contactnet,
+        layer: &layer,
+        prior: &prior,
+    };
+    let (lemon, can) = (
+        object("lemon.obj", 128, 0, DType::F32),
+        object("soda_can.obj", 128, 0, DType::F32),
+    );
+    let run = |mode: Mode, first: &ObjectPoints, second: &ObjectPoints| {
+        let mut adapter = Adapter::new(networks(), small_config(mode)).unwrap();
+        let a = adapter.adapt(first, 2, 11).unwrap();
+        let b = adapter.adapt(second, 2, 11).unwrap();
+        adapter.reset().unwrap();
+        (a, b)
+    };
+    let (lemon_first, _) = run(Mode::Offline, &lemon, &can);
+    let (_, lemon_second) = run(Mode::Offline, &can, &lemon);
+    assert_eq!(params_bytes(&lemon_first.after), params_bytes(&lemon_second.after));
+    assert_ne!(
+        params_bytes(&lemon_first.after),
+        params_bytes(&lemon_first.before),
+        "offline TTA did nothing"
+    );
+    let (online_first, _) = run(Mode::Online, &lemon, &can);
+    let (_, online_second) = run(Mode::Online, &can, &lemon);
+    assert_eq!(
+        params_bytes(&online_first.after),
+        params_bytes(&lemon_first.after),
+        "first object: no history yet"
+    );
+    assert_ne!(
+        params_bytes(&online_second.after),
+        params_bytes(&online_first.after),
+        "online kept no history"
+    );
+    // The same seed gives the same bytes; another seed does not.
+    let again = run(Mode::Offline, &lemon, &can).0;
+    assert_eq!(params_bytes(&again.after), params_bytes(&lemon_first.after));
+    let mut adapter = Adapter::new(networks(), small_config(Mode::Offline)).unwrap();
+    assert_ne!(
+        params_bytes(&adapter.adapt(&lemon, 2, 12).unwrap().after),
+        params_bytes(&lemon_first.after)
+    );
+}
+
+#[test]
+fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
+    let dev = Device::Cpu;
+    let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data/weights");
+    let (cvae, cvae_vars) =
+        GraspCvae::from_checkpoint(&Checkpoint::read(&weights.join("cvae.safetensors")).unwrap(), &dev).unwrap();
+    let (contactnet, _) = ContactNet::from_checkpoint(
+        &Checkpoint::read(&weights.join("contactnet.safetensors")).unwrap(),
+        &dev,
+    )
+    .unwrap();
+    let model = hand();
+    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &dev).unwrap();
+    let prior = model.contact_prior_vertices();
+    let config = TtaConfig {
+        batch: 8,
+        ..TtaConfig::measured(Mode::Offline)
+    };
+    let mut adapter = Adapter::new(
+        Networks {
+            cvae: &cvae,
+            cvae_vars: &cvae_vars,
+            contactnet: &contactnet,
+            layer: &layer,
+            prior: &prior,
+        },
+        config,
+    )
+    .unwrap();
+    let out = adapter.adapt(&object("lemon.obj", 1024, 0, DType::F32), 4, 0).unwrap();
+    let (first, last) = (out.losses[0], out.losses[out.losses.len() - 1]);
+    assert_eq!(out.losses.len(), 10);
+    assert!(last.total < 0.9 * first.total, "L_TTA {first:?} → {last:?}");
+    assert!(last.penetration < first.penetration, "L_penetr {first:?} → {last:?}");
+}
