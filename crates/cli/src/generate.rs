@@ -9,7 +9,7 @@ use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device};
 use clap::Args;
 use grasptta_contactnet::ContactNet;
-use grasptta_geometry::contact::{contact_value, CONTACT_FAR_CM};
+use grasptta_geometry::contact::point_contact_map;
 use grasptta_geometry::io::{read_mesh, write_atomic, write_mesh};
 use grasptta_geometry::neighbours::PointCloud;
 use grasptta_geometry::render::{grasp_views, tile, Image, View};
@@ -132,15 +132,9 @@ impl TtaArgs {
             _ => TtaConfig::measured(mode),
         };
         let w: &mut TtaWeights = &mut c.weights;
-        if let Some(v) = self.lambda_refine {
-            w.lambda_refine = v;
-        }
-        if let Some(v) = self.lambda_h {
-            w.lambda_h = v;
-        }
-        if let Some(v) = self.lambda_p {
-            w.lambda_p = v;
-        }
+        w.lambda_refine = self.lambda_refine.unwrap_or(w.lambda_refine);
+        w.lambda_h = self.lambda_h.unwrap_or(w.lambda_h);
+        w.lambda_p = self.lambda_p.unwrap_or(w.lambda_p);
         let threshold = |h: HandCentric| match h {
             HandCentric::Paper { threshold_m } | HandCentric::Reference { threshold_m } => threshold_m,
         };
@@ -162,11 +156,7 @@ impl TtaArgs {
         c.momentum = self.momentum.unwrap_or(c.momentum);
         c.translation_m = self.translation.unwrap_or(c.translation_m);
         if self.keep_volume.is_some() || self.keep_displacement.is_some() {
-            let k = c.keep.get_or_insert(KeepFilter {
-                max_volume_cm3: 4.0,
-                max_displacement_cm: 3.0,
-                require_contact: true,
-            });
+            let k = c.keep.get_or_insert(KeepFilter::released());
             k.max_volume_cm3 = self.keep_volume.unwrap_or(k.max_volume_cm3);
             k.max_displacement_cm = self.keep_displacement.unwrap_or(k.max_displacement_cm);
         }
@@ -334,18 +324,6 @@ fn heat(v: f32) -> [u8; 3] {
     ]
 }
 
-/// Each hand vertex coloured by the pseudo contact value Ω of its distance to the object's
-/// surface samples `cloud`.
-fn hand_contact_colours(hand: &Mesh, cloud: &PointCloud) -> Vec<[u8; 3]> {
-    hand.vertices
-        .iter()
-        .map(|v| {
-            let d_cm = 100.0 * (cloud.nearest(v).1 as f64).sqrt();
-            heat(contact_value(d_cm.min(CONTACT_FAR_CM)) as f32)
-        })
-        .collect()
-}
-
 /// Three views of each grasp before (left) and after (right) adaptation, one row per grasp.
 fn write_sheet(path: &Path, object: &Mesh, before: &[Mesh], after: &[Mesh], size: u32) -> Result<()> {
     let views = View::hand_views();
@@ -454,11 +432,12 @@ pub fn run_object(
         .collect();
     write_mesh(&dir.join("object.ply"), mesh, Some(&object_colours))?;
     for (i, hand) in after.iter().enumerate() {
-        write_mesh(
-            &dir.join(format!("grasp_{i:03}.ply")),
-            hand,
-            Some(&hand_contact_colours(hand, &cloud)),
-        )?;
+        // Each vertex by the pseudo contact value Ω of its distance to the object's samples.
+        let colours: Vec<[u8; 3]> = point_contact_map(&hand.vertices, &sample)
+            .into_iter()
+            .map(heat)
+            .collect();
+        write_mesh(&dir.join(format!("grasp_{i:03}.ply")), hand, Some(&colours))?;
     }
     write_sheet(&dir.join("sheet.png"), mesh, &before, &after, settings.tile)?;
 

@@ -6,8 +6,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use grasptta_dataset::objects::{generate, split, Family, Split, FAMILIES};
-use grasptta_dataset::shards::{contact_map, Grasp, HandRef, SetWriter};
+use grasptta_dataset::shards::{Grasp, HandRef, SetWriter};
 use grasptta_dataset::synth::{synthesize, SynthConfig, SynthGrasp};
+use grasptta_geometry::contact::point_contact_map;
 use grasptta_geometry::io::{read_mesh, write_atomic, write_mesh};
 use grasptta_geometry::render::{grasp_views, tile, Image, View};
 use grasptta_geometry::{sampling, units::check_metres, Mesh};
@@ -177,7 +178,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
                 kept_total += 1;
                 writer.add_grasp(Grasp {
                     object_id: id,
-                    contact_map: contact_map(&points, &g.hand.vertices),
+                    contact_map: point_contact_map(&points, &g.hand.vertices),
                     object_points: points.clone(),
                     object_scale: scale,
                     mano_params: g.mano_params,

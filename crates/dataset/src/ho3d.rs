@@ -14,6 +14,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
+use grasptta_geometry::contact::point_contact_map;
 use grasptta_geometry::io::read_mesh;
 use grasptta_mano::import::to_array;
 use grasptta_mano::pickle::{parse, Value};
@@ -23,8 +24,7 @@ use grasptta_mano::{ManoLayer, ManoModel, ManoParams, PoseSpace};
 use crate::batches::transform;
 use crate::objects::Split;
 use crate::shards::{
-    annotation_layer, contact_map, invalid, reference_params, ConvertOptions, DataError, Grasp, HandRef, Manifest,
-    PreparedObject, SetWriter,
+    annotation_layer, invalid, ConvertOptions, DataError, Grasp, HandRef, Manifest, PreparedObject, SetWriter,
 };
 
 /// One annotated frame, camera frame, metres and radians.
@@ -156,7 +156,7 @@ pub fn convert(
             vertices: grasp.hand_vertices.clone(),
             triangles: model.faces.clone(),
         };
-        grasp.contact_map = contact_map(points, &mesh.vertices);
+        grasp.contact_map = point_contact_map(points, &mesh.vertices);
         grasp.metrics = ctx.evaluate(&mesh, Some(&model.fingers)).map_err(|e| err(&e))?;
         writer.add_grasp(grasp)?;
     }
@@ -221,7 +221,7 @@ fn camera_grasp(
         ));
     }
     let global: [f64; 3] = frame.hand_pose[..3].try_into().expect("3 values");
-    let mano_params = reference_params(&frame.hand_beta, &global, &pca, &frame.hand_trans);
+    let mano_params = grasptta_mano::reference_layout::pack(&frame.hand_beta, &global, &pca, &frame.hand_trans);
     Ok(Grasp {
         object_id,
         object_points: Vec::new(),

@@ -16,6 +16,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
+use grasptta_geometry::contact::point_contact_map;
 use grasptta_geometry::io::{read_mesh, write_mesh};
 use grasptta_geometry::Mesh;
 use grasptta_mano::import::to_array;
@@ -25,8 +26,7 @@ use grasptta_mano::{ManoLayer, ManoModel, ManoParams, PoseSpace};
 
 use crate::objects::Split;
 use crate::shards::{
-    annotation_layer, contact_map, invalid, reference_params, ConvertOptions, DataError, Grasp, HandRef, Manifest,
-    PreparedObject, SetWriter,
+    annotation_layer, invalid, ConvertOptions, DataError, Grasp, HandRef, Manifest, PreparedObject, SetWriter,
 };
 
 /// One sample of ObMan, as read.
@@ -330,7 +330,7 @@ pub fn convert(
             ));
         }
         let pca = model.pca_coefficients(&s.hand_pose);
-        let mano_params = reference_params(&fit.betas, &fit.global_orient, &pca, &fit.transl);
+        let mano_params = grasptta_mano::reference_layout::pack(&fit.betas, &fit.global_orient, &pca, &fit.transl);
         let hand_vertices: Vec<[f32; 3]> = target.iter().map(|p| p.map(|x| x as f32)).collect();
         let mesh = Mesh {
             vertices: hand_vertices.clone(),
@@ -342,7 +342,7 @@ pub fn convert(
             object_points: points.clone(),
             object_scale: *scale,
             mano_params,
-            contact_map: contact_map(points, &hand_vertices),
+            contact_map: point_contact_map(points, &hand_vertices),
             hand_vertices,
             metrics,
         })?;

@@ -22,7 +22,6 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use grasptta_geometry::contact::{contact_value, CONTACT_FAR_CM};
 use grasptta_geometry::io::write_atomic;
 use grasptta_mano::model::FINGER_NAMES;
 use grasptta_metrics::{GraspMetrics, PenetrationVolume};
@@ -287,35 +286,6 @@ impl SetWriter {
         })?;
         Ok(self.manifest)
     }
-}
-
-/// The pseudo contact map of SPEC, Ω = 2 / (1 + e^(2·d_cm)), of each object point from its
-/// nearest hand vertex (d clamped at `CONTACT_FAR_CM`, 50 cm, as the differentiable form does),
-/// as the sets store it.
-pub fn contact_map(points: &[[f32; 3]], hand: &[[f32; 3]]) -> Vec<f32> {
-    let cloud = grasptta_geometry::neighbours::PointCloud::new(hand);
-    points
-        .iter()
-        .map(|p| {
-            let d_cm = 100.0 * (cloud.nearest(p).1 as f64).sqrt();
-            contact_value(d_cm.min(CONTACT_FAR_CM)) as f32
-        })
-        .collect()
-}
-
-/// The reference 61-D vector from its parts: β (10), global rotation (axis-angle), 45 PCA
-/// coefficients (flat hand mean), translation (m).
-pub fn reference_params(betas: &[f64; 10], global_orient: &[f64; 3], pca: &[f64], transl: &[f64; 3]) -> [f32; PARAMS] {
-    let mut p = [0f32; PARAMS];
-    let parts = betas
-        .iter()
-        .chain(global_orient)
-        .chain(pca.iter().take(45))
-        .chain(transl);
-    for (slot, v) in p.iter_mut().zip(parts) {
-        *slot = *v as f32;
-    }
-    p
 }
 
 /// What the converters of real data sets (`ho3d`, `obman`) share.

@@ -58,6 +58,20 @@ pub fn contact_value(d_cm: f64) -> f64 {
     2.0 / (1.0 + (2.0 * d_cm).exp())
 }
 
+/// The pseudo contact map on the CPU, no gradient: Ω of each point of `points` from its nearest
+/// point of `to` (d clamped at [`CONTACT_FAR_CM`], as [`contact_map`] does), metres in; what
+/// the grasp sets store and what colours a hand by its contact.
+pub fn point_contact_map(points: &[[f32; 3]], to: &[[f32; 3]]) -> Vec<f32> {
+    let cloud = PointCloud::new(to);
+    points
+        .iter()
+        .map(|p| {
+            let d_cm = 100.0 * (cloud.nearest(p).1 as f64).sqrt();
+            contact_value(d_cm.min(CONTACT_FAR_CM)) as f32
+        })
+        .collect()
+}
+
 /// Interior test (SPEC): an object point p is inside the hand when (V_nn(p) − p) · n_nn(p) > 0,
 /// with V_nn its nearest hand vertex and n that vertex's normal. `object` [B, N, 3], `hand`
 /// [B, V, 3], `hand_normals` [B, V, 3], `indices` [B, N] → [B, N] u8 (1 inside).

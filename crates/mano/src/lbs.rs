@@ -78,6 +78,21 @@ pub mod reference_layout {
     pub const TRANSL: Range<usize> = 58..61;
     /// Length of the vector.
     pub const LEN: usize = 61;
+
+    /// The vector from its parts: β (10), global rotation (axis-angle), the first 45 PCA
+    /// coefficients, translation (m).
+    pub fn pack(betas: &[f64; 10], global_orient: &[f64; 3], pca: &[f64], transl: &[f64; 3]) -> [f32; LEN] {
+        let mut p = [0f32; LEN];
+        let parts = betas
+            .iter()
+            .chain(global_orient)
+            .chain(pca.iter().take(45))
+            .chain(transl);
+        for (slot, v) in p.iter_mut().zip(parts) {
+            *slot = *v as f32;
+        }
+        p
+    }
 }
 
 /// MANO parameters for a batch of B hands. Angles in radians, translation in metres.

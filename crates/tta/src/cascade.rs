@@ -78,6 +78,17 @@ pub struct KeepFilter {
     pub require_contact: bool,
 }
 
+impl KeepFilter {
+    /// The released script's thresholds: 4 cm³, 3 cm, contact required.
+    pub fn released() -> Self {
+        KeepFilter {
+            max_volume_cm3: 4.0,
+            max_displacement_cm: 3.0,
+            require_contact: true,
+        }
+    }
+}
+
 /// Everything that decides a TTA run; recorded in every output.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -137,11 +148,7 @@ impl TtaConfig {
             lr: 6.25e-6,
             momentum: 0.8,
             translation_m: 0.05,
-            keep: released.then_some(KeepFilter {
-                max_volume_cm3: 4.0,
-                max_displacement_cm: 3.0,
-                require_contact: true,
-            }),
+            keep: released.then(KeepFilter::released),
         }
     }
 
@@ -229,7 +236,7 @@ pub fn centred(mesh: &Mesh) -> (Mesh, [f32; 3]) {
     )
 }
 
-/// `b` latents of size `latent` from N(0, I), drawn from `rng`: [b, latent].
+/// Values from N(0, 1) drawn from `rng`, as a tensor of `shape` (latents [B, latent]).
 fn normal(rng: &mut rand_chacha::ChaCha8Rng, shape: (usize, usize), dtype: DType, dev: &Device) -> Result<Tensor> {
     let v: Vec<f32> = (0..shape.0 * shape.1).map(|_| StandardNormal.sample(rng)).collect();
     Tensor::from_vec(v, shape, dev)?.to_dtype(dtype)
@@ -377,10 +384,9 @@ impl<'a> Adapter<'a> {
     fn optimise(&self, objects: &ObjectPoints, start: &ManoParams) -> Result<(ManoParams, Vec<Terms>)> {
         let c = self.config;
         let branch = self.nets.contactnet.object_branch(objects)?;
-        let full = start.to_reference_vector().map_err(candle_core::Error::wrap)?;
         let var = match c.mode {
             Mode::Optm => Var::from_tensor(&start.hand_pose)?,
-            _ => Var::from_tensor(&full)?,
+            _ => Var::from_tensor(&start.to_reference_vector().map_err(candle_core::Error::wrap)?)?,
         };
         let params_of = |v: &Tensor| -> Result<ManoParams> {
             let p = if c.mode == Mode::Optm {
