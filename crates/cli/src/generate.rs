@@ -443,12 +443,39 @@ pub fn run_object(
 
     let ctx = ObjectContext::new(mesh, MetricsConfig::default())?;
     let model = pipeline.model();
-    let before_reports = if settings.measure_before {
-        measure(&ctx, model, &before, &before_rows, &|i| format!("prior_{i:03}"))?
-    } else {
-        Vec::new()
-    };
-    let mut grasps = measure(&ctx, model, &after, &after_rows, &|i| format!("grasp_{i:03}.ply"))?;
+    // One parallel pass over the grasps after TTA and, when asked, before it (the same hands
+    // when nothing was adapted: measured once).
+    let unchanged = after_rows == before_rows;
+    let measure_before = settings.measure_before && !unchanged;
+    let hands: Vec<Mesh> = after
+        .iter()
+        .chain(before.iter().take(if measure_before { k } else { 0 }))
+        .cloned()
+        .collect();
+    let rows: Vec<Vec<f32>> = after_rows
+        .iter()
+        .chain(&before_rows)
+        .take(hands.len())
+        .cloned()
+        .collect();
+    let mut grasps = measure(&ctx, model, &hands, &rows, &|i| {
+        if i < k {
+            format!("grasp_{i:03}.ply")
+        } else {
+            format!("prior_{:03}", i - k)
+        }
+    })?;
+    let mut before_reports = grasps.split_off(k);
+    if settings.measure_before && unchanged {
+        before_reports = grasps
+            .iter()
+            .enumerate()
+            .map(|(i, g)| GraspReport {
+                file: format!("prior_{i:03}"),
+                ..g.clone()
+            })
+            .collect();
+    }
     let config = *adapter.config();
     if let Some(filter) = &config.keep {
         for g in &mut grasps {
