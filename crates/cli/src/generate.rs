@@ -412,8 +412,11 @@ pub fn run_object(
     let before_rows = parameter_rows(&adapted.before, centre)?;
 
     // ContactNet's map of the adapted grasps (their mean), on the object's vertices.
-    let after_hands = layer.forward(&adapted.after)?.vertices;
-    let maps: Vec<Vec<f32>> = adapter.predicted_maps(&points, &after_hands)?.values().to_vec2()?;
+    let maps: Vec<Vec<f32>> = pipeline
+        .contactnet
+        .contact_map(&points.repeat(k)?, &layer.forward(&adapted.after)?)?
+        .values()
+        .to_vec2()?;
     let mean_map: Vec<f32> = (0..pipeline.points)
         .map(|i| maps.iter().map(|m| m[i]).sum::<f32>() / maps.len() as f32)
         .collect();

@@ -10,7 +10,7 @@ use grasptta_contactnet::{ContactNet, ObjectBranch};
 use grasptta_geometry::Mesh;
 use grasptta_grasp_cvae::GraspCvae;
 use grasptta_mano::{reference_layout as layout, ManoLayer, ManoParams, PoseSpace};
-use grasptta_pointnet::{ContactMap, ObjectPoints};
+use grasptta_pointnet::ObjectPoints;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -293,14 +293,6 @@ impl<'a> Adapter<'a> {
         }
         self.online = None;
         Ok(())
-    }
-
-    /// ContactNet's map of `object` [1, N, 3] for each hand of `hands` [K, V, 3] (metres, the
-    /// object's frame): [K, N].
-    pub fn predicted_maps(&self, object: &ObjectPoints, hands: &Tensor) -> Result<ContactMap> {
-        let k = hands.dims()[0];
-        let branch = self.nets.contactnet.object_branch(&object.repeat(k)?)?;
-        self.nets.contactnet.contact_map_with(&branch, hands)
     }
 
     /// Hand vertices [B, V, 3] of reference parameter vectors [B, 61].
