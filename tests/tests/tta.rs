@@ -194,18 +194,9 @@ fn tta_loss_gradients_match_central_differences() {
     let terms = tta_loss(obj.xyz(), &hands_of(&params0), layer.faces(), &prior, &target, &weights).unwrap();
     assert!(terms.refine.to_scalar::<f64>().unwrap() > 0.0 && terms.hand_centric.to_scalar::<f64>().unwrap() > 0.0);
 
-    // With respect to decoder weights.
+    // With respect to decoder weights (params0 was decoded with the graph kept).
     let decoder = GraspCvae::decoder_vars(&nets.cvae_vars);
-    let loss = tta_loss(
-        obj.xyz(),
-        &hands_of(&ManoParams::from_reference_vector(&nets.cvae.decode(&z, &f_o).unwrap()).unwrap()),
-        layer.faces(),
-        &prior,
-        &target,
-        &weights,
-    )
-    .unwrap();
-    let grads = loss.total.backward().unwrap();
+    let grads = terms.total.backward().unwrap();
     let mut checked = 0;
     for (name, var) in &decoder {
         let g: Vec<f64> = grads

@@ -318,8 +318,8 @@ impl<'a> Adapter<'a> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let latent = self.nets.cvae.config().latent;
         let z = normal(&mut rng, (k, latent), dtype, &dev)?;
-        let objects = object.repeat(k)?;
-        let f_o = self.nets.cvae.object_feature(&objects, false)?.detach();
+        // One encoder pass: BatchNorm is in evaluation mode, so the K copies' features are equal.
+        let f_o = self.nets.cvae.object_feature(object, false)?.detach().repeat((k, 1))?;
         let decode = |z: &Tensor, f_o: &Tensor| -> Result<ManoParams> {
             ManoParams::from_reference_vector(&self.nets.cvae.decode(z, f_o)?.detach())
                 .map_err(candle_core::Error::wrap)
@@ -334,7 +334,7 @@ impl<'a> Adapter<'a> {
                 let losses = self.learn(object, &mut rng)?;
                 (decode(&z, &f_o)?, losses)
             }
-            Mode::Optm | Mode::Released => self.optimise(&objects, &before)?,
+            Mode::Optm | Mode::Released => self.optimise(&object.repeat(k)?, &before)?,
         };
         Ok(Adapted { before, after, losses })
     }
