@@ -51,9 +51,10 @@ fn a_moved_grasp_keeps_parameters_that_give_its_hand() {
                 ..GraspMetrics::default()
             },
         };
-        let (rotation, translation) = random_motion(&mut rng, full, 0.05);
+        let motion = random_motion(&mut rng, full, 0.05);
+        let (rotation, translation) = (motion.rotation, motion.translation);
         let before = grasp.clone();
-        transform(&mut grasp, &model, rotation, translation);
+        transform(&mut grasp, &model, &motion);
         let again = vertices(&layer, &grasp.mano_params);
         let moved = |p: [f32; 3]| -> [f32; 3] {
             [0, 1, 2]

@@ -257,3 +257,52 @@ fn joints_regressed_from_a_rigidly_posed_mesh_are_the_layers_joints() {
         }
     }
 }
+
+/// Training runs in f32: its gradients must be the f64 ones (checked against finite
+/// differences above) to f32 precision, for the reference layout (PCA-45, flat mean).
+#[test]
+fn f32_gradients_equal_the_f64_ones() {
+    let model = fixture_model();
+    let dev = Device::Cpu;
+    let b = 3;
+    let rand = |shape: (usize, usize), scale: f64| (Tensor::randn(0f64, 1.0, shape, &dev).unwrap() * scale).unwrap();
+    let groups = [
+        rand((b, 10), 1.0),
+        rand((b, 3), 1.0),
+        rand((b, 45), 0.8),
+        rand((b, 3), 0.1),
+    ];
+    let w = Tensor::randn(0f64, 1.0, (b, 778, 3), &dev).unwrap();
+    let u = Tensor::randn(0f64, 1.0, (b, 21, 3), &dev).unwrap();
+    let grads_in = |dtype: DType| -> Vec<Tensor> {
+        let layer = ManoLayer::new(&model, LayerOptions::reference(), dtype, &dev).unwrap();
+        let vars: Vec<Var> = groups
+            .iter()
+            .map(|t| Var::from_tensor(&t.to_dtype(dtype).unwrap()).unwrap())
+            .collect();
+        let ts: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+        let p = ManoParams::new(
+            ts[0].clone(),
+            ts[1].clone(),
+            ts[2].clone(),
+            ts[3].clone(),
+            PoseSpace::Pca(45),
+        )
+        .unwrap();
+        let (w, u) = (w.to_dtype(dtype).unwrap(), u.to_dtype(dtype).unwrap());
+        let g = loss_fn(&layer, &p, &w, &u).backward().unwrap();
+        vars.iter().map(|v| g.get(v.as_tensor()).unwrap().clone()).collect()
+    };
+    let (g32, g64) = (grads_in(DType::F32), grads_in(DType::F64));
+    for (name, (a, e)) in ["betas", "global_orient", "hand_pose", "transl"]
+        .iter()
+        .zip(g32.iter().zip(&g64))
+    {
+        let scale = e.abs().unwrap().max_all().unwrap().to_scalar::<f64>().unwrap();
+        let d = max_abs_diff(a, e);
+        assert!(
+            d < 1e-4 * scale,
+            "d/d{name}: f32 differs from f64 by {d} (scale {scale})"
+        );
+    }
+}

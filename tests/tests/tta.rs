@@ -9,8 +9,8 @@ use grasptta_contactnet::{ContactNet, ContactNetConfig};
 use grasptta_grasp_cvae::{CvaeConfig, GraspCvae};
 use grasptta_mano::{format, LayerOptions, ManoLayer, ManoModel, ManoParams, PoseSpace};
 use grasptta_pointnet::training::seeded_init;
-use grasptta_pointnet::{Checkpoint, ObjectPoints, PointNetConfig};
-use grasptta_tta::{centred, tta_loss, Adapter, Mode, Networks, SgdMomentum, TtaConfig};
+use grasptta_pointnet::{Checkpoint, ObjectFrame, ObjectPoints, PointNetConfig};
+use grasptta_tta::{tta_loss, Adapter, Mode, Networks, SgdMomentum, TtaConfig};
 
 fn fixture(path: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(path)
@@ -81,7 +81,10 @@ fn hand() -> ManoModel {
 
 fn object(name: &str, n: usize, seed: u64, dtype: DType) -> ObjectPoints {
     let mesh = grasptta_geometry::io::read_mesh(&fixture(&format!("objects/{name}"))).unwrap();
-    ObjectPoints::sample(&centred(&mesh).0, n, seed, dtype, &Device::Cpu).unwrap()
+    ObjectFrame::Centred
+        .place(&mesh, n, seed, dtype, &Device::Cpu)
+        .unwrap()
+        .points
 }
 
 /// Every variable's values, by name, as f64.

@@ -14,7 +14,7 @@ use grasptta_mano::{LayerOptions, ManoLayer};
 use grasptta_pointnet::training::{Adam, GraspBatch};
 use rand::{Rng, SeedableRng};
 
-use crate::presets::Preset;
+use grasptta_train::Preset;
 
 /// What to benchmark.
 #[derive(Subcommand)]

@@ -10,6 +10,7 @@ use candle_core::{DType, Device};
 use clap::Args;
 use grasptta_contactnet::ContactNet;
 use grasptta_geometry::contact::point_contact_map;
+use grasptta_geometry::frame::RigidMotion;
 use grasptta_geometry::io::{read_mesh, write_atomic, write_mesh};
 use grasptta_geometry::neighbours::PointCloud;
 use grasptta_geometry::render::{grasp_views, tile, Image, View};
@@ -20,8 +21,8 @@ use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams};
 use grasptta_metrics::report;
 use grasptta_metrics::summary::{summarize, Summary};
 use grasptta_metrics::{GraspMetrics, MetricsConfig, ObjectContext};
-use grasptta_pointnet::ObjectPoints;
-use grasptta_tta::{centred, Adapter, KeepFilter, Mode, Networks, Terms, TtaConfig, TtaWeights};
+use grasptta_pointnet::ObjectFrame;
+use grasptta_tta::{Adapter, KeepFilter, Mode, Networks, Terms, TtaConfig, TtaWeights};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -174,9 +175,11 @@ pub struct TtaRecord {
     pub points: usize,
     /// The seed.
     pub seed: u64,
-    /// The centre subtracted from the mesh before the networks saw it (bounding-box centre),
-    /// metres; grasps are written in the mesh's own frame.
-    pub centre_m: [f32; 3],
+    /// The frame the networks saw the object in.
+    pub frame: ObjectFrame,
+    /// The motion from the mesh's own frame into the networks' (x ↦ R·x + t, metres); grasps
+    /// are written in the mesh's own frame.
+    pub motion: RigidMotion,
     /// Seconds for the cascade and the adaptation of this object (metrics not included).
     pub seconds: f64,
     /// L_TTA's terms at each iteration.
@@ -196,6 +199,8 @@ pub struct Pipeline {
     contactnet: ContactNet,
     prior: Vec<u32>,
     points: usize,
+    /// The frame both networks were trained in.
+    frame: ObjectFrame,
 }
 
 impl Pipeline {
@@ -209,13 +214,21 @@ impl Pipeline {
     ) -> Result<Self> {
         let dev = Device::Cpu;
         let model = grasptta_mano::format::load_hand(hand)?;
-        let (cvae, cvae_vars) = crate::weights::cvae(cvae, &dev)?;
+        let (cvae, cvae_vars, frame) = crate::weights::cvae(cvae, &dev)?;
         let bundled = if mode == Mode::Noise {
             BundledContactNet::Noise
         } else {
             BundledContactNet::Plain
         };
-        let contactnet = crate::weights::contactnet(contactnet, bundled, &dev)?;
+        let (contactnet, contact_frame) = crate::weights::contactnet(contactnet, bundled, &dev)?;
+        // A ContactNet trained on centred objects saw them in every orientation, so it reads
+        // canonical ones too; one trained on canonical objects only knows those.
+        if contact_frame == ObjectFrame::Canonical && frame != ObjectFrame::Canonical {
+            bail!(
+                "the ContactNet was trained on canonical objects only and the GraspCVAE on {} ones: give a ContactNet trained with --frame centred, or a GraspCVAE with --frame canonical",
+                frame.name()
+            );
+        }
         let cn = contactnet.config();
         if model.num_betas != 10 {
             bail!(
@@ -257,6 +270,7 @@ impl Pipeline {
             contactnet,
             prior,
             points,
+            frame,
         })
     }
 
@@ -290,28 +304,30 @@ pub fn read_object(path: &Path, scale: Option<f32>) -> Result<Mesh> {
     Ok(mesh)
 }
 
-/// Hand meshes of parameter vectors, moved by `offset` (metres) back into the mesh's frame.
-fn hand_meshes(layer: &ManoLayer, params: &ManoParams, offset: [f32; 3]) -> Result<Vec<Mesh>> {
+/// Hand meshes of parameter vectors (networks' frame), moved by `back` into the mesh's frame.
+fn hand_meshes(layer: &ManoLayer, params: &ManoParams, back: &RigidMotion) -> Result<Vec<Mesh>> {
     let mut meshes = layer.forward(params)?.to_meshes(layer.faces())?;
     for m in &mut meshes {
         for v in &mut m.vertices {
-            for k in 0..3 {
-                v[k] += offset[k];
-            }
+            *v = back.apply_f32(*v);
         }
     }
     Ok(meshes)
 }
 
-/// Rows of a [K, 61] parameter tensor with the translation moved by `offset` (the mesh's frame).
-fn parameter_rows(params: &ManoParams, offset: [f32; 3]) -> Result<Vec<Vec<f32>>> {
-    let mut rows: Vec<Vec<f32>> = params.to_reference_vector()?.to_dtype(DType::F32)?.to_vec2()?;
-    for r in &mut rows {
-        for k in 0..3 {
-            r[grasptta_mano::reference_layout::TRANSL.start + k] += offset[k];
-        }
-    }
-    Ok(rows)
+/// Rows of a [K, 61] parameter tensor (networks' frame) moved by `back` into the mesh's frame:
+/// they give the hands of [`hand_meshes`].
+fn parameter_rows(params: &ManoParams, model: &ManoModel, back: &RigidMotion) -> Result<Vec<Vec<f32>>> {
+    use grasptta_mano::reference_layout::{moved, LEN};
+    let rows: Vec<Vec<f32>> = params.to_reference_vector()?.to_dtype(DType::F32)?.to_vec2()?;
+    rows.into_iter()
+        .map(|r| {
+            let r: [f32; LEN] = r
+                .try_into()
+                .map_err(|_| anyhow::anyhow!("a parameter row is not 61 long"))?;
+            Ok(moved(&r, model, back).to_vec())
+        })
+        .collect()
 }
 
 /// Blue (0) → red (1) colour of a contact value.
@@ -399,17 +415,19 @@ pub fn run_object(
     let (k, seed) = (settings.grasps, settings.seed);
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create '{}'", dir.display()))?;
     let start = Instant::now();
-    let (object, centre) = centred(mesh);
-    let points = ObjectPoints::sample(&object, pipeline.points, seed, DType::F32, &Device::Cpu)?;
+    let placed = pipeline
+        .frame
+        .place(mesh, pipeline.points, seed, DType::F32, &Device::Cpu)?;
+    let (points, back) = (&placed.points, placed.motion.inverse());
     let adapted = adapter
-        .adapt(&points, k, seed)
+        .adapt(points, k, seed)
         .with_context(|| format!("object '{}'", path.display()))?;
     let seconds = start.elapsed().as_secs_f64();
     let layer = &pipeline.layer;
-    let before = hand_meshes(layer, &adapted.before, centre)?;
-    let after = hand_meshes(layer, &adapted.after, centre)?;
-    let after_rows = parameter_rows(&adapted.after, centre)?;
-    let before_rows = parameter_rows(&adapted.before, centre)?;
+    let before = hand_meshes(layer, &adapted.before, &back)?;
+    let after = hand_meshes(layer, &adapted.after, &back)?;
+    let after_rows = parameter_rows(&adapted.after, pipeline.model(), &back)?;
+    let before_rows = parameter_rows(&adapted.before, pipeline.model(), &back)?;
 
     // ContactNet's map of the adapted grasps (their mean), on the object's vertices.
     let maps: Vec<Vec<f32>> = pipeline
@@ -425,7 +443,7 @@ pub fn run_object(
         .squeeze(0)?
         .to_vec2::<f32>()?
         .into_iter()
-        .map(|p| [p[0] + centre[0], p[1] + centre[1], p[2] + centre[2]])
+        .map(|p| back.apply_f32([p[0], p[1], p[2]]))
         .collect();
     let cloud = PointCloud::new(&sample);
     let object_colours: Vec<[u8; 3]> = mesh
@@ -490,7 +508,8 @@ pub fn run_object(
         config,
         points: pipeline.points,
         seed,
-        centre_m: centre,
+        frame: pipeline.frame,
+        motion: placed.motion,
         seconds,
         losses: adapted.losses,
         before: before_reports,

@@ -8,7 +8,6 @@ mod evaluate;
 mod forward;
 mod generate;
 mod hand;
-mod presets;
 mod synth;
 mod train;
 mod weights;

@@ -201,3 +201,35 @@ fn a_diverging_run_stops_with_a_clear_message() {
         "{msg}"
     );
 }
+
+#[test]
+fn a_run_started_from_weights_begins_where_they_ended_and_records_its_frame() {
+    let (first, second) = (tmp("init_first"), tmp("init_second"));
+    ok(&train(&first, &["--epochs", "1"]));
+    let weights = first.join("weights.safetensors");
+    // A learning rate too small to move anything: the second run ends with the first's weights.
+    ok(&train(
+        &second,
+        &["--epochs", "1", "--lr", "1e-30", "--init", weights.to_str().unwrap()],
+    ));
+    let (a, b) = (tensors(&weights), tensors(&second.join("weights.safetensors")));
+    for (k, t) in &a {
+        // BatchNorm's running statistics keep moving; the trained weights do not.
+        if !k.contains("running") {
+            assert!(max_diff(t, &b[k]) < 1e-6, "{k} differs from the weights it started from");
+        }
+    }
+    // Both record the canonical frame (the default), which generate reads back.
+    let ckpt = grasptta_pointnet::Checkpoint::read(&weights).unwrap();
+    assert_eq!(
+        grasptta_pointnet::ObjectFrame::of_checkpoint(&ckpt).unwrap(),
+        grasptta_pointnet::ObjectFrame::Canonical
+    );
+    // Weights of the other frame are refused as a start.
+    let third = tmp("init_third");
+    let r = train(
+        &third,
+        &["--epochs", "1", "--frame", "centred", "--init", weights.to_str().unwrap()],
+    );
+    assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("--frame"));
+}

@@ -1,13 +1,58 @@
-//! What the trainers read: seeded, shuffled batches of a split, and rigid augmentations that
-//! move object and hand together while keeping the MANO parameters true to the hand.
+//! What the trainers read: seeded, shuffled batches of a split as tensors, and rigid motions
+//! that move object and hand together while keeping the MANO parameters true to the hand.
 
-use grasptta_mano::rodrigues::{axis_angle_to_matrix, mat3_mul, matrix_to_axis_angle};
+use candle_core::{Device, Tensor};
+use grasptta_geometry::frame::RigidMotion;
+use grasptta_mano::reference_layout::moved;
+use grasptta_mano::rodrigues::axis_angle_to_matrix;
 use grasptta_mano::ManoModel;
+use grasptta_pointnet::training::GraspBatch;
+use grasptta_pointnet::ObjectFrame;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::shards::Grasp;
+
+/// Stacks grasps `ids` of `grasps` into a [`GraspBatch`] on `device`, keeping the first `n`
+/// object points of each (the stored clouds are random surface samples, so any prefix is one).
+pub fn to_batch(grasps: &[Grasp], ids: &[usize], n: usize, device: &Device) -> candle_core::Result<GraspBatch> {
+    let b = ids.len();
+    let Some(&first) = ids.first() else {
+        candle_core::bail!("an empty batch");
+    };
+    if let Some(&bad) = ids.iter().find(|&&i| i >= grasps.len()) {
+        candle_core::bail!("grasp {bad} asked for, but there are {}", grasps.len());
+    }
+    let v = grasps[first].hand_vertices.len();
+    let mut object: Vec<f32> = Vec::with_capacity(b * n * 3);
+    let mut hand: Vec<f32> = Vec::with_capacity(b * v * 3);
+    let mut params = Vec::with_capacity(b * crate::shards::PARAMS);
+    let mut contact = Vec::with_capacity(b * n);
+    let mut scale = Vec::with_capacity(b);
+    for &i in ids {
+        let g = &grasps[i];
+        if g.object_points.len() < n || g.contact_map.len() < n || g.hand_vertices.len() != v {
+            candle_core::bail!(
+                "grasp {i} holds {} object points and {} hand vertices; the batch needs {n} and {v}",
+                g.object_points.len(),
+                g.hand_vertices.len()
+            );
+        }
+        object.extend(g.object_points[..n].iter().flatten());
+        hand.extend(g.hand_vertices.iter().flatten());
+        params.extend_from_slice(&g.mano_params);
+        contact.extend_from_slice(&g.contact_map[..n]);
+        scale.push(g.object_scale);
+    }
+    Ok(GraspBatch {
+        object: Tensor::from_vec(object, (b, n, 3), device)?,
+        scale: Tensor::from_vec(scale, b, device)?,
+        hand: Tensor::from_vec(hand, (b, v, 3), device)?,
+        params: Tensor::from_vec(params, (b, crate::shards::PARAMS), device)?,
+        contact: Tensor::from_vec(contact, (b, n), device)?,
+    })
+}
 
 /// The grasp indices of one epoch of `len` grasps in batches of `batch` (the last may be
 /// smaller), shuffled by `seed` and `epoch`: the same pair gives the same order.
@@ -18,59 +63,42 @@ pub fn epoch_batches(len: usize, batch: usize, seed: u64, epoch: u64) -> Vec<Vec
     order.chunks(batch.max(1)).map(<[usize]>::to_vec).collect()
 }
 
-/// The wrist joint (joint 0) of the model's rest hand with shape `betas`, metres: MANO rotates
-/// the hand about it, so moving a grasp has to account for it.
-fn rest_wrist(model: &ManoModel, betas: &[f32]) -> [f64; 3] {
-    let v = model.num_vertices();
-    let s = model.num_betas;
-    let mut j = [0f64; 3];
-    for (i, w) in model.j_regressor[..v].iter().enumerate() {
-        if *w == 0.0 {
-            continue;
-        }
-        for (k, jk) in j.iter_mut().enumerate() {
-            let base = (i * 3 + k) * s;
-            let shaped = model.v_template[i * 3 + k]
-                + betas
-                    .iter()
-                    .take(s)
-                    .enumerate()
-                    .map(|(b, &x)| model.shapedirs[base + b] * x as f64)
-                    .sum::<f64>();
-            *jk += w * shaped;
-        }
+/// Moves a grasp rigidly by `motion` (x ↦ R·x + d): the object points, the hand vertices, and
+/// the MANO parameters so that they give the moved hand
+/// ([`grasptta_mano::reference_layout::moved`]). Contact maps do not change. The metrics are
+/// left as they were, though the simulation's result depends on the direction of gravity.
+pub fn transform(grasp: &mut Grasp, model: &ManoModel, motion: &RigidMotion) {
+    for p in grasp.object_points.iter_mut().chain(grasp.hand_vertices.iter_mut()) {
+        *p = motion.apply_f32(*p);
     }
-    j
+    grasp.mano_params = moved(&grasp.mano_params, model, motion);
 }
 
-/// Moves a grasp rigidly: x ↦ R·x + d for the object points and the hand vertices, and the
-/// MANO parameters so that they give the moved hand (global rotation R·R_g; translation
-/// R·(J₀ + t) − J₀ + d, J₀ the shaped rest wrist). Contact maps do not change. The metrics are
-/// left as they were, though the simulation's result depends on the direction of gravity.
-/// `rotation` is row-major.
-pub fn transform(grasp: &mut Grasp, model: &ManoModel, rotation: [f64; 9], translation: [f64; 3]) {
-    let apply = |p: [f64; 3]| -> [f64; 3] {
-        [0, 1, 2]
-            .map(|r| rotation[3 * r] * p[0] + rotation[3 * r + 1] * p[1] + rotation[3 * r + 2] * p[2] + translation[r])
-    };
-    for p in grasp.object_points.iter_mut().chain(grasp.hand_vertices.iter_mut()) {
-        *p = apply(p.map(f64::from)).map(|x| x as f32);
+/// Puts grasps in the networks' `frame`, judged from the first `n` object points of each (the
+/// points a network sees). Sets are stored centred, so [`ObjectFrame::Centred`] leaves them
+/// as they are; [`ObjectFrame::Canonical`] turns each grasp into its object's canonical frame
+/// and makes its scale the bounding-box diagonal of the turned points.
+pub fn place_grasps(grasps: &mut [Grasp], model: &ManoModel, frame: ObjectFrame, n: usize) {
+    if frame == ObjectFrame::Centred {
+        return;
     }
-    let params = &mut grasp.mano_params;
-    let wrist = rest_wrist(model, &params[0..10]);
-    let global = axis_angle_to_matrix([10, 11, 12].map(|i| params[i] as f64));
-    let new_global = matrix_to_axis_angle(&mat3_mul(&rotation, &global));
-    let t = [58, 59, 60].map(|i| params[i] as f64);
-    let moved = apply([0, 1, 2].map(|k| wrist[k] + t[k]));
-    for k in 0..3 {
-        params[10 + k] = new_global[k] as f32;
-        params[58 + k] = (moved[k] - wrist[k]) as f32;
+    for g in grasps {
+        let motion = frame.motion_of_points(&g.object_points[..n.min(g.object_points.len())]);
+        transform(g, model, &motion);
+        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        for p in &g.object_points {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        g.object_scale = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt();
     }
 }
 
 /// A random rotation about the object's centre (uniform on SO(3) when `full`, about z only
 /// otherwise) and a translation with each coordinate uniform in ±`shift` metres.
-pub fn random_motion(rng: &mut ChaCha8Rng, full: bool, shift: f64) -> ([f64; 9], [f64; 3]) {
+pub fn random_motion(rng: &mut ChaCha8Rng, full: bool, shift: f64) -> RigidMotion {
     use rand::Rng;
     let rotation = if full {
         let q: [f64; 4] = loop {
@@ -94,7 +122,7 @@ pub fn random_motion(rng: &mut ChaCha8Rng, full: bool, shift: f64) -> ([f64; 9],
             0.0
         }
     });
-    (rotation, translation)
+    RigidMotion { rotation, translation }
 }
 
 #[cfg(test)]

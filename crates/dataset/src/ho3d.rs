@@ -26,6 +26,7 @@ use crate::objects::Split;
 use crate::shards::{
     annotation_layer, invalid, ConvertOptions, DataError, Grasp, HandRef, Manifest, PreparedObject, SetWriter,
 };
+use grasptta_geometry::frame::RigidMotion;
 
 /// One annotated frame, camera frame, metres and radians.
 #[derive(Debug, Clone, PartialEq)]
@@ -146,11 +147,11 @@ pub fn convert(
         let PreparedObject { id, points, scale, ctx } = &objects[&frame.obj_name];
         let mut grasp = camera_grasp(&frame, model, &layer, *id, *scale, file)?;
         // Into the object's frame: R = R_objᵀ, d = −R_objᵀ t_obj.
-        let r = axis_angle_to_matrix(frame.obj_rot);
-        let rt = [r[0], r[3], r[6], r[1], r[4], r[7], r[2], r[5], r[8]];
-        let t = frame.obj_trans;
-        let d = [0, 1, 2].map(|k| -(rt[3 * k] * t[0] + rt[3 * k + 1] * t[1] + rt[3 * k + 2] * t[2]));
-        transform(&mut grasp, model, rt, d);
+        let object_pose = RigidMotion {
+            rotation: axis_angle_to_matrix(frame.obj_rot),
+            translation: frame.obj_trans,
+        };
+        transform(&mut grasp, model, &object_pose.inverse());
         grasp.object_points = points.clone();
         let mesh = grasptta_geometry::Mesh {
             vertices: grasp.hand_vertices.clone(),

@@ -5,12 +5,13 @@
 //! ([`io`]), refuses meshes that are not in metres ([`units`]), computes vertex and face normals
 //! ([`normals`]), checks watertightness ([`topology`]), samples surfaces ([`sampling`]), finds
 //! nearest neighbours ([`neighbours`]), tests inside by winding number ([`winding`]), finds
-//! self-intersections ([`intersect`]), draws meshes with a small z-buffer renderer ([`render`]),
+//! self-intersections ([`intersect`]), finds an object's canonical frame ([`frame`]), draws meshes with a small z-buffer renderer ([`render`]),
 //! and gives the contact quantities as differentiable candle tensors ([`contact`]).
 
 #![warn(missing_docs)]
 
 pub mod contact;
+pub mod frame;
 pub mod intersect;
 pub mod io;
 pub mod mesh;

@@ -75,7 +75,7 @@ impl Default for CvaeObjective {
     fn default() -> Self {
         CvaeObjective {
             lambda_v: 20.0,
-            lambda_theta: 0.1,
+            lambda_theta: 200.0,
             lambda_beta: 0.1,
             lambda_kld: 0.05,
             lambda_p: 5.0,
@@ -97,6 +97,28 @@ pub struct Losses {
     pub total: Tensor,
     /// (name, value) of the total and every term, unweighted (for logs).
     pub terms: Vec<(&'static str, f64)>,
+}
+
+/// Mean placement errors of parameter vectors `pred` against `gt` ([B, 61], reference layout):
+/// the translation's Euclidean error (cm) and the geodesic angle between the global rotations
+/// (degrees). A network that ignores the hand it is shown scores about 126° against uniformly
+/// random rotations.
+pub fn placement_errors(pred: &Tensor, gt: &Tensor) -> Result<(f64, f64)> {
+    use grasptta_mano::reference_layout as l;
+    use grasptta_mano::rodrigues::axis_angle_to_matrix;
+    let rows = |t: &Tensor| -> Result<Vec<Vec<f64>>> { t.to_dtype(candle_core::DType::F64)?.to_vec2() };
+    let (p, g) = (rows(pred)?, rows(gt)?);
+    let (mut transl, mut angle) = (0.0, 0.0);
+    for (a, b) in p.iter().zip(&g) {
+        transl += l::TRANSL.map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt();
+        let rotation = |r: &[f64]| axis_angle_to_matrix([r[0], r[1], r[2]]);
+        let (ra, rb) = (rotation(&a[l::GLOBAL_ORIENT]), rotation(&b[l::GLOBAL_ORIENT]));
+        // trace(Raᵀ·Rb) = 1 + 2 cos(angle).
+        let trace: f64 = ra.iter().zip(&rb).map(|(x, y)| x * y).sum();
+        angle += ((trace - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+    }
+    let n = p.len().max(1) as f64;
+    Ok((100.0 * transl / n, angle / n))
 }
 
 /// What the objective needs besides the network: the MANO layer (reference layout: PCA-45,
@@ -175,6 +197,14 @@ impl CvaeTrainer<'_> {
             terms.push(("l_o", value(&l_o)?));
             total = (total + (l_o * o.lambda_o)?)?;
         }
+        if !train {
+            // What a reader can picture: per-vertex RMS distance and the hand's placement.
+            let v = hand.dims()[1] as f64;
+            terms.push(("recon_cm", 100.0 * (value(&l_v)? / v).sqrt()));
+            let (transl_cm, rotation_deg) = placement_errors(&out.params, &batch.params)?;
+            terms.push(("transl_cm", transl_cm));
+            terms.push(("rot_deg", rotation_deg));
+        }
         terms.insert(0, ("loss", value(&total)?));
         Ok(Losses { total, terms })
     }
@@ -194,5 +224,30 @@ impl CvaeTrainer<'_> {
                 .le(touch_m * touch_m)?
                 .to_dtype(candle_core::DType::F64)?;
         Ok((value(&near.mean_all()?)?, value(&d.inside.mean_all()?)?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn placement_errors_are_the_translation_distance_and_the_rotation_angle() {
+        use grasptta_mano::reference_layout as l;
+        let mut gt = vec![0f64; 2 * l::LEN];
+        let mut pred = gt.clone();
+        // Sample 0: 30° about z against the identity; translation off by (3, 4, 0) cm.
+        pred[l::GLOBAL_ORIENT.start + 2] = 30f64.to_radians();
+        pred[l::TRANSL.start] = 0.03;
+        pred[l::TRANSL.start + 1] = 0.04;
+        // Sample 1: 100° about x against 40° about x (60° apart); same translation.
+        let o = l::LEN + l::GLOBAL_ORIENT.start;
+        pred[o] = 100f64.to_radians();
+        gt[o] = 40f64.to_radians();
+        let t = |v: Vec<f64>| Tensor::from_vec(v, (2, l::LEN), &Device::Cpu).unwrap();
+        let (cm, deg) = placement_errors(&t(pred), &t(gt)).unwrap();
+        assert!((cm - 2.5).abs() < 1e-9, "{cm}");
+        assert!((deg - 45.0).abs() < 1e-9, "{deg}");
     }
 }

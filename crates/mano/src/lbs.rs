@@ -68,6 +68,11 @@ impl LayerOptions {
 /// The reference checkpoints' 61-D parameter vector (SPEC "Hand model"): where each part lies.
 pub mod reference_layout {
     use std::ops::Range;
+
+    use grasptta_geometry::frame::RigidMotion;
+
+    use crate::rodrigues::{axis_angle_to_matrix, mat3_mul, matrix_to_axis_angle};
+    use crate::ManoModel;
     /// Shape coefficients β.
     pub const BETAS: Range<usize> = 0..10;
     /// Global rotation, axis-angle, radians.
@@ -92,6 +97,23 @@ pub mod reference_layout {
             *slot = *v as f32;
         }
         p
+    }
+
+    /// The parameters of `model`'s hand `params` moved rigidly by `motion` (x ↦ R·x + d): MANO
+    /// rotates about the shaped rest wrist J₀, so the global rotation becomes R·R_g and the
+    /// translation R·(J₀ + t) − J₀ + d. Shape and finger pose are unchanged.
+    pub fn moved(params: &[f32; LEN], model: &ManoModel, motion: &RigidMotion) -> [f32; LEN] {
+        let mut out = *params;
+        let wrist = model.rest_wrist(&params[BETAS]);
+        let global = axis_angle_to_matrix([0, 1, 2].map(|k| params[GLOBAL_ORIENT.start + k] as f64));
+        let new_global = matrix_to_axis_angle(&mat3_mul(&motion.rotation, &global));
+        let t = [0, 1, 2].map(|k| params[TRANSL.start + k] as f64);
+        let moved_wrist = motion.apply([0, 1, 2].map(|k| wrist[k] + t[k]));
+        for k in 0..3 {
+            out[GLOBAL_ORIENT.start + k] = new_global[k] as f32;
+            out[TRANSL.start + k] = (moved_wrist[k] - wrist[k]) as f32;
+        }
+        out
     }
 }
 

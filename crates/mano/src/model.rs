@@ -84,6 +84,31 @@ pub struct ManoModel {
 }
 
 impl ManoModel {
+    /// The wrist joint (joint 0) of the rest hand with shape `betas`, metres: MANO rotates the
+    /// whole hand about it, so moving a hand rigidly has to account for it.
+    pub fn rest_wrist(&self, betas: &[f32]) -> [f64; 3] {
+        let v = self.num_vertices();
+        let s = self.num_betas;
+        let mut j = [0f64; 3];
+        for (i, w) in self.j_regressor[..v].iter().enumerate() {
+            if *w == 0.0 {
+                continue;
+            }
+            for (k, jk) in j.iter_mut().enumerate() {
+                let base = (i * 3 + k) * s;
+                let shaped = self.v_template[i * 3 + k]
+                    + betas
+                        .iter()
+                        .take(s)
+                        .enumerate()
+                        .map(|(b, &x)| self.shapedirs[base + b] * x as f64)
+                        .sum::<f64>();
+                *jk += w * shaped;
+            }
+        }
+        j
+    }
+
     /// Number of vertices V.
     pub fn num_vertices(&self) -> usize {
         self.v_template.len() / 3

@@ -39,6 +39,18 @@ pub struct Checkpoint {
     /// Tensors by state-dict key (PyTorch's `num_batches_tracked` counters and a training
     /// checkpoint's optimiser moments dropped).
     pub tensors: HashMap<String, Tensor>,
+    /// A safetensors file's string metadata (e.g. [`crate::ObjectFrame::KEY`]); empty for
+    /// PyTorch checkpoints.
+    pub metadata: HashMap<String, String>,
+}
+
+/// The string metadata of safetensors `bytes` (empty when there is none or it is unreadable:
+/// the tensors' reader reports a broken file).
+fn safetensors_metadata(bytes: &[u8]) -> HashMap<String, String> {
+    safetensors::SafeTensors::read_metadata(bytes)
+        .ok()
+        .and_then(|(_, m)| m.metadata().clone())
+        .unwrap_or_default()
 }
 
 impl Checkpoint {
@@ -50,6 +62,7 @@ impl Checkpoint {
             reason,
         };
         let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+        let mut metadata = HashMap::new();
         let raw: Vec<(String, Tensor)> = if matches!(ext, "pth" | "pt" | "tar") {
             let nested = candle_core::pickle::read_all_with_key(path, Some("network"));
             match nested {
@@ -61,12 +74,17 @@ impl Checkpoint {
                 })?,
             }
         } else {
-            candle_core::safetensors::load(path, &Device::Cpu)
+            let bytes = std::fs::read(path).map_err(|e| read_err(format!("cannot read: {e}")))?;
+            metadata = safetensors_metadata(&bytes);
+            candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
                 .map_err(|e| read_err(format!("not a safetensors file ({e})")))?
                 .into_iter()
                 .collect()
         };
-        Self::from_named(path, raw)
+        Ok(Checkpoint {
+            metadata,
+            ..Self::from_named(path, raw)?
+        })
     }
 
     /// A checkpoint from safetensors bytes (e.g. weights compiled into a binary); `name` is
@@ -77,7 +95,10 @@ impl Checkpoint {
             file: path.clone(),
             reason: format!("not a safetensors file ({e})"),
         })?;
-        Self::from_named(&path, raw.into_iter().collect())
+        Ok(Checkpoint {
+            metadata: safetensors_metadata(bytes),
+            ..Self::from_named(&path, raw.into_iter().collect())?
+        })
     }
 
     fn from_named(path: &Path, raw: Vec<(String, Tensor)>) -> Result<Self, CheckpointError> {
@@ -116,6 +137,7 @@ impl Checkpoint {
         Ok(Checkpoint {
             path: path.to_path_buf(),
             tensors,
+            metadata: HashMap::new(),
         })
     }
 
@@ -165,8 +187,13 @@ impl Checkpoint {
     }
 }
 
-/// Writes the variables of `varmap` (the network's weights) as safetensors to `path` atomically.
-pub fn save_safetensors(varmap: &VarMap, path: &Path) -> Result<(), CheckpointError> {
+/// Writes the variables of `varmap` (the network's weights) as safetensors to `path`
+/// atomically, with the string `metadata` in the header.
+pub fn save_safetensors(
+    varmap: &VarMap,
+    path: &Path,
+    metadata: &HashMap<String, String>,
+) -> Result<(), CheckpointError> {
     let tensors: Vec<(String, Tensor)> = {
         let data = varmap.data().lock().expect("VarMap lock");
         data.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect()
@@ -176,9 +203,11 @@ pub fn save_safetensors(varmap: &VarMap, path: &Path) -> Result<(), CheckpointEr
         .map(|(k, t)| Ok((k, t.to_device(&Device::Cpu)?.to_dtype(DType::F32)?.contiguous()?)))
         .collect::<candle_core::Result<Vec<_>>>()?;
     let bytes =
-        safetensors::serialize(cpu.iter().map(|(k, t)| (k.as_str(), t)), None).map_err(|e| CheckpointError::Read {
-            file: path.to_path_buf(),
-            reason: e.to_string(),
+        safetensors::serialize(cpu.iter().map(|(k, t)| (k.as_str(), t)), Some(metadata.clone())).map_err(|e| {
+            CheckpointError::Read {
+                file: path.to_path_buf(),
+                reason: e.to_string(),
+            }
         })?;
     write_atomic(path, &bytes)
 }

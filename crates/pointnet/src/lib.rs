@@ -18,4 +18,4 @@ pub mod training;
 pub use checkpoint::{Checkpoint, CheckpointError};
 pub use encoder::{PointFeatures, PointNetConfig, PointNetEncoder, Stn3d};
 pub use layers::{BatchNorm, Dense};
-pub use object_points::{bounding_box_diagonal, ContactMap, ObjectPoints};
+pub use object_points::{bounding_box_diagonal, ContactMap, ObjectFrame, ObjectPoints, PlacedObject};

@@ -3,9 +3,120 @@
 //! what a hand induces. Their constructors check shapes, so a wrong layout fails where it is
 //! made.
 
+use std::collections::HashMap;
+
 use candle_core::{DType, Device, Result, Tensor};
+use grasptta_geometry::frame::{canonical_frame, RigidMotion};
 use grasptta_geometry::sampling::sample_surface;
 use grasptta_geometry::Mesh;
+use serde::{Deserialize, Serialize};
+
+use crate::{Checkpoint, CheckpointError};
+
+/// The frame in which a network sees objects (and their hands). A network is trained in one,
+/// records it in its weights ([`ObjectFrame::KEY`]), and must be given objects in it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ObjectFrame {
+    /// The object's bounding box centred at the origin, its orientation as given: the
+    /// reference's convention, and what weights without the key were trained in.
+    #[default]
+    Centred,
+    /// The object's canonical frame ([`canonical_frame`]: principal axes, longest along x,
+    /// then the bounding box of its points centred): its given orientation no longer matters.
+    Canonical,
+}
+
+impl ObjectFrame {
+    /// The safetensors metadata key that records a network's frame.
+    pub const KEY: &'static str = "grasptta.object_frame";
+
+    /// `centred` or `canonical`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ObjectFrame::Centred => "centred",
+            ObjectFrame::Canonical => "canonical",
+        }
+    }
+
+    /// Parses [`name`](Self::name).
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "centred" => Some(ObjectFrame::Centred),
+            "canonical" => Some(ObjectFrame::Canonical),
+            _ => None,
+        }
+    }
+
+    /// The frame `checkpoint` was trained in (centred when it does not say).
+    pub fn of_checkpoint(checkpoint: &Checkpoint) -> std::result::Result<Self, CheckpointError> {
+        match checkpoint.metadata.get(Self::KEY) {
+            None => Ok(ObjectFrame::Centred),
+            Some(v) => Self::parse(v).ok_or_else(|| CheckpointError::Mismatch {
+                file: checkpoint.path.clone(),
+                reason: format!("unknown {} '{v}' (centred or canonical)", Self::KEY),
+            }),
+        }
+    }
+
+    /// The metadata that records this frame in saved weights.
+    pub fn metadata(self) -> HashMap<String, String> {
+        HashMap::from([(Self::KEY.to_string(), self.name().to_string())])
+    }
+
+    /// The motion from an object's own frame into this one, given points on its surface
+    /// (metres): the translation to the points' bounding-box centre, or [`canonical_frame`].
+    pub fn motion_of_points(self, points: &[[f32; 3]]) -> RigidMotion {
+        match self {
+            ObjectFrame::Canonical => canonical_frame(points),
+            ObjectFrame::Centred => {
+                let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+                for p in points {
+                    for k in 0..3 {
+                        lo[k] = lo[k].min(p[k] as f64);
+                        hi[k] = hi[k].max(p[k] as f64);
+                    }
+                }
+                RigidMotion::translation([0, 1, 2].map(|k| -0.5 * (lo[k] + hi[k])))
+            }
+        }
+    }
+
+    /// `mesh` (metres, its own frame) placed in this frame with `n` surface points drawn with
+    /// `seed`, as a batch of one: centred by the mesh's bounding box, or turned into the
+    /// canonical frame of the drawn points. The scale channel is the placed mesh's
+    /// bounding-box diagonal.
+    pub fn place(self, mesh: &Mesh, n: usize, seed: u64, dtype: DType, device: &Device) -> Result<PlacedObject> {
+        let motion = match self {
+            ObjectFrame::Centred => {
+                let (lo, hi) = mesh.bounds();
+                RigidMotion::translation([0, 1, 2].map(|k| -0.5 * (lo[k] as f64 + hi[k] as f64)))
+            }
+            ObjectFrame::Canonical => canonical_frame(&sample_surface(mesh, n, seed).points),
+        };
+        let placed = Mesh {
+            vertices: mesh.vertices.iter().map(|v| motion.apply_f32(*v)).collect(),
+            triangles: mesh.triangles.clone(),
+        };
+        let points = ObjectPoints::sample(&placed, n, seed, dtype, device)?;
+        Ok(PlacedObject {
+            mesh: placed,
+            points,
+            motion,
+        })
+    }
+}
+
+/// An object placed in the networks' frame by [`ObjectFrame::place`].
+#[derive(Debug, Clone)]
+pub struct PlacedObject {
+    /// The mesh in the networks' frame, metres.
+    pub mesh: Mesh,
+    /// Its sampled points and scale, [1, N, 3] and [1].
+    pub points: ObjectPoints,
+    /// The motion from the mesh's own frame into the networks' (its inverse brings hands back).
+    pub motion: RigidMotion,
+}
 
 /// Object point clouds: xyz [B, N, 3] in metres in the frame the networks see, and each
 /// object's scale [B] (its bounding-box diagonal, metres), the object encoder's 4th channel.

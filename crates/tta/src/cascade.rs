@@ -1,13 +1,12 @@
 //! The test-time cascade (paper Fig. 2, right): object → GraspCVAE decoder (z ~ N(0, I)) → MANO
 //! → ContactNet → target map, and the adaptation of the grasps to that target.
 //!
-//! Tensors here are in the frame the networks see: the object centred at its bounding-box
-//! centre (see [`centred`]), metres.
+//! Tensors here are in the frame the networks see (`grasptta_pointnet::ObjectFrame`, which
+//! places an object mesh in it), metres.
 
 use candle_core::{DType, Device, Result, Tensor, Var};
 use candle_nn::VarMap;
 use grasptta_contactnet::{ContactNet, ObjectBranch};
-use grasptta_geometry::Mesh;
 use grasptta_grasp_cvae::GraspCvae;
 use grasptta_mano::{reference_layout as layout, ManoLayer, ManoParams, PoseSpace};
 use grasptta_pointnet::ObjectPoints;
@@ -218,22 +217,6 @@ pub struct Adapted {
     pub after: ManoParams,
     /// The loss at each iteration, before its step.
     pub losses: Vec<Terms>,
-}
-
-/// A mesh moved so that its bounding-box centre is the origin (the frame the networks were
-/// trained in: the grasp sets' objects are centred so); orientation is kept. Returns the
-/// moved mesh and the centre (add it back to return to the mesh's own frame), metres.
-pub fn centred(mesh: &Mesh) -> (Mesh, [f32; 3]) {
-    let (lo, hi) = mesh.bounds();
-    let c = [0, 1, 2].map(|k| 0.5 * (lo[k] + hi[k]));
-    let vertices = mesh.vertices.iter().map(|v| [0, 1, 2].map(|k| v[k] - c[k])).collect();
-    (
-        Mesh {
-            vertices,
-            triangles: mesh.triangles.clone(),
-        },
-        c,
-    )
 }
 
 /// Values from N(0, 1) drawn from `rng`, as a tensor of `shape` (latents [B, latent]).

@@ -57,11 +57,13 @@ impl Preset {
     }
 
     /// The preset called `name`.
-    pub fn named(name: &str) -> anyhow::Result<Self> {
+    pub fn named(name: &str) -> Result<Self, crate::TrainError> {
         match name {
             "reference" => Ok(Self::reference()),
             "default" => Ok(Self::default_preset()),
-            other => anyhow::bail!("unknown preset '{other}': use 'default' or 'reference'"),
+            other => Err(crate::TrainError::Invalid(format!(
+                "unknown preset '{other}': use 'default' or 'reference'"
+            ))),
         }
     }
 }

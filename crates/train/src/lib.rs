@@ -1,0 +1,537 @@
+//! Training of GraspTTA's networks on grasp sets: Adam on a learning-rate schedule, validation
+//! each epoch, a CSV log, PNG loss curves, an atomic checkpoint each epoch that `resume`
+//! continues exactly, and a guard that stops on a non-finite loss.
+//!
+//! A run is fixed by [`RunOptions`] (start from a [`Preset`]); [`train`] runs it into a folder.
+//! The losses themselves live with their networks (`grasptta_grasp_cvae::train::CvaeTrainer`,
+//! `grasptta_contactnet::contact_loss`).
+
+pub mod preset;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use grasptta_contactnet::{contact_loss, noisy_pose, ContactNet, ContactNetConfig};
+use grasptta_dataset::batches::{epoch_batches, place_grasps, to_batch};
+use grasptta_dataset::objects::Split;
+use grasptta_dataset::shards::{DataError, Grasp, GraspSet, HandRef};
+use grasptta_grasp_cvae::train::{CvaeObjective, CvaeTrainer};
+use grasptta_grasp_cvae::{prior_latents, CvaeConfig, GraspCvae};
+use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams};
+use grasptta_metrics::report::{write_curves_png, Curve};
+use grasptta_pointnet::checkpoint::{save_safetensors, write_atomic, CheckpointError};
+use grasptta_pointnet::training::{
+    load_training_checkpoint, save_training_checkpoint, seeded_init, Adam, GraspBatch, Schedule,
+};
+use grasptta_pointnet::{Checkpoint, ObjectFrame};
+use serde::{Deserialize, Serialize};
+
+pub use preset::Preset;
+
+/// Why a run could not start or stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A tensor operation failed.
+    #[error(transparent)]
+    Tensor(#[from] candle_core::Error),
+    /// A checkpoint or output file could not be read or written.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// The hand model could not be serialised for its fingerprint.
+    #[error(transparent)]
+    Hand(#[from] grasptta_mano::ManoError),
+    /// A grasp set could not be read.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// The options, the data or a saved run do not allow training; the message says what to do.
+    #[error("{0}")]
+    Invalid(String),
+    /// The loss became NaN or infinite; nothing of that epoch was saved.
+    #[error("{0}")]
+    NotFinite(String),
+}
+
+type Result<T> = std::result::Result<T, TrainError>;
+
+fn invalid<T>(message: String) -> Result<T> {
+    Err(TrainError::Invalid(message))
+}
+
+/// Everything that fixes a run; stored in the checkpoint and config.json, compared on resume.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunOptions {
+    /// `cvae` or `contactnet`.
+    pub net: String,
+    /// Preset name.
+    pub preset: String,
+    /// GraspCVAE architecture (for `cvae`).
+    pub cvae: Option<CvaeConfig>,
+    /// ContactNet architecture (for `contactnet`).
+    pub contactnet: Option<ContactNetConfig>,
+    /// Object points N.
+    pub points: usize,
+    /// Batch size.
+    pub batch: usize,
+    /// Learning-rate schedule.
+    pub schedule: Schedule,
+    /// GraspCVAE objective.
+    pub objective: Option<CvaeObjective>,
+    /// ContactNet input pose noise (PCA units).
+    pub pose_noise: f64,
+    /// Seed of the initial weights, the batch order, the posterior noise and the pose noise.
+    pub seed: u64,
+    /// Training-grasp limit.
+    pub limit: Option<usize>,
+    /// The data folders.
+    pub data: Vec<PathBuf>,
+    /// The hand model.
+    pub hand: HandRef,
+    /// The frame the networks see objects in (runs saved before it existed: centred).
+    #[serde(default)]
+    pub frame: ObjectFrame,
+    /// Weights to start from instead of the seeded initialisation (a later stage of a staged
+    /// schedule); they must be of the same network and frame.
+    #[serde(default)]
+    pub init: Option<PathBuf>,
+}
+
+/// One epoch's log row: epoch, learning rate, seconds, then named training and validation values.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LogRow {
+    /// 1-based epoch.
+    pub epoch: usize,
+    /// Learning rate during the epoch.
+    pub lr: f64,
+    /// Wall time of the epoch.
+    pub seconds: f64,
+    /// `train_*` means over the epoch's batches, then `val_*` over the validation split.
+    pub values: Vec<(String, f64)>,
+}
+
+/// What a checkpoint's metadata holds.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct TrainingState {
+    options: RunOptions,
+    epochs_done: usize,
+    log: Vec<LogRow>,
+}
+
+/// What a caller sees of a run while it goes (a progress bar, a log line per epoch).
+pub trait Progress {
+    /// The run starts: `samples` training samples remain to be seen; `summary` describes it.
+    fn start(&mut self, _samples: u64, _summary: &str) {}
+    /// A batch of `samples` was trained; `message` has the epoch, the loss and the rate.
+    fn batch(&mut self, _samples: u64, _message: &str) {}
+    /// An epoch ended; `line` lists its training and validation values.
+    fn epoch(&mut self, _row: &LogRow, _line: &str) {}
+    /// A resumed run continues after `epochs_done` epochs.
+    fn resumed(&mut self, _epochs_done: usize) {}
+}
+
+/// A [`Progress`] that shows nothing.
+pub struct Silent;
+
+impl Progress for Silent {}
+
+/// The training and validation grasps of every set of `options`, checked against the hand
+/// `model` and N, in the run's object frame.
+pub fn read_grasps(options: &RunOptions, model: &ManoModel) -> Result<(Vec<Grasp>, Vec<Grasp>)> {
+    let (mut train, mut val) = (Vec::new(), Vec::new());
+    for dir in &options.data {
+        let set = GraspSet::open(dir)?;
+        if set.manifest.hand.sha256 != options.hand.sha256 {
+            return invalid(format!(
+                "{}: made with the hand '{}' ({}…), not the one given ('{}'); pass --hand with the set's hand",
+                dir.display(),
+                set.manifest.hand.name,
+                &set.manifest.hand.sha256[..12.min(set.manifest.hand.sha256.len())],
+                options.hand.name
+            ));
+        }
+        if set.manifest.points_per_object < options.points {
+            return invalid(format!(
+                "{}: holds {} points per object, fewer than --points {}",
+                dir.display(),
+                set.manifest.points_per_object,
+                options.points
+            ));
+        }
+        train.extend(set.read_split(Split::Train)?);
+        val.extend(set.read_split(Split::Val)?);
+    }
+    if let Some(k) = options.limit {
+        train.truncate(k);
+    }
+    if train.len() < 2 {
+        return invalid(format!("fewer than two training grasps in {:?}", options.data));
+    }
+    place_grasps(&mut train, model, options.frame, options.points);
+    place_grasps(&mut val, model, options.frame, options.points);
+    Ok((train, val))
+}
+
+/// The network being trained.
+enum Trainee {
+    Cvae(GraspCvae),
+    Contact(ContactNet),
+}
+
+/// Seed of one batch's noise.
+fn batch_seed(seed: u64, epoch: usize, batch: usize) -> u64 {
+    seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ ((epoch as u64) << 32) ^ batch as u64
+}
+
+struct Step<'a> {
+    options: &'a RunOptions,
+    layer: &'a ManoLayer,
+    /// The hand model's contact-prior vertex ids.
+    prior: Vec<u32>,
+}
+
+impl Step<'_> {
+    /// The loss of one batch and its logged terms; `train` selects training mode (posterior
+    /// noise, BatchNorm batch statistics, pose noise).
+    fn losses(
+        &self,
+        net: &Trainee,
+        batch: &GraspBatch,
+        seed: u64,
+        train: bool,
+    ) -> Result<(Tensor, Vec<(&'static str, f64)>)> {
+        match net {
+            Trainee::Cvae(cvae) => {
+                let Some(objective) = self.options.objective.as_ref() else {
+                    return invalid("a GraspCVAE run needs its objective in the options".into());
+                };
+                let trainer = CvaeTrainer {
+                    net: cvae,
+                    layer: self.layer,
+                    prior: &self.prior,
+                    objective,
+                };
+                let b = batch.len();
+                let latent = cvae.config().latent;
+                // Validation decodes the posterior mean.
+                let eps = if train {
+                    prior_latents(b, latent, seed, batch.object.device())?
+                } else {
+                    Tensor::zeros((b, latent), DType::F32, batch.object.device())?
+                };
+                let l = trainer.losses(batch, &eps, train)?;
+                let mut terms = l.terms;
+                if !train {
+                    let (touch, inside) = trainer.prior_contact(batch, seed, 0.005)?;
+                    terms.push(("prior_touch", touch));
+                    terms.push(("prior_inside", inside));
+                }
+                Ok((l.total, terms))
+            }
+            Trainee::Contact(cn) => {
+                let hand = if train && self.options.pose_noise > 0.0 {
+                    self.noisy_hand(batch, seed)?
+                } else {
+                    batch.hand.clone()
+                };
+                let pred = cn.forward_t(&batch.object_points()?, Some(&hand), train)?;
+                let loss = contact_loss(&pred, &batch.contact)?;
+                let mae = (&pred - &batch.contact)?.abs()?.mean_all()?.to_scalar::<f32>()? as f64;
+                let l = loss.to_scalar::<f32>()? as f64;
+                Ok((loss, vec![("loss", l), ("mae", mae)]))
+            }
+        }
+    }
+
+    /// The ground-truth hands with Gaussian noise (σ = pose_noise) on the 45 PCA coefficients.
+    fn noisy_hand(&self, batch: &GraspBatch, seed: u64) -> Result<Tensor> {
+        let params = noisy_pose(&batch.params, self.options.pose_noise, seed ^ 0x5eed)?;
+        let params = ManoParams::from_reference_vector(&params).map_err(candle_core::Error::wrap)?;
+        Ok(self.layer.forward(&params).map_err(candle_core::Error::wrap)?.vertices)
+    }
+}
+
+/// Weighted means of logged terms over batches.
+#[derive(Default)]
+struct Means {
+    sums: Vec<(&'static str, f64)>,
+    weight: f64,
+}
+
+impl Means {
+    fn add(&mut self, terms: &[(&'static str, f64)], w: f64) {
+        for (name, v) in terms {
+            match self.sums.iter_mut().find(|(n, _)| n == name) {
+                Some(entry) => entry.1 += v * w,
+                None => self.sums.push((name, v * w)),
+            }
+        }
+        self.weight += w;
+    }
+
+    fn get(&self, prefix: &str) -> Vec<(String, f64)> {
+        self.sums
+            .iter()
+            .map(|(n, s)| (format!("{prefix}{n}"), s / self.weight.max(1e-12)))
+            .collect()
+    }
+}
+
+/// What a finished run reports.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    /// Epochs trained in all (including those of a resumed run).
+    pub epochs_done: usize,
+    /// Every epoch's log row.
+    pub log: Vec<LogRow>,
+    /// Wall time of this call.
+    pub seconds: f64,
+}
+
+/// Trains the run `options` with the hand `model` on `device` into `out`:
+/// checkpoint.safetensors (resumable), weights.safetensors + config.json (the network), log.csv
+/// and loss.png, all rewritten after every epoch. With `resume` it continues
+/// `out/checkpoint.safetensors` (only `schedule.epochs` may differ from the saved options);
+/// without, an existing checkpoint is refused rather than overwritten.
+pub fn train(
+    options: &RunOptions,
+    model: &ManoModel,
+    out: &Path,
+    resume: bool,
+    device: &Device,
+    progress: &mut dyn Progress,
+) -> Result<TrainSummary> {
+    if HandRef::of(model)?.sha256 != options.hand.sha256 {
+        return invalid(format!(
+            "the options name the hand '{}', not the one given",
+            options.hand.name
+        ));
+    }
+    if options.batch < 2 {
+        return invalid(format!("batch {}: BatchNorm needs at least two samples", options.batch));
+    }
+    let layer =
+        ManoLayer::new(model, LayerOptions::reference(), DType::F32, device).map_err(candle_core::Error::wrap)?;
+    let (train, val) = read_grasps(options, model)?;
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
+    let net = match (&options.cvae, &options.contactnet) {
+        (Some(c), _) if options.net == "cvae" => Trainee::Cvae(GraspCvae::new(vb, c)?),
+        (_, Some(c)) if options.net == "contactnet" => Trainee::Contact(ContactNet::new(vb, c)?),
+        _ => return invalid(format!("net '{}' needs its architecture in the options", options.net)),
+    };
+    seeded_init(&varmap, options.seed)?;
+    if let Some(path) = &options.init {
+        let ckpt = Checkpoint::read(path)?;
+        let frame = ObjectFrame::of_checkpoint(&ckpt)?;
+        if frame != options.frame {
+            return invalid(format!(
+                "{}: trained on {} objects, this run is {}; pass the same --frame",
+                path.display(),
+                frame.name(),
+                options.frame.name()
+            ));
+        }
+        ckpt.load_into(&varmap)?;
+    }
+    let mut adam = Adam::new(&varmap, options.schedule.lr, |_| true)?;
+    let ckpt_path = out.join("checkpoint.safetensors");
+    let mut state = TrainingState {
+        options: options.clone(),
+        epochs_done: 0,
+        log: Vec::new(),
+    };
+    if resume {
+        if !ckpt_path.exists() {
+            return invalid(format!("--resume: no {} to resume from", ckpt_path.display()));
+        }
+        let saved: TrainingState = serde_json::from_str(&load_training_checkpoint(&ckpt_path, &varmap, &mut adam)?)
+            .map_err(|e| TrainError::Invalid(format!("{}: unreadable training state ({e})", ckpt_path.display())))?;
+        // Only the number of epochs may change: a finished run can be extended.
+        let comparable = RunOptions {
+            schedule: Schedule {
+                epochs: options.schedule.epochs,
+                ..saved.options.schedule.clone()
+            },
+            ..saved.options.clone()
+        };
+        if &comparable != options {
+            return invalid(format!(
+                "--resume: {} was trained with other options; rerun with the same flags (only --epochs may change; saved: {})",
+                ckpt_path.display(),
+                serde_json::to_string(&saved.options).unwrap_or_default()
+            ));
+        }
+        state = TrainingState {
+            options: options.clone(),
+            ..saved
+        };
+        progress.resumed(state.epochs_done);
+    } else if ckpt_path.exists() {
+        return invalid(format!(
+            "{} exists: pass --resume to continue it, or choose another --out",
+            ckpt_path.display()
+        ));
+    }
+    std::fs::create_dir_all(out).map_err(|e| TrainError::Invalid(format!("cannot create {}: {e}", out.display())))?;
+    let ctx = Step {
+        options,
+        layer: &layer,
+        prior: model.contact_prior_vertices(),
+    };
+    let epochs = options.schedule.epochs;
+    progress.start(
+        train.len() as u64 * epochs.saturating_sub(state.epochs_done) as u64,
+        &format!(
+            "training {} ({} preset) on {} grasps, validating on {}, N = {}, batch {}, {} epochs",
+            options.net,
+            options.preset,
+            train.len(),
+            val.len(),
+            options.points,
+            options.batch,
+            epochs
+        ),
+    );
+    let run_start = Instant::now();
+    let mut samples_done = 0u64;
+    for epoch in state.epochs_done..epochs {
+        let start = Instant::now();
+        adam.lr = options.schedule.lr_at(epoch);
+        let mut means = Means::default();
+        // BatchNorm needs two samples: a last batch of one is left out.
+        let batches: Vec<Vec<usize>> = epoch_batches(train.len(), options.batch, options.seed, epoch as u64)
+            .into_iter()
+            .filter(|b| b.len() >= 2)
+            .collect();
+        for (i, ids) in batches.iter().enumerate() {
+            let batch = to_batch(&train, ids, options.points, device)?;
+            let (loss, terms) = ctx.losses(&net, &batch, batch_seed(options.seed, epoch, i), true)?;
+            if terms.iter().any(|(_, v)| !v.is_finite()) {
+                return Err(TrainError::NotFinite(format!(
+                    "the loss is not finite at epoch {} batch {} ({}); nothing of this epoch was saved. \
+                     Lower --lr or check the data; {}",
+                    epoch + 1,
+                    i + 1,
+                    terms
+                        .iter()
+                        .map(|(n, v)| format!("{n} {v:.4e}"))
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                    if state.epochs_done > 0 {
+                        format!("--resume continues from epoch {}", state.epochs_done)
+                    } else {
+                        "no checkpoint was written yet".into()
+                    }
+                )));
+            }
+            adam.backward_step(&loss)?;
+            means.add(&terms, ids.len() as f64);
+            samples_done += ids.len() as u64;
+            let rate = samples_done as f64 / run_start.elapsed().as_secs_f64();
+            progress.batch(
+                ids.len() as u64,
+                &format!(
+                    "epoch {}/{epochs}, loss {:.4}, {rate:.1} samples/s",
+                    epoch + 1,
+                    terms[0].1
+                ),
+            );
+        }
+        let mut values = means.get("train_");
+        if val.len() >= 2 {
+            let mut vmeans = Means::default();
+            for (i, ids) in (0..val.len()).collect::<Vec<_>>().chunks(options.batch).enumerate() {
+                let batch = to_batch(&val, ids, options.points, device)?;
+                let (_, terms) = ctx.losses(&net, &batch, batch_seed(options.seed ^ 0xa11, 0, i), false)?;
+                vmeans.add(&terms, ids.len() as f64);
+            }
+            values.extend(vmeans.get("val_"));
+        }
+        let row = LogRow {
+            epoch: epoch + 1,
+            lr: adam.lr,
+            seconds: start.elapsed().as_secs_f64(),
+            values,
+        };
+        let line = format!(
+            "epoch {:>3}: {}",
+            row.epoch,
+            row.values
+                .iter()
+                .map(|(n, v)| format!("{n} {v:.4}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        progress.epoch(&row, &line);
+        state.log.push(row);
+        state.epochs_done = epoch + 1;
+        let meta = serde_json::to_string(&state).map_err(|e| TrainError::Invalid(e.to_string()))?;
+        save_training_checkpoint(&ckpt_path, &varmap, &adam, &meta)?;
+        write_outputs(out, &state, &varmap)?;
+    }
+    Ok(TrainSummary {
+        epochs_done: state.epochs_done,
+        log: state.log,
+        seconds: run_start.elapsed().as_secs_f64(),
+    })
+}
+
+/// weights.safetensors, config.json, log.csv and loss.png of the state so far.
+fn write_outputs(out: &Path, state: &TrainingState, varmap: &VarMap) -> Result<()> {
+    save_safetensors(
+        varmap,
+        &out.join("weights.safetensors"),
+        &state.options.frame.metadata(),
+    )?;
+    let last = state.log.last();
+    let config = serde_json::json!({
+        "format": "grasptta-weights",
+        "net": state.options.net,
+        "options": state.options,
+        "epochs_done": state.epochs_done,
+        "final": last.map(|r| r.values.iter().cloned().collect::<std::collections::BTreeMap<_, _>>()),
+        "seconds": state.log.iter().map(|r| r.seconds).sum::<f64>(),
+    });
+    let text = serde_json::to_string_pretty(&config).map_err(|e| TrainError::Invalid(e.to_string()))?;
+    write_atomic(&out.join("config.json"), text.as_bytes())?;
+    let names: Vec<String> = last
+        .map(|r| r.values.iter().map(|(n, _)| n.clone()).collect())
+        .unwrap_or_default();
+    let mut csv = format!("epoch,lr,seconds,{}\n", names.join(","));
+    for r in &state.log {
+        let vals: Vec<String> = names
+            .iter()
+            .map(|n| {
+                r.values
+                    .iter()
+                    .find(|(k, _)| k == n)
+                    .map(|(_, v)| format!("{v}"))
+                    .unwrap_or_default()
+            })
+            .collect();
+        csv.push_str(&format!("{},{},{:.3},{}\n", r.epoch, r.lr, r.seconds, vals.join(",")));
+    }
+    write_atomic(&out.join("log.csv"), csv.as_bytes())?;
+    let curve = |name: &str, label: &str| Curve {
+        label: label.into(),
+        points: state
+            .log
+            .iter()
+            .filter_map(|r| {
+                r.values
+                    .iter()
+                    .find(|(k, _)| k == name)
+                    .map(|(_, v)| (r.epoch as f64, *v))
+            })
+            .collect(),
+    };
+    write_curves_png(
+        &out.join("loss.png"),
+        &format!("{} training", state.options.net),
+        "Loss",
+        &[curve("train_loss", "training"), curve("val_loss", "validation")],
+    )
+    .map_err(|e| TrainError::Invalid(format!("{}: {e}", out.join("loss.png").display())))?;
+    Ok(())
+}
