@@ -78,16 +78,16 @@ pub struct TrainArgs {
     /// GraspCVAE: λ_V (default 20).
     #[arg(long)]
     lambda_v: Option<f64>,
-    /// GraspCVAE: λ_θ (paper 0.1).
+    /// GraspCVAE: λ_θ (default 200; paper 0.1).
     #[arg(long)]
     lambda_theta: Option<f64>,
-    /// GraspCVAE: λ_β (paper 0.1).
+    /// GraspCVAE: λ_β (default 10; paper 0.1).
     #[arg(long)]
     lambda_beta: Option<f64>,
     /// GraspCVAE: λ_KLD (default 0.05).
     #[arg(long)]
     lambda_kld: Option<f64>,
-    /// GraspCVAE: λ_p (paper 5).
+    /// GraspCVAE: λ_p (default 840, the reference's; paper 5).
     #[arg(long)]
     lambda_p: Option<f64>,
     /// GraspCVAE: λ_H (paper 1500).

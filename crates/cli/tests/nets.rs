@@ -216,7 +216,10 @@ fn a_run_started_from_weights_begins_where_they_ended_and_records_its_frame() {
     for (k, t) in &a {
         // BatchNorm's running statistics keep moving; the trained weights do not.
         if !k.contains("running") {
-            assert!(max_diff(t, &b[k]) < 1e-6, "{k} differs from the weights it started from");
+            assert!(
+                max_diff(t, &b[k]) < 1e-6,
+                "{k} differs from the weights it started from"
+            );
         }
     }
     // Both record the canonical frame (the default), which generate reads back.
@@ -229,7 +232,85 @@ fn a_run_started_from_weights_begins_where_they_ended_and_records_its_frame() {
     let third = tmp("init_third");
     let r = train(
         &third,
-        &["--epochs", "1", "--frame", "centred", "--init", weights.to_str().unwrap()],
+        &[
+            "--epochs",
+            "1",
+            "--frame",
+            "centred",
+            "--init",
+            weights.to_str().unwrap(),
+        ],
     );
     assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("--frame"));
+}
+
+#[test]
+fn canonical_weights_give_grasps_that_move_with_the_object() {
+    use grasptta_geometry::frame::RigidMotion;
+    use grasptta_geometry::io::{read_mesh, write_mesh};
+    // A GraspCVAE trained briefly in the canonical frame (the default).
+    let weights = tmp("canonical_weights");
+    ok(&train(&weights, &["--epochs", "1"]));
+    let dir = tmp("canonical_generate");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mesh =
+        read_mesh(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/objects/lemon.obj")).unwrap();
+    // The same object turned by 100° about (1, 2, 3) and moved by 20 cm.
+    let (c, s) = (100f64.to_radians().cos(), 100f64.to_radians().sin());
+    let n = 14f64.sqrt();
+    let [x, y, z] = [1.0 / n, 2.0 / n, 3.0 / n];
+    let t = 1.0 - c;
+    let motion = RigidMotion {
+        rotation: [
+            c + x * x * t,
+            x * y * t - z * s,
+            x * z * t + y * s,
+            y * x * t + z * s,
+            c + y * y * t,
+            y * z * t - x * s,
+            z * x * t - y * s,
+            z * y * t + x * s,
+            c + z * z * t,
+        ],
+        translation: [0.2, -0.1, 0.05],
+    };
+    let moved = grasptta_geometry::Mesh {
+        vertices: mesh.vertices.iter().map(|v| motion.apply_f32(*v)).collect(),
+        triangles: mesh.triangles.clone(),
+    };
+    let (a, b) = (dir.join("a.obj"), dir.join("b.obj"));
+    write_mesh(&a, &mesh, None).unwrap();
+    write_mesh(&b, &moved, None).unwrap();
+    let cvae = weights.join("weights.safetensors");
+    for (object, out) in [(&a, "out_a"), (&b, "out_b")] {
+        ok(&grasptta(&[
+            "generate",
+            "--object",
+            object.to_str().unwrap(),
+            "--cvae",
+            cvae.to_str().unwrap(),
+            "--tta",
+            "none",
+            "--grasps",
+            "2",
+            "--quiet",
+            "--out",
+            dir.join(out).to_str().unwrap(),
+        ]));
+    }
+    // The grasps of the moved object are the grasps of the object, moved.
+    for g in ["grasp_000.ply", "grasp_001.ply"] {
+        let ha = read_mesh(&dir.join("out_a/a").join(g)).unwrap();
+        let hb = read_mesh(&dir.join("out_b/b").join(g)).unwrap();
+        let worst = ha
+            .vertices
+            .iter()
+            .zip(&hb.vertices)
+            .map(|(p, q)| {
+                let m = motion.apply_f32(*p);
+                (0..3).map(|k| (m[k] - q[k]).powi(2)).sum::<f32>().sqrt()
+            })
+            .fold(0f32, f32::max);
+        assert!(worst < 1e-3, "{g}: a vertex is {worst} m from the moved grasp's");
+    }
 }

@@ -39,9 +39,11 @@ impl LossSet {
     }
 }
 
-/// The weights and forms of the training objective. Defaults: the paper's λ_θ = λ_β = 0.1,
-/// λ_p = 5, λ_H = 1500, λ_O = 100; λ_V and λ_KLD, which the paper leaves unstated, are our
-/// choice (docs/training.md says why).
+/// The weights and forms of the training objective. Defaults: the paper's λ_H = 1500 and
+/// λ_O = 100; λ_V and λ_KLD, which the paper leaves unstated, are our choice, and so are
+/// λ_θ = 200 (paper 0.1: with it the vertex term alone drives the global rotation, which it
+/// cannot learn), λ_β = 10 (paper 0.1: β drifted to deform the hand) and λ_p = 840 (the
+/// reference's own weight on the same sum; paper 5). docs/training.md has the measurements.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CvaeObjective {
@@ -76,9 +78,9 @@ impl Default for CvaeObjective {
         CvaeObjective {
             lambda_v: 20.0,
             lambda_theta: 200.0,
-            lambda_beta: 0.1,
+            lambda_beta: 10.0,
             lambda_kld: 0.05,
-            lambda_p: 5.0,
+            lambda_p: 840.0,
             lambda_h: 1500.0,
             lambda_o: 100.0,
             losses: LossSet::BaseHO,
