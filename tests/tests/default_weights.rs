@@ -15,42 +15,38 @@ use grasptta_dataset::shards::{Grasp, GraspSet};
 use grasptta_grasp_cvae::{prior_latents, GraspCvae};
 use grasptta_mano::{format, LayerOptions, ManoLayer};
 use grasptta_metrics::{MetricsConfig, ObjectContext};
-use grasptta_pointnet::{training::seeded_init, Checkpoint, ObjectPoints};
+use grasptta_pointnet::{training::seeded_init, Checkpoint, ObjectFrame, ObjectPoints};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-/// One grasp per held-out object (its points and scale), with the object's mesh path.
-fn held_out(set: &GraspSet) -> Vec<(Grasp, PathBuf)> {
-    let mut by_object: BTreeMap<u32, Grasp> = BTreeMap::new();
-    for g in set.read_split(Split::Test).unwrap() {
-        by_object.entry(g.object_id).or_insert(g);
-    }
-    by_object
-        .into_values()
-        .map(|g| {
-            let path = set.object_path(g.object_id).unwrap();
-            (g, path)
-        })
-        .collect()
+/// The mesh of every held-out object of the bundled set.
+fn held_out(set: &GraspSet) -> Vec<PathBuf> {
+    let mut ids: Vec<u32> = set.read_split(Split::Test).unwrap().iter().map(|g| g.object_id).collect();
+    ids.sort();
+    ids.dedup();
+    ids.into_iter().map(|id| set.object_path(id).unwrap()).collect()
 }
 
-/// Fraction of `k` prior grasps per object that are in contact, and their mean penetration depth (cm).
-fn prior_grasps(net: &GraspCvae, layer: &ManoLayer, objects: &[(Grasp, PathBuf)], n: usize, k: usize) -> (f64, f64) {
+/// Fraction of `k` prior grasps per object that are in contact, and their mean penetration
+/// depth (cm); each object is placed in `frame` (the weights') with `n` points.
+fn prior_grasps(
+    net: &GraspCvae,
+    frame: ObjectFrame,
+    layer: &ManoLayer,
+    objects: &[PathBuf],
+    n: usize,
+    k: usize,
+) -> (f64, f64) {
     let (mut contact, mut depth, mut count) = (0usize, 0.0, 0usize);
-    for (g, path) in objects {
-        let pts: Vec<f32> = g.object_points[..n].iter().flatten().copied().collect();
-        let points = Tensor::from_vec(pts, (1, n, 3), &Device::Cpu)
-            .unwrap()
-            .repeat((k, 1, 1))
-            .unwrap();
-        let scale = Tensor::full(g.object_scale, k, &Device::Cpu).unwrap();
-        let z = prior_latents(k, net.config().latent, g.object_id as u64, &Device::Cpu).unwrap();
-        let params = net.sample(&ObjectPoints::new(points, scale).unwrap(), &z).unwrap();
-        let hands = layer.forward(&params).unwrap();
+    for (i, path) in objects.iter().enumerate() {
         let mesh = grasptta_geometry::io::read_mesh(path).unwrap();
-        let ctx = ObjectContext::new(&mesh, MetricsConfig::default()).unwrap();
+        let placed = frame.place(&mesh, n, i as u64, DType::F32, &Device::Cpu).unwrap();
+        let z = prior_latents(k, net.config().latent, i as u64, &Device::Cpu).unwrap();
+        let params = net.sample(&placed.points.repeat(k).unwrap(), &z).unwrap();
+        let hands = layer.forward(&params).unwrap();
+        let ctx = ObjectContext::new(&placed.mesh, MetricsConfig::default()).unwrap();
         for hand in hands.to_meshes(layer.faces()).unwrap() {
             let m = ctx.evaluate(&hand, None).unwrap();
             contact += m.contact as usize;
@@ -71,13 +67,14 @@ fn prior_grasps_of_the_default_cvae_touch_held_out_objects() {
     assert!(objects.len() >= 3, "{} held-out objects", objects.len());
     let ckpt = Checkpoint::read(&root().join("data/weights/cvae.safetensors")).unwrap();
     let (trained, _) = GraspCvae::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
+    let frame = ObjectFrame::of_checkpoint(&ckpt).unwrap();
     let n = 1024;
-    let (contact, depth) = prior_grasps(&trained, &layer, &objects, n, 8);
+    let (contact, depth) = prior_grasps(&trained, frame, &layer, &objects, n, 8);
     // The same architecture, untrained (PyTorch's initialisation, seeded).
     let vm = VarMap::new();
     let untrained = GraspCvae::new(VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu), trained.config()).unwrap();
     seeded_init(&vm, 0).unwrap();
-    let (contact0, depth0) = prior_grasps(&untrained, &layer, &objects, n, 8);
+    let (contact0, depth0) = prior_grasps(&untrained, frame, &layer, &objects, n, 8);
     eprintln!("contact ratio {contact:.2} (untrained {contact0:.2}), depth {depth:.2} cm (untrained {depth0:.2})");
     assert!(
         contact >= 0.6,

@@ -288,7 +288,7 @@ impl<'a> Adapter<'a> {
             .vertices)
     }
 
-    /// K = `k` grasps of `object` (a batch of one, centred), before and after adaptation, all
+    /// K = `k` grasps of `object` (a batch of one, in the networks' frame), before and after adaptation, all
     /// randomness (latents, translations) drawn from `seed`.
     pub fn adapt(&mut self, object: &ObjectPoints, k: usize, seed: u64) -> Result<Adapted> {
         if object.batch() != 1 {
