@@ -1,10 +1,10 @@
 //! The shipped default weights (`data/weights/`, made by `grasptta train … --preset default`,
 //! docs/training.md): on held-out objects — the test split of the bundled set, never trained on —
-//! GraspCVAE grasps decoded from the prior touch their objects far more often than those of the
-//! same network untrained, and ContactNet's squared error on the ground-truth contact maps is
-//! below that of the best constant map (their mean).
+//! GraspCVAE grasps decoded from the prior touch their objects more often than those of the
+//! same network untrained and penetrate them less than the first weights did, and ContactNet's
+//! squared error on the ground-truth contact maps is below that of the best constant map
+//! (their mean).
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
@@ -23,7 +23,12 @@ fn root() -> PathBuf {
 
 /// The mesh of every held-out object of the bundled set.
 fn held_out(set: &GraspSet) -> Vec<PathBuf> {
-    let mut ids: Vec<u32> = set.read_split(Split::Test).unwrap().iter().map(|g| g.object_id).collect();
+    let mut ids: Vec<u32> = set
+        .read_split(Split::Test)
+        .unwrap()
+        .iter()
+        .map(|g| g.object_id)
+        .collect();
     ids.sort();
     ids.dedup();
     ids.into_iter().map(|id| set.object_path(id).unwrap()).collect()
@@ -77,16 +82,17 @@ fn prior_grasps_of_the_default_cvae_touch_held_out_objects() {
     let (contact0, depth0) = prior_grasps(&untrained, frame, &layer, &objects, n, 8);
     eprintln!("contact ratio {contact:.2} (untrained {contact0:.2}), depth {depth:.2} cm (untrained {depth0:.2})");
     assert!(
-        contact >= 0.6,
+        contact >= 0.9,
         "only {:.0} % of prior grasps touch their object",
         contact * 100.0
     );
     assert!(
-        contact >= contact0 + 0.3,
+        contact >= contact0 + 0.15,
         "trained {contact:.2} vs untrained {contact0:.2}"
     );
-    // Penetration is reported, not asserted: the prior grasps of the default weights penetrate
-    // (docs/training.md gives the numbers); removing that is the test-time adaptation's job.
+    // The shipped weights reach 1.29 cm; the first weights, whose prior was a fist through the
+    // object, 2.63 cm.
+    assert!(depth < 1.6, "prior grasps penetrate {depth:.2} cm deep on average");
 }
 
 #[test]

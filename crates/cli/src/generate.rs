@@ -717,6 +717,12 @@ pub struct Table4Args {
     /// Modes after "w/o TTA", comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "offline,optm,noise,online,released")]
     pub modes: Vec<String>,
+    /// GraspCVAE weights (default: the bundled ones).
+    #[arg(long)]
+    pub cvae: Option<PathBuf>,
+    /// ContactNet weights for every mode (default: the bundled ones; for noise the noise-trained ones).
+    #[arg(long)]
+    pub contactnet: Option<PathBuf>,
     #[command(flatten)]
     pub settings: TtaArgs,
     /// Output folder: one generate run per mode, table4.md and table4.json.
@@ -760,7 +766,7 @@ pub fn run_table4(args: Table4Args) -> Result<()> {
         measure_before: true,
     };
     for mode in modes {
-        let pipeline = Pipeline::load(None, None, None, mode, None)?;
+        let pipeline = Pipeline::load(None, args.cvae.as_deref(), args.contactnet.as_deref(), mode, None)?;
         let mut adapter = pipeline.adapter(args.settings.config(mode)?)?;
         let bar = indicatif::ProgressBar::new(files.len() as u64);
         bar.set_style(
