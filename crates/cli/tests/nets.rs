@@ -256,22 +256,9 @@ fn canonical_weights_give_grasps_that_move_with_the_object() {
     let mesh =
         read_mesh(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/objects/lemon.obj")).unwrap();
     // The same object turned by 100° about (1, 2, 3) and moved by 20 cm.
-    let (c, s) = (100f64.to_radians().cos(), 100f64.to_radians().sin());
-    let n = 14f64.sqrt();
-    let [x, y, z] = [1.0 / n, 2.0 / n, 3.0 / n];
-    let t = 1.0 - c;
+    let axis = [1.0, 2.0, 3.0].map(|a: f64| a / 14f64.sqrt() * 100f64.to_radians());
     let motion = RigidMotion {
-        rotation: [
-            c + x * x * t,
-            x * y * t - z * s,
-            x * z * t + y * s,
-            y * x * t + z * s,
-            c + y * y * t,
-            y * z * t - x * s,
-            z * x * t - y * s,
-            z * y * t + x * s,
-            c + z * z * t,
-        ],
+        rotation: grasptta_mano::rodrigues::axis_angle_to_matrix(axis),
         translation: [0.2, -0.1, 0.05],
     };
     let moved = grasptta_geometry::Mesh {

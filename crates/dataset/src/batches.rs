@@ -3,6 +3,7 @@
 
 use candle_core::{Device, Tensor};
 use grasptta_geometry::frame::RigidMotion;
+use grasptta_geometry::mesh::point_bounds;
 use grasptta_mano::reference_layout::moved;
 use grasptta_mano::rodrigues::axis_angle_to_matrix;
 use grasptta_mano::ManoModel;
@@ -85,13 +86,7 @@ pub fn place_grasps(grasps: &mut [Grasp], model: &ManoModel, frame: ObjectFrame,
     for g in grasps {
         let motion = frame.motion_of_points(&g.object_points[..n.min(g.object_points.len())]);
         transform(g, model, &motion);
-        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
-        for p in &g.object_points {
-            for k in 0..3 {
-                lo[k] = lo[k].min(p[k]);
-                hi[k] = hi[k].max(p[k]);
-            }
-        }
+        let (lo, hi) = point_bounds(&g.object_points);
         g.object_scale = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt();
     }
 }

@@ -11,6 +11,13 @@ pub struct RigidMotion {
 }
 
 impl RigidMotion {
+    /// The translation that moves the bounding box of `points` (metres) to be centred at the
+    /// origin.
+    pub fn centring(points: &[[f32; 3]]) -> Self {
+        let (lo, hi) = crate::mesh::point_bounds(points);
+        Self::translation([0, 1, 2].map(|k| -0.5 * (lo[k] as f64 + hi[k] as f64)))
+    }
+
     /// The identity.
     pub fn identity() -> Self {
         RigidMotion {

@@ -91,15 +91,7 @@ impl Mesh {
 
     /// Axis-aligned bounds (min, max), metres.
     pub fn bounds(&self) -> ([f32; 3], [f32; 3]) {
-        let mut lo = [f32::INFINITY; 3];
-        let mut hi = [f32::NEG_INFINITY; 3];
-        for v in &self.vertices {
-            for k in 0..3 {
-                lo[k] = lo[k].min(v[k]);
-                hi[k] = hi[k].max(v[k]);
-            }
-        }
-        (lo, hi)
+        point_bounds(&self.vertices)
     }
 
     /// Extent of the bounding box along each axis, metres.
@@ -129,6 +121,19 @@ impl Mesh {
             })
             .sum()
     }
+}
+
+/// Axis-aligned bounding box (min, max corners) of `points`, metres; infinite for none.
+pub fn point_bounds(points: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for v in points {
+        for k in 0..3 {
+            lo[k] = lo[k].min(v[k]);
+            hi[k] = hi[k].max(v[k]);
+        }
+    }
+    (lo, hi)
 }
 
 #[cfg(test)]

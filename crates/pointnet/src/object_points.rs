@@ -69,16 +69,7 @@ impl ObjectFrame {
     pub fn motion_of_points(self, points: &[[f32; 3]]) -> RigidMotion {
         match self {
             ObjectFrame::Canonical => canonical_frame(points),
-            ObjectFrame::Centred => {
-                let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-                for p in points {
-                    for k in 0..3 {
-                        lo[k] = lo[k].min(p[k] as f64);
-                        hi[k] = hi[k].max(p[k] as f64);
-                    }
-                }
-                RigidMotion::translation([0, 1, 2].map(|k| -0.5 * (lo[k] + hi[k])))
-            }
+            ObjectFrame::Centred => RigidMotion::centring(points),
         }
     }
 
@@ -88,10 +79,7 @@ impl ObjectFrame {
     /// bounding-box diagonal.
     pub fn place(self, mesh: &Mesh, n: usize, seed: u64, dtype: DType, device: &Device) -> Result<PlacedObject> {
         let motion = match self {
-            ObjectFrame::Centred => {
-                let (lo, hi) = mesh.bounds();
-                RigidMotion::translation([0, 1, 2].map(|k| -0.5 * (lo[k] as f64 + hi[k] as f64)))
-            }
+            ObjectFrame::Centred => RigidMotion::centring(&mesh.vertices),
             ObjectFrame::Canonical => canonical_frame(&sample_surface(mesh, n, seed).points),
         };
         let placed = Mesh {
