@@ -127,7 +127,7 @@ fn the_split_can_is_solid_inside_its_cylinder() {
 fn exact_and_winding_inside_tests_agree_on_the_closed_lemon() {
     let lemon = object("lemon");
     let q = MeshQuery::new(&lemon).unwrap();
-    assert_eq!(q.inside_test(), InsideTest::Exact);
+    assert_eq!(q.inside_test(), InsideTest::PseudoNormal);
     let mut tested = 0;
     for p in points_around(&lemon, 2000, 3) {
         if brute_distance(&lemon, p) > 1e-3 {

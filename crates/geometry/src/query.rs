@@ -1,9 +1,12 @@
 //! Closest points, inside tests and signed distances to a mesh.
 //!
-//! Closed, consistently oriented meshes use parry3d's exact queries (a BVH over the triangles,
-//! pseudo-normals for the inside test). Open or non-manifold meshes — real object meshes often
-//! are (see the bundled objects' manifest) — keep parry for closest points and use the
-//! generalised winding number ([`crate::winding`]) for inside, which stays right with holes.
+//! Closest points always come from parry3d's BVH over the triangles. The inside test is parry's
+//! pseudo-normal test for closed, consistently oriented meshes that do not cross themselves, and
+//! the generalised winding number ([`crate::winding`]) otherwise: for open or non-manifold
+//! meshes — real object meshes often are (see the bundled objects' manifest) — chosen
+//! automatically, and on request for surfaces that may cross themselves (a posed hand, whose
+//! fingers press into each other and whose skin folds inside out at bent joints: there the
+//! nearest face's pseudo-normal points the wrong way).
 
 use parry3d::math::Vector;
 use parry3d::query::PointQuery;
@@ -14,9 +17,11 @@ use crate::{topology, winding, GeometryError, Mesh};
 /// How [`MeshQuery::is_inside`] decides.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum InsideTest {
-    /// parry3d's exact test (closed, oriented meshes).
-    Exact,
-    /// Generalised winding number ≥ ½ (open or multi-part meshes).
+    /// parry3d's pseudo-normal test: exact for closed, oriented meshes that do not cross
+    /// themselves.
+    PseudoNormal,
+    /// Generalised winding number ≥ ½: exact for any closed mesh, crossing itself or not, and
+    /// the robust choice for open or multi-part meshes.
     WindingNumber,
 }
 
@@ -24,14 +29,27 @@ pub enum InsideTest {
 pub struct MeshQuery {
     trimesh: TriMesh,
     mesh: Mesh,
-    /// The winding-number tree of an open mesh; `None` when the exact test applies.
+    /// The winding-number tree; `None` when the pseudo-normal test applies.
     winding: Option<winding::WindingTree>,
+    /// The winding number is the test and the mesh is closed and oriented.
+    closed_winding: bool,
 }
 
 impl MeshQuery {
     /// Builds the acceleration structure; chooses the inside test by watertightness.
     pub fn new(mesh: &Mesh) -> Result<Self, GeometryError> {
-        let closed = topology::edge_report(mesh).is_watertight();
+        let test = if topology::edge_report(mesh).is_watertight() {
+            InsideTest::PseudoNormal
+        } else {
+            InsideTest::WindingNumber
+        };
+        Self::with_inside_test(mesh, test)
+    }
+
+    /// Builds the acceleration structure with the given inside test. `PseudoNormal` on a mesh
+    /// that is not closed and oriented gives wrong answers.
+    pub fn with_inside_test(mesh: &Mesh, test: InsideTest) -> Result<Self, GeometryError> {
+        let closed = test == InsideTest::PseudoNormal;
         let verts: Vec<Vector> = mesh.vertices.iter().map(|v| Vector::new(v[0], v[1], v[2])).collect();
         let flags = if closed {
             TriMeshFlags::ORIENTED | TriMeshFlags::HALF_EDGE_TOPOLOGY
@@ -47,13 +65,14 @@ impl MeshQuery {
             trimesh,
             mesh: mesh.clone(),
             winding: (!closed).then(|| winding::WindingTree::new(mesh)),
+            closed_winding: !closed && topology::edge_report(mesh).is_watertight(),
         })
     }
 
     /// Which inside test this mesh uses.
     pub fn inside_test(&self) -> InsideTest {
         match self.winding {
-            None => InsideTest::Exact,
+            None => InsideTest::PseudoNormal,
             Some(_) => InsideTest::WindingNumber,
         }
     }
@@ -90,6 +109,50 @@ impl MeshQuery {
         ((proj.point - q).length(), inside)
     }
 
+    /// Inside tests of many points that share answers where that is provable: `distances` are
+    /// the points' distances to the surface and `pairs` the pairs worth joining. On a closed
+    /// mesh (crossing itself or not) the winding number changes only across the surface, and a
+    /// pair closer than the sum of its distances is joined by a segment that never meets it, so
+    /// both points get the answer of one test per joined group. Elsewhere (open meshes, where
+    /// the winding number also changes through holes, and the cheap pseudo-normal test) every
+    /// point is tested.
+    pub fn inside_of_groups(
+        &self,
+        points: &[[f32; 3]],
+        distances: &[f32],
+        pairs: impl IntoIterator<Item = (usize, usize)>,
+    ) -> Vec<bool> {
+        if !self.closed_winding {
+            return points.iter().map(|&p| self.is_inside(p)).collect();
+        }
+        let mut parent: Vec<usize> = (0..points.len()).collect();
+        fn root(parent: &mut [usize], mut i: usize) -> usize {
+            while parent[i] != i {
+                parent[i] = parent[parent[i]];
+                i = parent[i];
+            }
+            i
+        }
+        for (a, b) in pairs {
+            let gap = (0..3)
+                .map(|k| (points[a][k] - points[b][k]).powi(2))
+                .sum::<f32>()
+                .sqrt();
+            // A margin well above f32 rounding of the distances.
+            if gap < (distances[a] + distances[b]) * (1.0 - 1e-4) - 1e-7 {
+                let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
+                parent[ra] = rb;
+            }
+        }
+        let mut answer: Vec<Option<bool>> = vec![None; points.len()];
+        (0..points.len())
+            .map(|i| {
+                let r = root(&mut parent, i);
+                *answer[r].get_or_insert_with(|| self.is_inside(points[r]))
+            })
+            .collect()
+    }
+
     /// Signed distance to the surface, metres: negative inside.
     pub fn signed_distance(&self, p: [f32; 3]) -> f32 {
         match self.distance_and_inside(p) {
@@ -110,10 +173,10 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     #[test]
-    fn exact_and_winding_inside_tests_agree_on_a_closed_mesh() {
+    fn pseudo_normal_and_winding_inside_tests_agree_on_a_closed_mesh() {
         let cube = crate::io::tests::cube_mesh();
         let q = MeshQuery::new(&cube).unwrap();
-        assert_eq!(q.inside_test(), InsideTest::Exact);
+        assert_eq!(q.inside_test(), InsideTest::PseudoNormal);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         for _ in 0..500 {
             let p: [f32; 3] = [

@@ -45,18 +45,46 @@ pub fn solid(query: &MeshQuery, pitch: f32) -> Voxels {
     Voxels { pitch, centres }
 }
 
-/// Voxels the surface passes through, found by sampling every triangle on a lattice finer than
-/// the pitch (spacing ≤ pitch / 2) and marking the voxels of the samples — the same idea as the
-/// reference's subdivide-then-mark voxeliser.
-pub fn surface(mesh: &Mesh, pitch: f32) -> Voxels {
+/// Where the voxel grid of [`surface`] lies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SurfaceGrid {
+    /// Voxel (i, j, k) spans lo + [i, i + 1)·pitch from the mesh's bounding-box corner lo: the
+    /// count does not change when the mesh moves.
+    #[default]
+    BoundingBox,
+    /// The reference's grid (trimesh's `voxelized`): voxel centres at integer multiples of the
+    /// pitch from the origin, a point belonging to the nearest centre. The count changes with
+    /// where the mesh lies (by 20–30 % on thin objects), but matches the paper's numbers.
+    Origin,
+}
+
+/// Voxels the surface passes through, found by subdividing every triangle at its edges'
+/// midpoints until no edge is longer than pitch / 2 and marking the voxels of the resulting
+/// vertices — what the reference's voxeliser (trimesh's subdivide-then-round) does, on either
+/// grid.
+pub fn surface(mesh: &Mesh, pitch: f32, grid_kind: SurfaceGrid) -> Voxels {
     let (lo, dims) = grid(mesh, pitch);
     let mut occupied = std::collections::BTreeSet::new();
-    let index = |p: [f32; 3]| [0, 1, 2].map(|k| (((p[k] - lo[k]) / pitch).floor().max(0.0) as usize).min(dims[k] - 1));
+    let index = |p: [f32; 3]| -> [i64; 3] {
+        match grid_kind {
+            SurfaceGrid::BoundingBox => {
+                [0, 1, 2].map(|k| (((p[k] - lo[k]) / pitch).floor().max(0.0) as i64).min(dims[k] as i64 - 1))
+            }
+            SurfaceGrid::Origin => [0, 1, 2].map(|k| (p[k] / pitch).round() as i64),
+        }
+    };
     for t in &mesh.triangles {
         let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
         let len =
             |p: [f32; 3], q: [f32; 3]| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
-        let n = ((len(a, b).max(len(b, c)).max(len(c, a)) / (0.5 * pitch)).ceil() as usize).max(1);
+        let longest = len(a, b).max(len(b, c)).max(len(c, a));
+        // k rounds of midpoint subdivision put the vertices on the lattice of spacing 1 / 2^k in
+        // barycentric coordinates; trimesh stops after 10 rounds.
+        let mut n = 1usize;
+        while longest / n as f32 > 0.5 * pitch && n < 1024 {
+            n *= 2;
+        }
         for i in 0..=n {
             for j in 0..=(n - i) {
                 let (u, v) = (i as f32 / n as f32, j as f32 / n as f32);
@@ -67,7 +95,10 @@ pub fn surface(mesh: &Mesh, pitch: f32) -> Voxels {
     }
     let centres = occupied
         .into_iter()
-        .map(|ix| [0, 1, 2].map(|k| lo[k] + (ix[k] as f32 + 0.5) * pitch))
+        .map(|ix| match grid_kind {
+            SurfaceGrid::BoundingBox => [0, 1, 2].map(|k| lo[k] + (ix[k] as f32 + 0.5) * pitch),
+            SurfaceGrid::Origin => [0, 1, 2].map(|k| ix[k] as f32 * pitch),
+        })
         .collect();
     Voxels { pitch, centres }
 }
@@ -97,8 +128,28 @@ mod tests {
     #[test]
     fn surface_voxels_cover_the_shell_only() {
         let cube = scaled_cube(0.04, 0.0);
-        let s = surface(&cube, 0.005);
+        let s = surface(&cube, 0.005, SurfaceGrid::BoundingBox);
         // The 8×8×8 grid's outer shell: 8³ − 6³ voxels.
         assert_eq!(s.centres.len(), 8 * 8 * 8 - 6 * 6 * 6);
+    }
+
+    #[test]
+    fn the_origin_grid_rounds_to_multiples_of_the_pitch() {
+        // A 4 cm cube from 1.2 mm: its faces x = 1.2 mm and x = 41.2 mm round to the centres
+        // 0 and 40 mm, so the shell spans centres 0..=40 mm, 9 per axis: 9³ − 7³ voxels, all
+        // on multiples of 5 mm. The bounding-box grid gives 8³ − 6³ wherever the cube is.
+        let cube = scaled_cube(0.04, 0.0012);
+        let s = surface(&cube, 0.005, SurfaceGrid::Origin);
+        assert_eq!(s.centres.len(), 9 * 9 * 9 - 7 * 7 * 7);
+        for c in &s.centres {
+            for x in c {
+                let r = x / 0.005;
+                assert!((r - r.round()).abs() < 1e-4, "{c:?}");
+            }
+        }
+        assert_eq!(
+            surface(&cube, 0.005, SurfaceGrid::BoundingBox).centres.len(),
+            8 * 8 * 8 - 6 * 6 * 6
+        );
     }
 }

@@ -3,10 +3,15 @@
 //! outward-oriented mesh, and degrades gracefully on open or multi-part meshes (real object
 //! meshes are often both), where thresholding at ½ still separates inside from outside.
 //!
+//! Unlike a pseudo-normal or ray-parity test it stays right where a surface crosses itself (a
+//! posed hand whose fingers press into each other): there the number is 2, still inside.
+//!
 //! [`winding_number`] sums every triangle (exact, O(F) per point); [`WindingTree`] gives the same
 //! number in O(log F) by the far-field approximation of Barill et al. 2018: a cluster of
 //! triangles seen from far away subtends the solid angle of one dipole, its summed area vector at
-//! its area-weighted centre.
+//! its area-weighted centre. The tree also bounds the error of every approximation it makes, so
+//! [`WindingTree::is_inside`] is exact: where the bound does not settle the answer it sums every
+//! triangle.
 
 use crate::Mesh;
 
@@ -39,20 +44,38 @@ pub fn is_inside(mesh: &Mesh, p: [f32; 3]) -> bool {
 /// Triangles per leaf of [`WindingTree`].
 const LEAF_SIZE: usize = 8;
 
-/// A cluster is approximated when the point is farther than `BETA` times its radius from its
-/// centre (Barill et al.'s accuracy parameter; their 2 gives errors up to 0.035 in the test
-/// below, 3 gives 0.012).
-const BETA: f64 = 3.0;
+/// A cluster is approximated when its error bound (see [`Node::error_bound`]) is at most the
+/// tolerance, in winding-number units. [`WindingTree::is_inside`] tries the first, looser one and
+/// refines only when the summed bound leaves the answer open; [`WindingTree::estimate`] uses the
+/// last. Smaller opens more clusters.
+const NODE_TOLERANCES: [f64; 2] = [0.02, 0.002];
 
 struct Node {
     /// Area-weighted centroid of the cluster's triangles.
     centre: [f64; 3],
     /// Σ area · unit normal over the cluster.
     area_vector: [f64; 3],
+    /// Σ area over the cluster.
+    area: f64,
     /// Largest distance from `centre` to a vertex of the cluster.
     radius: f64,
     /// A range of `WindingTree::order` (a leaf) or the two children.
     content: Content,
+}
+
+impl Node {
+    /// Bound on |exact − dipole| of this cluster's winding number seen from a point at distance
+    /// `d` from its centre (`d` > radius R). Each triangle's solid angle is ∫ n·(x − p)/|x − p|³ dA;
+    /// the dipole evaluates the integrand at the centre instead of at x, |x − centre| ≤ R, and
+    /// the integrand's gradient is at most 2/|y − p|³ ≤ 2/(d − R)³ on the ball, so the error is
+    /// at most 2·area·R/(d − R)³ steradians, over 4π.
+    fn error_bound(&self, d: f64) -> f64 {
+        let gap = d - self.radius;
+        if gap <= 0.0 {
+            return f64::INFINITY;
+        }
+        self.area * self.radius / (2.0 * std::f64::consts::PI * gap * gap * gap)
+    }
 }
 
 enum Content {
@@ -60,9 +83,9 @@ enum Content {
     Split(usize, usize),
 }
 
-/// A mesh prepared for fast winding numbers (see the module docs): within 0.02 of
-/// [`winding_number`] wherever it is tested, and exact near the surface, where the clusters
-/// around a point are summed triangle by triangle.
+/// A mesh prepared for fast winding numbers (see the module docs): [`WindingTree::estimate`] is
+/// within its returned bound of [`winding_number`], and exact near the surface, where the
+/// clusters around a point are summed triangle by triangle.
 pub struct WindingTree {
     mesh: Mesh,
     order: Vec<[u32; 3]>,
@@ -123,6 +146,7 @@ impl WindingTree {
         self.nodes.push(Node {
             centre,
             area_vector,
+            area: area_sum,
             radius,
             content: Content::Leaf(range.clone()),
         });
@@ -146,35 +170,54 @@ impl WindingTree {
         id
     }
 
-    /// Winding number around `p`.
-    pub fn winding_number(&self, p: [f32; 3]) -> f64 {
+    /// Winding number around `p` and a bound on its error: the exact [`winding_number`] lies
+    /// within `bound` of the estimate (up to f64 rounding).
+    pub fn estimate(&self, p: [f32; 3]) -> (f64, f64) {
+        self.estimate_within(p, NODE_TOLERANCES[NODE_TOLERANCES.len() - 1])
+    }
+
+    fn estimate_within(&self, p: [f32; 3], tolerance: f64) -> (f64, f64) {
         let p = p.map(f64::from);
-        let mut total = 0.0;
+        let (mut total, mut bound) = (0.0, 0.0);
         let mut stack = if self.nodes.is_empty() { vec![] } else { vec![0] };
         while let Some(id) = stack.pop() {
             let node = &self.nodes[id];
             let r = sub(node.centre, p);
             let d = norm(r);
-            if d > BETA * node.radius {
+            let error = node.error_bound(d);
+            if error <= tolerance {
                 total += dot(node.area_vector, r) / (d * d * d);
+                bound += error;
                 continue;
             }
             match &node.content {
-                Content::Leaf(range) => {
-                    total += self.order[range.clone()]
-                        .iter()
-                        .map(|&t| solid_angle(&self.mesh, t, p))
-                        .sum::<f64>();
-                }
+                Content::Leaf(range) => total += self.exact_sum(range.clone(), p),
                 Content::Split(a, b) => stack.extend([*a, *b]),
             }
         }
-        total / (4.0 * std::f64::consts::PI)
+        (total / (4.0 * std::f64::consts::PI), bound)
     }
 
-    /// Whether `p` is inside by winding number (≥ ½).
+    /// Winding number around `p`, within 0.01 of [`winding_number`] where it is tested.
+    pub fn winding_number(&self, p: [f32; 3]) -> f64 {
+        self.estimate(p).0
+    }
+
+    fn exact_sum(&self, range: std::ops::Range<usize>, p: [f64; 3]) -> f64 {
+        self.order[range].iter().map(|&t| solid_angle(&self.mesh, t, p)).sum()
+    }
+
+    /// Whether `p` is inside by winding number (≥ ½), exactly: the estimate decides when its
+    /// error bound cannot reach ½, every triangle is summed otherwise.
     pub fn is_inside(&self, p: [f32; 3]) -> bool {
-        self.winding_number(p) >= 0.5
+        for tolerance in NODE_TOLERANCES {
+            let (w, bound) = self.estimate_within(p, tolerance);
+            if (w - 0.5).abs() > bound {
+                return w >= 0.5;
+            }
+        }
+        let total = self.exact_sum(0..self.order.len(), p.map(f64::from));
+        total / (4.0 * std::f64::consts::PI) >= 0.5
     }
 }
 
@@ -236,12 +279,15 @@ mod tests {
             for _ in 0..2000 {
                 let p: [f32; 3] = [0; 3].map(|_| rng.random_range(-0.15..0.15));
                 let exact = winding_number(mesh, p);
-                worst = worst.max((tree.winding_number(p) - exact).abs());
-                if (exact - 0.5).abs() > 0.02 {
-                    assert_eq!(tree.is_inside(p), exact >= 0.5, "{p:?}");
-                }
+                let (estimate, bound) = tree.estimate(p);
+                assert!(
+                    (estimate - exact).abs() <= bound + 1e-9,
+                    "{p:?}: {estimate} vs {exact} ± {bound}"
+                );
+                worst = worst.max((estimate - exact).abs());
+                assert_eq!(tree.is_inside(p), exact >= 0.5, "{p:?}");
             }
-            assert!(worst < 0.02, "{worst}");
+            assert!(worst < 0.01, "{worst}");
         }
     }
 }

@@ -18,8 +18,9 @@ pub mod summary;
 use std::collections::BTreeMap;
 
 use grasptta_geometry::neighbours::PointCloud;
-use grasptta_geometry::query::MeshQuery;
+use grasptta_geometry::query::{InsideTest, MeshQuery};
 use grasptta_geometry::{sampling, voxels, GeometryError, Mesh};
+use rayon::prelude::*;
 
 /// Parameters of the metrics, with the reference's values as defaults. As JSON, missing fields
 /// keep their defaults and unknown ones are refused.
@@ -28,6 +29,10 @@ use grasptta_geometry::{sampling, voxels, GeometryError, Mesh};
 pub struct MetricsConfig {
     /// Voxel pitch of the penetration volume, metres (0.5 cm).
     pub voxel_pitch_m: f32,
+    /// Where the surface volume's voxel grid lies: `bounding_box` (the default: the count does
+    /// not depend on where the object is) or `origin` (the reference's, to set numbers beside
+    /// the paper's).
+    pub surface_grid: voxels::SurfaceGrid,
     /// A point is in contact when its nearest neighbour in the other cloud is closer, metres (0.5 cm).
     pub contact_threshold_m: f32,
     /// A finger is in contact when one of its vertices is this close to the object, metres (4 mm).
@@ -44,6 +49,7 @@ impl Default for MetricsConfig {
     fn default() -> Self {
         MetricsConfig {
             voxel_pitch_m: 0.005,
+            surface_grid: voxels::SurfaceGrid::BoundingBox,
             contact_threshold_m: 0.005,
             finger_threshold_m: 0.004,
             object_points: 3000,
@@ -118,18 +124,66 @@ pub struct GraspMetrics {
     pub cmap_score: f64,
 }
 
-/// Sub-points per axis in a voxel that a surface passes through.
+/// Sub-points per axis in a voxel that a surface passes through (SUB³ = 64: one bit each).
 const SUB: usize = 4;
 
+/// Voxels per axis of one block of [`SolidGrid`], the unit it fills at a time.
+const BLOCK: usize = 8;
+
+/// What the object occupies of one voxel of [`SolidGrid`].
+#[derive(Debug)]
+enum Cell {
+    /// The voxel is entirely outside (its centre is farther than the half-diagonal h outside).
+    Outside,
+    /// The voxel is entirely inside (centre deeper than h).
+    Interior,
+    /// The surface passes within h of the centre: bit n is set when sub-point n is inside,
+    /// found the first time a hand reaches the voxel.
+    Boundary(std::sync::OnceLock<u64>),
+}
+
+/// Sub-point pairs of one voxel worth joining in [`MeshQuery::inside_of_groups`]: lattice
+/// neighbours, and each sub-point with the centre (index SUB³).
+fn sub_point_pairs() -> Vec<(usize, usize)> {
+    let id = |x: usize, y: usize, z: usize| x + SUB * (y + SUB * z);
+    let mut pairs = Vec::new();
+    for z in 0..SUB {
+        for y in 0..SUB {
+            for x in 0..SUB {
+                let n = id(x, y, z);
+                pairs.push((n, SUB * SUB * SUB));
+                if x + 1 < SUB {
+                    pairs.push((n, id(x + 1, y, z)));
+                }
+                if y + 1 < SUB {
+                    pairs.push((n, id(x, y + 1, z)));
+                }
+                if z + 1 < SUB {
+                    pairs.push((n, id(x, y, z + 1)));
+                }
+            }
+        }
+    }
+    pairs
+}
+
 /// The filled object on a voxel grid for the solid penetration volume: voxels entirely inside
-/// the object (centre deeper than the half-diagonal h), and voxels the object's surface passes
-/// through, each with those of its SUB³ sub-points that lie inside the object. A grasp then
-/// counts a voxel whole, not at all, or by its sub-points, according to the hand's signed
-/// distance at its centre — so neither surface is quantised to the pitch.
+/// the object, and voxels the object's surface passes through, each with those of its SUB³
+/// sub-points that lie inside the object. A grasp then counts a voxel whole, not at all, or by
+/// its sub-points, according to the hand's signed distance at its centre — so neither surface is
+/// quantised to the pitch.
+///
+/// Classifying a voxel costs a distance query and, near the surface, 64 inside tests (winding
+/// numbers on an open mesh), and a hand touches only part of an object: the grid is filled a
+/// block at a time where grasps reach, and a boundary voxel's sub-points when a hand reaches
+/// it, on first use, and kept for the object's later grasps.
 struct SolidGrid {
     pitch: f32,
-    interior: Vec<[f32; 3]>,
-    boundary: Vec<([f32; 3], Vec<[f32; 3]>)>,
+    /// Centre of voxel (0, 0, 0): the object's bounding-box corner, metres.
+    lo: [f32; 3],
+    dims: [usize; 3],
+    blocks: Vec<std::sync::OnceLock<Vec<Cell>>>,
+    sub_pairs: Vec<(usize, usize)>,
 }
 
 impl SolidGrid {
@@ -144,60 +198,154 @@ impl SolidGrid {
         })
     }
 
-    fn new(query: &MeshQuery, pitch: f32) -> Self {
-        let (lo, hi) = query.mesh().bounds();
-        let h = Self::half_diagonal(pitch);
+    fn new(object: &Mesh, pitch: f32) -> Self {
+        let (lo, hi) = object.bounds();
         let dims = [0, 1, 2].map(|k| ((hi[k] - lo[k]) / pitch).ceil() as usize + 1);
-        let mut interior = Vec::new();
-        let mut boundary = Vec::new();
-        for i in 0..dims[0] {
-            for j in 0..dims[1] {
-                for k in 0..dims[2] {
-                    let c = [i, j, k].map(|n| n as f32 + 0.5);
-                    let p = [0, 1, 2].map(|a| lo[a] + (c[a] - 0.5) * pitch);
-                    let sd = query.signed_distance(p);
-                    if sd < -h {
-                        interior.push(p);
-                    } else if sd <= h {
-                        let subs: Vec<[f32; 3]> = Self::sub_points(p, pitch).filter(|&q| query.is_inside(q)).collect();
-                        if !subs.is_empty() {
-                            boundary.push((p, subs));
-                        }
+        let blocks = dims.iter().map(|d| d.div_ceil(BLOCK)).product();
+        SolidGrid {
+            pitch,
+            lo,
+            dims,
+            blocks: (0..blocks).map(|_| std::sync::OnceLock::new()).collect(),
+            sub_pairs: sub_point_pairs(),
+        }
+    }
+
+    fn block_dims(&self) -> [usize; 3] {
+        self.dims.map(|d| d.div_ceil(BLOCK))
+    }
+
+    fn centre(&self, ix: [usize; 3]) -> [f32; 3] {
+        [0, 1, 2].map(|k| self.lo[k] + ix[k] as f32 * self.pitch)
+    }
+
+    /// The cells of block `b` (its BLOCK³ voxels, x fastest; voxels past the grid are outside).
+    fn fill_block(&self, query: &MeshQuery, b: [usize; 3]) -> Vec<Cell> {
+        let h = Self::half_diagonal(self.pitch);
+        (0..BLOCK * BLOCK * BLOCK)
+            .map(|n| {
+                let r = [n % BLOCK, (n / BLOCK) % BLOCK, n / (BLOCK * BLOCK)];
+                let ix = [0, 1, 2].map(|k| b[k] * BLOCK + r[k]);
+                if (0..3).any(|k| ix[k] >= self.dims[k]) {
+                    return Cell::Outside;
+                }
+                let sd = query.signed_distance(self.centre(ix));
+                if sd < -h {
+                    Cell::Interior
+                } else if sd > h {
+                    Cell::Outside
+                } else {
+                    Cell::Boundary(std::sync::OnceLock::new())
+                }
+            })
+            .collect()
+    }
+
+    /// Bit n set when sub-point n of the voxel centred at `p` is inside the object.
+    fn object_mask(&self, query: &MeshQuery, cell: &Cell, p: [f32; 3]) -> u64 {
+        match cell {
+            Cell::Outside => 0,
+            Cell::Interior => u64::MAX,
+            Cell::Boundary(mask) => *mask.get_or_init(|| {
+                Self::sub_points(p, self.pitch)
+                    .enumerate()
+                    .filter(|&(_, q)| query.is_inside(q))
+                    .fold(0u64, |m, (i, _)| m | 1 << i)
+            }),
+        }
+    }
+
+    /// The voxels whose centres lie in [lo, hi] (metres) and are not outside the object, as
+    /// (grid index, centre, cell); fills the blocks they fall in that are still empty, in
+    /// parallel.
+    fn cells_within(&self, query: &MeshQuery, lo: [f32; 3], hi: [f32; 3]) -> Vec<([usize; 3], [f32; 3], &Cell)> {
+        let first = [0, 1, 2].map(|k| ((lo[k] - self.lo[k]) / self.pitch).ceil().max(0.0) as usize);
+        let last = [0, 1, 2].map(|k| {
+            let i = ((hi[k] - self.lo[k]) / self.pitch).floor();
+            (i >= 0.0).then(|| (i as usize).min(self.dims[k] - 1))
+        });
+        let [Some(l0), Some(l1), Some(l2)] = last else {
+            return Vec::new();
+        };
+        let last = [l0, l1, l2];
+        if (0..3).any(|k| first[k] > last[k]) {
+            return Vec::new();
+        }
+        let bd = self.block_dims();
+        let block_id = |b: [usize; 3]| b[0] + bd[0] * (b[1] + bd[1] * b[2]);
+        let blocks: Vec<[usize; 3]> = (first[2] / BLOCK..=last[2] / BLOCK)
+            .flat_map(|z| (first[1] / BLOCK..=last[1] / BLOCK).map(move |y| (y, z)))
+            .flat_map(|(y, z)| (first[0] / BLOCK..=last[0] / BLOCK).map(move |x| [x, y, z]))
+            .collect();
+        blocks.par_iter().for_each(|&b| {
+            self.blocks[block_id(b)].get_or_init(|| self.fill_block(query, b));
+        });
+        let mut out = Vec::new();
+        for z in first[2]..=last[2] {
+            for y in first[1]..=last[1] {
+                for x in first[0]..=last[0] {
+                    let ix = [x, y, z];
+                    let (b, r) = (ix.map(|i| i / BLOCK), ix.map(|i| i % BLOCK));
+                    let cells = self.blocks[block_id(b)].get().expect("filled above");
+                    let cell = &cells[r[0] + BLOCK * (r[1] + BLOCK * r[2])];
+                    if !matches!(cell, Cell::Outside) {
+                        out.push((ix, self.centre(ix), cell));
                     }
                 }
             }
         }
-        SolidGrid {
-            pitch,
-            interior,
-            boundary,
-        }
+        out
     }
 
     /// Volume of the object inside `hand`, m³.
-    fn overlap(&self, hand: &MeshQuery) -> f64 {
+    fn overlap(&self, object: &MeshQuery, hand: &MeshQuery) -> f64 {
         let (pitch, h) = (self.pitch, Self::half_diagonal(self.pitch));
         let (lo, hi) = hand.mesh().bounds();
-        let near = |p: &[f32; 3]| (0..3).all(|k| p[k] >= lo[k] - h && p[k] <= hi[k] + h);
+        let cells = self.cells_within(object, lo.map(|x| x - h), hi.map(|x| x + h));
+        // The hand's side of every voxel centre, neighbours sharing one test where provable.
+        let centres: Vec<[f32; 3]> = cells.iter().map(|c| c.1).collect();
+        let distances: Vec<f32> = centres.par_iter().map(|&p| hand.closest_point(p).1).collect();
+        let slot: std::collections::HashMap<[usize; 3], usize> =
+            cells.iter().enumerate().map(|(i, c)| (c.0, i)).collect();
+        let pairs = cells.iter().enumerate().flat_map(|(i, c)| {
+            let slot = &slot;
+            (0..3).filter_map(move |k| {
+                let mut next = c.0;
+                next[k] += 1;
+                slot.get(&next).map(|&j| (i, j))
+            })
+        });
+        let inside = hand.inside_of_groups(&centres, &distances, pairs);
         let sub = (SUB * SUB * SUB) as f64;
-        let mut cells = 0.0;
-        for p in self.interior.iter().filter(|p| near(p)) {
-            let sd = hand.signed_distance(*p);
-            if sd < -h {
-                cells += 1.0;
-            } else if sd <= h {
-                cells += Self::sub_points(*p, pitch).filter(|&q| hand.is_inside(q)).count() as f64 / sub;
-            }
-        }
-        for (p, subs) in self.boundary.iter().filter(|(p, _)| near(p)) {
-            let sd = hand.signed_distance(*p);
-            if sd < -h {
-                cells += subs.len() as f64 / sub;
-            } else if sd <= h {
-                cells += subs.iter().filter(|&&q| hand.is_inside(q)).count() as f64 / sub;
-            }
-        }
-        cells * (pitch as f64).powi(3)
+        let volumes: Vec<f64> = (0..cells.len())
+            .into_par_iter()
+            .map(|i| {
+                let (_, p, cell) = cells[i];
+                let d = distances[i];
+                if d > h {
+                    return if inside[i] {
+                        self.object_mask(object, cell, p).count_ones() as f64 / sub
+                    } else {
+                        0.0
+                    };
+                }
+                // The hand's surface passes through the voxel: its sub-points one by one, the
+                // centre's answer shared where provable, then the object's for those in the hand.
+                let mut points: Vec<[f32; 3]> = Self::sub_points(p, pitch).collect();
+                let mut dist: Vec<f32> = points.iter().map(|&q| hand.closest_point(q).1).collect();
+                points.push(p);
+                dist.push(d);
+                let in_hand = hand.inside_of_groups(&points, &dist, self.sub_pairs.iter().copied());
+                let hand_mask = (0..SUB * SUB * SUB)
+                    .filter(|&n| in_hand[n])
+                    .fold(0u64, |m, n| m | 1 << n);
+                if hand_mask == 0 {
+                    return 0.0;
+                }
+                (hand_mask & self.object_mask(object, cell, p)).count_ones() as f64 / sub
+            })
+            .collect();
+        volumes.iter().sum::<f64>() * (pitch as f64).powi(3)
     }
 }
 
@@ -220,8 +368,8 @@ impl ObjectContext {
             reason: format!("metrics configuration: {reason}"),
         })?;
         let query = MeshQuery::new(object)?;
-        let solid = SolidGrid::new(&query, config.voxel_pitch_m);
-        let surface_voxels = voxels::surface(object, config.voxel_pitch_m);
+        let solid = SolidGrid::new(object, config.voxel_pitch_m);
+        let surface_voxels = voxels::surface(object, config.voxel_pitch_m, config.surface_grid);
         let points = sampling::sample_surface(object, config.object_points, config.seed).points;
         let point_cloud = PointCloud::new(&points);
         let decomposition = simulation::decompose(object, &config.simulation);
@@ -259,13 +407,24 @@ impl ObjectContext {
             }
             vertex_dist.push(if inside { 0.0 } else { d });
         }
-        // Volumes: object voxel centres inside the hand.
-        let hand_query = MeshQuery::new(hand)?;
-        let inside_count = |v: &voxels::Voxels| v.centres.iter().filter(|&&p| hand_query.is_inside(p)).count();
+        // Volumes: object voxel centres inside the hand. A posed hand crosses itself (fingers
+        // pressed together, skin folded inside out at bent joints), where a pseudo-normal test
+        // calls points outside it inside: its inside test is the winding number.
+        let hand_query = MeshQuery::with_inside_test(hand, InsideTest::WindingNumber)?;
+        // Nothing outside the hand's bounding box is inside it (seen from there the whole
+        // surface lies in a half-space, a winding number below ½).
+        let (hand_lo, hand_hi) = hand.bounds();
+        let in_box = |p: &[f32; 3]| (0..3).all(|k| p[k] >= hand_lo[k] && p[k] <= hand_hi[k]);
+        let inside_count = |v: &voxels::Voxels| {
+            v.centres
+                .par_iter()
+                .filter(|p| in_box(p) && hand_query.is_inside(**p))
+                .count()
+        };
         let cm3 = |n: usize| n as f64 * (c.voxel_pitch_m as f64).powi(3) * 1e6;
         let volume = PenetrationVolume {
             surface: cm3(inside_count(&self.surface_voxels)),
-            solid: self.solid.overlap(&hand_query) * 1e6,
+            solid: self.solid.overlap(&self.query, &hand_query) * 1e6,
         };
         // Contact statistics between the object sample and the hand vertices.
         let hand_cloud = PointCloud::new(&hand.vertices);
