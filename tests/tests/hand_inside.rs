@@ -94,7 +94,7 @@ fn signed_crossings(mesh: &Mesh, p: [f64; 3], dir: [f64; 3]) -> Option<i32> {
         if u < -margin || v < -margin || u + v > 1.0 + margin || t <= 0.0 {
             continue;
         }
-        if u < margin || v < margin || u + v > 1.0 - margin {
+        if u < margin || v < margin || u + v > 1.0 - margin || t < 1e-9 {
             return None;
         }
         count += if dot(cross(e1, e2), dir) > 0.0 { 1 } else { -1 };
@@ -188,5 +188,68 @@ fn a_crossing_hand_near_an_object_but_not_touching_it_penetrates_by_exactly_noth
         assert_eq!(m.penetration_volume_cm3.solid, 0.0, "{c:?} gap {gap}: {m:?}");
         assert_eq!(m.penetration_depth_cm, 0.0, "{c:?} gap {gap}: {m:?}");
         tried += 1;
+    }
+}
+
+#[test]
+fn lattice_winding_numbers_of_a_crossing_hand_are_the_brute_force_ones() {
+    // The metrics' fast path: winding numbers carried along a lattice by segment crossings.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+    for (name, pose) in crossing_poses() {
+        let hand = posed_hand(&pose);
+        let query = MeshQuery::with_inside_test(&hand, InsideTest::WindingNumber).unwrap();
+        let (lo, hi) = hand.bounds();
+        let pitch = 0.004;
+        // Off the bounds' planes, where the wrist's flat cap lies.
+        let lo = lo.map(|x| x - 0.37 * pitch);
+        let dims = [0, 1, 2].map(|k| ((hi[k] - lo[k]) / pitch) as usize + 1);
+        let index = |i: usize, j: usize, k: usize| i + dims[0] * (j + dims[1] * k);
+        let mut points = Vec::new();
+        let mut pairs = Vec::new();
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    points.push([
+                        lo[0] + i as f32 * pitch,
+                        lo[1] + j as f32 * pitch,
+                        lo[2] + k as f32 * pitch,
+                    ]);
+                    if i + 1 < dims[0] {
+                        pairs.push((index(i, j, k), index(i + 1, j, k)));
+                    }
+                    if j + 1 < dims[1] {
+                        pairs.push((index(i, j, k), index(i, j + 1, k)));
+                    }
+                    if k + 1 < dims[2] {
+                        pairs.push((index(i, j, k), index(i, j, k + 1)));
+                    }
+                }
+            }
+        }
+        let windings = query.closed_windings(&points, &pairs).expect("the hand is closed");
+        let (mut checked, mut twice) = (0, 0);
+        for (i, &p) in points.iter().enumerate() {
+            // Every 7th point against the brute force, and a sub-point beside each from it.
+            if i % 7 != 0 {
+                continue;
+            }
+            if let Some(w) = brute_winding(&hand, p, &mut rng) {
+                assert_eq!(windings[i], i64::from(w), "{name}: {p:?}");
+                checked += 1;
+                twice += usize::from(w >= 2);
+            }
+            let q = [0, 1, 2].map(|k| p[k] + rng.random_range(-0.5..0.5) * pitch);
+            if let Some(w) = brute_winding(&hand, q, &mut rng) {
+                assert_eq!(
+                    query.closed_winding_from(p, windings[i], q),
+                    i64::from(w),
+                    "{name}: {q:?}"
+                );
+            }
+        }
+        assert!(
+            checked > 500 && twice > 0,
+            "{name}: {checked} checked, {twice} inside two parts"
+        );
     }
 }

@@ -176,3 +176,35 @@ fn metrics_on_the_open_mug_match_brute_force_and_its_physics() {
     let stand = ctx.evaluate(&floor, None).unwrap().simulation_displacement_cm;
     assert!(stand < 0.1, "{stand} cm");
 }
+
+/// The origin-anchored surface grid counts exactly the voxels of the reference's voxeliser
+/// (trimesh 3.9's `voxelized`, tests/fixtures/voxels/make_fixture.py), at two pitches and two
+/// placements; the bounding-box grid does not move with the object.
+#[test]
+fn the_origin_surface_grid_is_the_reference_voxelisers() {
+    use grasptta_geometry::voxels::{surface, SurfaceGrid};
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/voxels/trimesh_voxels.json");
+    let fixture: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let mut moved_counts = Vec::new();
+    for c in fixture["counts"].as_array().unwrap() {
+        let mut mesh = object(c["object"].as_str().unwrap());
+        let shift: Vec<f64> = serde_json::from_value(c["shift_m"].clone()).unwrap();
+        for v in &mut mesh.vertices {
+            for k in 0..3 {
+                v[k] = (v[k] as f64 + shift[k]) as f32;
+            }
+        }
+        let pitch = c["pitch_m"].as_f64().unwrap() as f32;
+        let expected = c["voxels"].as_u64().unwrap() as usize;
+        assert_eq!(
+            surface(&mesh, pitch, SurfaceGrid::Origin).centres.len(),
+            expected,
+            "{c}"
+        );
+        moved_counts.push(surface(&mesh, pitch, SurfaceGrid::BoundingBox).centres.len());
+    }
+    // Fixture rows come in (unmoved, moved) pairs.
+    for pair in moved_counts.chunks(2) {
+        assert_eq!(pair[0], pair[1]);
+    }
+}

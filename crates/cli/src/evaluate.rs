@@ -434,12 +434,13 @@ fn print_table(r: &Report) {
     for g in &r.grasps {
         let m = &g.metrics;
         println!(
-            "| {} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {:.1} | {} | {:.1} |",
+            "| {} | {:.2} | {:.2} | {:.2} | {:.2}{} | {} | {:.1} | {} | {:.1} |",
             g.file,
             m.penetration_depth_cm,
             m.penetration_volume_cm3.surface,
             m.penetration_volume_cm3.solid,
             m.simulation_displacement_cm,
+            if m.simulation_disputed { " *" } else { "" },
             if m.contact { "yes" } else { "no" },
             m.object_contact_pct,
             m.fingers_in_contact
@@ -465,6 +466,13 @@ fn print_table(r: &Report) {
             s.fingers_in_contact.map(|f| format!("{:.1}", f.mean)).unwrap_or_else(|| "–".into()),
             s.cmap_score.mean
         );
+        let disputed = r.grasps.iter().filter(|g| g.metrics.simulation_disputed).count();
+        if disputed > 0 {
+            println!(
+                "\n* {disputed} grasp(s) penetrate deeper than {} cm: how far the simulation pushes hand and object apart decides their displacement, and physics engines disagree there.",
+                100.0 * r.config.disputed_depth_m
+            );
+        }
         if let Some(d) = &s.diversity {
             println!(
                 "\nDiversity (k-means on 21 joints, k = {}): entropy {:.2}, cluster size {:.2} cm",

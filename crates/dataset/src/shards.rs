@@ -645,6 +645,9 @@ pub fn read_shard(path: &Path) -> Result<Vec<Grasp>, DataError> {
                         solid: m("metric.penetration_volume_solid_cm3"),
                     },
                     simulation_displacement_cm: m("metric.simulation_displacement_cm"),
+                    // Not stored: it follows from the depth with the default threshold.
+                    simulation_disputed: m("metric.penetration_depth_cm")
+                        > 100.0 * f64::from(grasptta_metrics::MetricsConfig::default().disputed_depth_m),
                     contact: contact[i] == 1,
                     object_contact_pct: m("metric.object_contact_pct"),
                     hand_contact_pct: m("metric.hand_contact_pct"),
@@ -683,6 +686,7 @@ mod tests {
                     solid: r(0.75 + seed as f32),
                 },
                 simulation_displacement_cm: r(1.1),
+                simulation_disputed: false,
                 contact: seed.is_multiple_of(2),
                 object_contact_pct: r(12.5),
                 hand_contact_pct: r(3.25),

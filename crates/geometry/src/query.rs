@@ -12,6 +12,7 @@ use parry3d::math::Vector;
 use parry3d::query::PointQuery;
 use parry3d::shape::{TriMesh, TriMeshFlags};
 
+use crate::winding::{cross, dot, norm, sub};
 use crate::{topology, winding, GeometryError, Mesh};
 
 /// How [`MeshQuery::is_inside`] decides.
@@ -109,48 +110,109 @@ impl MeshQuery {
         ((proj.point - q).length(), inside)
     }
 
-    /// Inside tests of many points that share answers where that is provable: `distances` are
-    /// the points' distances to the surface and `pairs` the pairs worth joining. On a closed
-    /// mesh (crossing itself or not) the winding number changes only across the surface, and a
-    /// pair closer than the sum of its distances is joined by a segment that never meets it, so
-    /// both points get the answer of one test per joined group. Elsewhere (open meshes, where
-    /// the winding number also changes through holes, and the cheap pseudo-normal test) every
-    /// point is tested.
-    pub fn inside_of_groups(
-        &self,
-        points: &[[f32; 3]],
-        distances: &[f32],
-        pairs: impl IntoIterator<Item = (usize, usize)>,
-    ) -> Vec<bool> {
-        if !self.closed_winding {
-            return points.iter().map(|&p| self.is_inside(p)).collect();
+    /// The winding numbers of points joined by `pairs` (a lattice's neighbours), when the mesh is
+    /// closed and oriented and its test is the winding number; `None` otherwise. On such a mesh
+    /// the winding number is an integer that changes by one where a segment crosses the surface
+    /// (down where it leaves through a face's front), so one winding number per connected group
+    /// and the signed crossings of each joining segment give them all exactly. A segment that
+    /// passes too close to an edge or vertex to count reliably is not used: its far end gets
+    /// a winding number of its own.
+    pub fn closed_windings(&self, points: &[[f32; 3]], pairs: &[(usize, usize)]) -> Option<Vec<i64>> {
+        let tree = self.winding.as_ref().filter(|_| self.closed_winding)?;
+        let mut next: Vec<Vec<usize>> = vec![Vec::new(); points.len()];
+        for &(a, b) in pairs {
+            next[a].push(b);
+            next[b].push(a);
         }
-        let mut parent: Vec<usize> = (0..points.len()).collect();
-        fn root(parent: &mut [usize], mut i: usize) -> usize {
-            while parent[i] != i {
-                parent[i] = parent[parent[i]];
-                i = parent[i];
+        let mut winding: Vec<Option<i64>> = vec![None; points.len()];
+        let mut queue = std::collections::VecDeque::new();
+        for start in 0..points.len() {
+            if winding[start].is_some() {
+                continue;
             }
-            i
-        }
-        for (a, b) in pairs {
-            let gap = (0..3)
-                .map(|k| (points[a][k] - points[b][k]).powi(2))
-                .sum::<f32>()
-                .sqrt();
-            // A margin well above f32 rounding of the distances.
-            if gap < (distances[a] + distances[b]) * (1.0 - 1e-4) - 1e-7 {
-                let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
-                parent[ra] = rb;
+            winding[start] = Some(tree.closed_winding(points[start]));
+            queue.push_back(start);
+            while let Some(i) = queue.pop_front() {
+                let w = winding[i].expect("set before queued");
+                for &j in &next[i] {
+                    if winding[j].is_none() {
+                        if let Some(c) = self.segment_crossings(points[i], points[j]) {
+                            winding[j] = Some(w - c);
+                            queue.push_back(j);
+                        }
+                    }
+                }
             }
         }
-        let mut answer: Vec<Option<bool>> = vec![None; points.len()];
-        (0..points.len())
-            .map(|i| {
-                let r = root(&mut parent, i);
-                *answer[r].get_or_insert_with(|| self.is_inside(points[r]))
-            })
-            .collect()
+        Some(winding.into_iter().map(|w| w.expect("every point reached")).collect())
+    }
+
+    /// The winding number at `to` of a closed mesh (see [`MeshQuery::closed_windings`]) from
+    /// the one at `from`, by the crossings of the segment between them, or by its own test
+    /// when they cannot be counted reliably. Meaningful only where `closed_windings` is `Some`.
+    pub fn closed_winding_from(&self, from: [f32; 3], winding: i64, to: [f32; 3]) -> i64 {
+        match self.segment_crossings(from, to) {
+            Some(c) => winding - c,
+            None => self.winding.as_ref().map_or(0, |t| t.closed_winding(to)),
+        }
+    }
+
+    /// Signed crossings of the segment a → b with the surface: +1 for each face it leaves
+    /// through its front (the side its counter-clockwise normal points to), −1 for each it
+    /// enters. `None` when the segment passes within a relative 1e-7 of a triangle's edge, starts
+    /// or ends on the surface, or lies almost in a triangle's plane: counts there depend on
+    /// rounding.
+    pub fn segment_crossings(&self, a: [f32; 3], b: [f32; 3]) -> Option<i64> {
+        let lo = Vector::new(a[0].min(b[0]), a[1].min(b[1]), a[2].min(b[2]));
+        let hi = Vector::new(a[0].max(b[0]), a[1].max(b[1]), a[2].max(b[2]));
+        let pad = Vector::splat(1e-6);
+        let aabb = parry3d::bounding_volume::Aabb::new(lo - pad, hi + pad);
+        let o = a.map(f64::from);
+        let d = [0, 1, 2].map(|k| b[k] as f64 - o[k]);
+        let mut count = 0;
+        for t in self.trimesh.bvh().intersect_aabb(&aabb) {
+            let tri = self.trimesh.triangle(t);
+            let [p0, p1, p2] = [tri.a, tri.b, tri.c].map(|v| [v.x as f64, v.y as f64, v.z as f64]);
+            let (e1, e2) = (sub(p1, p0), sub(p2, p0));
+            let h = cross(d, e2);
+            let det = dot(e1, h);
+            let scale = norm(e1) * norm(e2) * norm(d);
+            const EPS: f64 = 1e-7;
+            if det.abs() <= EPS * scale {
+                // Nearly parallel: a crossing cannot be told from a graze.
+                let s = sub(o, p0);
+                let n = cross(e1, e2);
+                let (da, db) = (dot(s, n), dot(sub([b[0], b[1], b[2]].map(f64::from), p0), n));
+                if da * db <= 0.0 {
+                    return None;
+                }
+                continue;
+            }
+            let s = sub(o, p0);
+            let (u, q) = (dot(s, h) / det, cross(s, e1));
+            let v = dot(d, q) / det;
+            let tt = dot(e2, q) / det;
+            let outside = u < -EPS || v < -EPS || u + v > 1.0 + EPS || !(-EPS..=1.0 + EPS).contains(&tt);
+            if outside {
+                continue;
+            }
+            let clear = u > EPS && v > EPS && u + v < 1.0 - EPS && tt > EPS && tt < 1.0 - EPS;
+            if !clear {
+                return None;
+            }
+            count += if dot(cross(e1, e2), d) > 0.0 { 1 } else { -1 };
+        }
+        Some(count)
+    }
+
+    /// Whether the surface may pass through the axis-aligned box of centre `c` and half-edge
+    /// `half` (metres): some triangle's bounding box meets it. `false` proves the box free of
+    /// the surface.
+    pub fn may_cross_box(&self, c: [f32; 3], half: f32) -> bool {
+        let c = Vector::new(c[0], c[1], c[2]);
+        let aabb = parry3d::bounding_volume::Aabb::from_half_extents(c, Vector::splat(half * (1.0 + 1e-4)));
+        let hit = self.trimesh.bvh().intersect_aabb(&aabb).next().is_some();
+        hit
     }
 
     /// Signed distance to the surface, metres: negative inside.
@@ -199,6 +261,30 @@ mod tests {
         assert!((q.signed_distance([1.3, 1.4, 1.0]) - 0.5).abs() < 1e-6);
         let (c, _) = q.closest_point([0.5, 0.5, 1.3]);
         assert!((c[2] - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn segments_count_the_faces_they_cross_with_their_direction() {
+        let cube = crate::io::tests::cube_mesh();
+        let q = MeshQuery::with_inside_test(&cube, InsideTest::WindingNumber).unwrap();
+        // Leaving through the front of x = 1, entering through it, passing through, staying.
+        assert_eq!(q.segment_crossings([0.5, 0.4, 0.3], [1.5, 0.4, 0.3]), Some(1));
+        assert_eq!(q.segment_crossings([1.5, 0.4, 0.3], [0.5, 0.4, 0.3]), Some(-1));
+        assert_eq!(q.segment_crossings([-0.5, 0.4, 0.3], [1.5, 0.45, 0.35]), Some(0));
+        assert_eq!(q.segment_crossings([0.2, 0.4, 0.3], [0.8, 0.6, 0.7]), Some(0));
+        // Through an edge, or ending on a face: not counted.
+        assert_eq!(q.segment_crossings([0.5, 0.5, 0.5], [1.5, 1.5, 0.5]), None);
+        assert_eq!(q.segment_crossings([0.5, 0.5, 0.5], [1.0, 0.5, 0.5]), None);
+        // Along a lattice through the cube: 1 inside, 0 outside.
+        let points: Vec<[f32; 3]> = (0..12).map(|i| [-0.45 + 0.2 * i as f32, 0.3, 0.6]).collect();
+        let pairs: Vec<(usize, usize)> = (0..11).map(|i| (i, i + 1)).collect();
+        let w = q.closed_windings(&points, &pairs).unwrap();
+        for (p, w) in points.iter().zip(w) {
+            assert_eq!(w, i64::from((0.0..=1.0).contains(&p[0])), "{p:?}");
+        }
+        // The pseudo-normal test has no winding numbers to share.
+        let pn = MeshQuery::new(&cube).unwrap();
+        assert!(pn.closed_windings(&points, &pairs).is_none());
     }
 
     #[test]

@@ -207,6 +207,19 @@ impl WindingTree {
         self.order[range].iter().map(|&t| solid_angle(&self.mesh, t, p)).sum()
     }
 
+    /// The winding number around `p` of a closed, oriented mesh, where it is an integer: the
+    /// estimate rounded when its bound is below ½, every triangle summed otherwise.
+    pub fn closed_winding(&self, p: [f32; 3]) -> i64 {
+        for tolerance in NODE_TOLERANCES {
+            let (w, bound) = self.estimate_within(p, tolerance);
+            // Only one integer lies within the bound of the estimate (a margin for rounding).
+            if bound < 0.49 {
+                return w.round() as i64;
+            }
+        }
+        (self.exact_sum(0..self.order.len(), p.map(f64::from)) / (4.0 * std::f64::consts::PI)).round() as i64
+    }
+
     /// Whether `p` is inside by winding number (≥ ½), exactly: the estimate decides when its
     /// error bound cannot reach ½, every triangle is summed otherwise.
     pub fn is_inside(&self, p: [f32; 3]) -> bool {
@@ -221,20 +234,20 @@ impl WindingTree {
     }
 }
 
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+pub(crate) fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [
         a[1] * b[2] - a[2] * b[1],
         a[2] * b[0] - a[0] * b[2],
         a[0] * b[1] - a[1] * b[0],
     ]
 }
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
-fn norm(a: [f64; 3]) -> f64 {
+pub(crate) fn norm(a: [f64; 3]) -> f64 {
     dot(a, a).sqrt()
 }
 

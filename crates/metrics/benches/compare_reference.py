@@ -9,6 +9,7 @@ time per grasp of each (object work included once per object).
 
 import argparse
 import json
+import os
 
 import numpy as np
 
@@ -27,7 +28,7 @@ def main():
         ref = json.load(open(ref_path))
         by_file = {g["file"]: g for g in ref["grasps"]}
         for g in ours["grasps"]:
-            r = by_file[g["file"]]
+            r = by_file[os.path.basename(g["file"])]
             rows["depth_cm"][0].append(g["penetration_depth_cm"])
             rows["depth_cm"][1].append(r["depth_cm"])
             rows["volume_cm3"][0].append(g["penetration_volume_cm3"]["surface"])

@@ -62,11 +62,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let t = Instant::now();
         let _ = ObjectContext::new(&mesh, config.clone())?;
         let t_all = t.elapsed().as_secs_f64();
+        let origin = voxels::surface(&mesh, config.voxel_pitch_m, voxels::SurfaceGrid::Origin);
         println!(
-            "{path} ×{k}: {} triangles, {:?}, {} surface voxels | query {t_query:.3} s, surface {t_surface:.3} s, sample {t_sample:.3} s, decompose {t_decompose:.3} s, whole context {t_all:.3} s",
+            "{path} ×{k}: {} triangles, {:?}, {} surface voxels ({} on the origin grid) | query {t_query:.3} s, surface {t_surface:.3} s, sample {t_sample:.3} s, decompose {t_decompose:.3} s, whole context {t_all:.3} s",
             mesh.triangles.len(),
             query.inside_test(),
             surface.centres.len(),
+            origin.centres.len(),
         );
     }
     Ok(())

@@ -43,6 +43,8 @@ pub struct MetricsConfig {
     pub seed: u64,
     /// The physics of the simulation displacement.
     pub simulation: simulation::SimulationConfig,
+    /// Penetration depth beyond which a grasp's displacement is marked disputed, metres (5 mm).
+    pub disputed_depth_m: f32,
 }
 
 impl Default for MetricsConfig {
@@ -55,6 +57,7 @@ impl Default for MetricsConfig {
             object_points: 3000,
             seed: 0,
             simulation: simulation::SimulationConfig::default(),
+            disputed_depth_m: 0.005,
         }
     }
 }
@@ -67,6 +70,7 @@ impl MetricsConfig {
             ("voxel_pitch_m", self.voxel_pitch_m),
             ("contact_threshold_m", self.contact_threshold_m),
             ("finger_threshold_m", self.finger_threshold_m),
+            ("disputed_depth_m", self.disputed_depth_m),
             ("simulation.dt", s.dt),
             ("simulation.contact_prediction_m", s.contact_prediction_m),
         ];
@@ -110,6 +114,11 @@ pub struct GraspMetrics {
     pub penetration_volume_cm3: PenetrationVolume,
     /// How far the object's centre of mass moves in the simulation with the hand fixed, cm.
     pub simulation_displacement_cm: f64,
+    /// The hand penetrates deeper than [`MetricsConfig::disputed_depth_m`]: engines then push
+    /// hand and object apart each in its own way, and the displacement is not comparable
+    /// (rapier and PyBullet correlate at 0.15 per grasp there, 0.75 below 5 mm; docs/metrics.md).
+    #[serde(default)]
+    pub simulation_disputed: bool,
     /// Whether hand and object touch (a contact within the threshold, or penetration).
     pub contact: bool,
     /// Object surface points within the contact threshold of a hand vertex, %.
@@ -142,29 +151,55 @@ enum Cell {
     Boundary(std::sync::OnceLock<u64>),
 }
 
-/// Sub-point pairs of one voxel worth joining in [`MeshQuery::inside_of_groups`]: lattice
-/// neighbours, and each sub-point with the centre (index SUB³).
-fn sub_point_pairs() -> Vec<(usize, usize)> {
-    let id = |x: usize, y: usize, z: usize| x + SUB * (y + SUB * z);
-    let mut pairs = Vec::new();
-    for z in 0..SUB {
-        for y in 0..SUB {
-            for x in 0..SUB {
-                let n = id(x, y, z);
-                pairs.push((n, SUB * SUB * SUB));
-                if x + 1 < SUB {
-                    pairs.push((n, id(x + 1, y, z)));
-                }
-                if y + 1 < SUB {
-                    pairs.push((n, id(x, y + 1, z)));
-                }
-                if z + 1 < SUB {
-                    pairs.push((n, id(x, y, z + 1)));
-                }
-            }
+/// Inside tests of the hand at points of a lattice of spacing `pitch` (voxel centres). On a
+/// closed hand they are integer winding numbers shared along the lattice
+/// ([`MeshQuery::closed_windings`]), else one test per point.
+fn lattice_insides(hand: &MeshQuery, points: &[[f32; 3]], pitch: f32) -> HandSides {
+    let Some(&origin) = points.first() else {
+        return HandSides::Tested(Vec::new());
+    };
+    let key = |p: &[f32; 3]| [0, 1, 2].map(|k| ((p[k] - origin[k]) / pitch).round() as i64);
+    let slot: std::collections::HashMap<[i64; 3], usize> =
+        points.iter().enumerate().map(|(i, p)| (key(p), i)).collect();
+    let pairs: Vec<(usize, usize)> = points
+        .iter()
+        .enumerate()
+        .flat_map(|(i, p)| {
+            let (slot, here) = (&slot, key(p));
+            (0..3).filter_map(move |k| {
+                let mut next = here;
+                next[k] += 1;
+                slot.get(&next).map(|&j| (i, j))
+            })
+        })
+        .collect();
+    match hand.closed_windings(points, &pairs) {
+        Some(w) => HandSides::Windings(w),
+        None => HandSides::Tested(points.par_iter().map(|&p| hand.is_inside(p)).collect()),
+    }
+}
+
+/// The hand's side of points: winding numbers (closed hand) or inside tests.
+enum HandSides {
+    Windings(Vec<i64>),
+    Tested(Vec<bool>),
+}
+
+impl HandSides {
+    fn inside(&self, i: usize) -> bool {
+        match self {
+            HandSides::Windings(w) => w[i] >= 1,
+            HandSides::Tested(t) => t[i],
         }
     }
-    pairs
+
+    /// Whether `q`, near point `i` (`from`), is inside the hand.
+    fn inside_near(&self, hand: &MeshQuery, i: usize, from: [f32; 3], q: [f32; 3]) -> bool {
+        match self {
+            HandSides::Windings(w) => hand.closed_winding_from(from, w[i], q) >= 1,
+            HandSides::Tested(_) => hand.is_inside(q),
+        }
+    }
 }
 
 /// The filled object on a voxel grid for the solid penetration volume: voxels entirely inside
@@ -183,7 +218,6 @@ struct SolidGrid {
     lo: [f32; 3],
     dims: [usize; 3],
     blocks: Vec<std::sync::OnceLock<Vec<Cell>>>,
-    sub_pairs: Vec<(usize, usize)>,
 }
 
 impl SolidGrid {
@@ -207,7 +241,6 @@ impl SolidGrid {
             lo,
             dims,
             blocks: (0..blocks).map(|_| std::sync::OnceLock::new()).collect(),
-            sub_pairs: sub_point_pairs(),
         }
     }
 
@@ -256,9 +289,8 @@ impl SolidGrid {
     }
 
     /// The voxels whose centres lie in [lo, hi] (metres) and are not outside the object, as
-    /// (grid index, centre, cell); fills the blocks they fall in that are still empty, in
-    /// parallel.
-    fn cells_within(&self, query: &MeshQuery, lo: [f32; 3], hi: [f32; 3]) -> Vec<([usize; 3], [f32; 3], &Cell)> {
+    /// (centre, cell); fills the blocks they fall in that are still empty, in parallel.
+    fn cells_within(&self, query: &MeshQuery, lo: [f32; 3], hi: [f32; 3]) -> Vec<([f32; 3], &Cell)> {
         let first = [0, 1, 2].map(|k| ((lo[k] - self.lo[k]) / self.pitch).ceil().max(0.0) as usize);
         let last = [0, 1, 2].map(|k| {
             let i = ((hi[k] - self.lo[k]) / self.pitch).floor();
@@ -289,7 +321,7 @@ impl SolidGrid {
                     let cells = self.blocks[block_id(b)].get().expect("filled above");
                     let cell = &cells[r[0] + BLOCK * (r[1] + BLOCK * r[2])];
                     if !matches!(cell, Cell::Outside) {
-                        out.push((ix, self.centre(ix), cell));
+                        out.push((self.centre(ix), cell));
                     }
                 }
             }
@@ -302,43 +334,27 @@ impl SolidGrid {
         let (pitch, h) = (self.pitch, Self::half_diagonal(self.pitch));
         let (lo, hi) = hand.mesh().bounds();
         let cells = self.cells_within(object, lo.map(|x| x - h), hi.map(|x| x + h));
-        // The hand's side of every voxel centre, neighbours sharing one test where provable.
-        let centres: Vec<[f32; 3]> = cells.iter().map(|c| c.1).collect();
-        let distances: Vec<f32> = centres.par_iter().map(|&p| hand.closest_point(p).1).collect();
-        let slot: std::collections::HashMap<[usize; 3], usize> =
-            cells.iter().enumerate().map(|(i, c)| (c.0, i)).collect();
-        let pairs = cells.iter().enumerate().flat_map(|(i, c)| {
-            let slot = &slot;
-            (0..3).filter_map(move |k| {
-                let mut next = c.0;
-                next[k] += 1;
-                slot.get(&next).map(|&j| (i, j))
-            })
-        });
-        let inside = hand.inside_of_groups(&centres, &distances, pairs);
+        let centres: Vec<[f32; 3]> = cells.iter().map(|c| c.0).collect();
+        let sides = lattice_insides(hand, &centres, pitch);
         let sub = (SUB * SUB * SUB) as f64;
         let volumes: Vec<f64> = (0..cells.len())
             .into_par_iter()
             .map(|i| {
-                let (_, p, cell) = cells[i];
-                let d = distances[i];
-                if d > h {
-                    return if inside[i] {
+                let (p, cell) = cells[i];
+                if !hand.may_cross_box(p, 0.5 * pitch) {
+                    // No hand surface in the voxel: all of it is on its centre's side.
+                    return if sides.inside(i) {
                         self.object_mask(object, cell, p).count_ones() as f64 / sub
                     } else {
                         0.0
                     };
                 }
-                // The hand's surface passes through the voxel: its sub-points one by one, the
-                // centre's answer shared where provable, then the object's for those in the hand.
-                let mut points: Vec<[f32; 3]> = Self::sub_points(p, pitch).collect();
-                let mut dist: Vec<f32> = points.iter().map(|&q| hand.closest_point(q).1).collect();
-                points.push(p);
-                dist.push(d);
-                let in_hand = hand.inside_of_groups(&points, &dist, self.sub_pairs.iter().copied());
-                let hand_mask = (0..SUB * SUB * SUB)
-                    .filter(|&n| in_hand[n])
-                    .fold(0u64, |m, n| m | 1 << n);
+                // The hand's surface may pass through the voxel: its sub-points, then the
+                // object's for those in the hand.
+                let hand_mask = Self::sub_points(p, pitch)
+                    .enumerate()
+                    .filter(|&(_, q)| sides.inside_near(hand, i, p, q))
+                    .fold(0u64, |m, (n, _)| m | 1 << n);
                 if hand_mask == 0 {
                     return 0.0;
                 }
@@ -416,10 +432,9 @@ impl ObjectContext {
         let (hand_lo, hand_hi) = hand.bounds();
         let in_box = |p: &[f32; 3]| (0..3).all(|k| p[k] >= hand_lo[k] && p[k] <= hand_hi[k]);
         let inside_count = |v: &voxels::Voxels| {
-            v.centres
-                .par_iter()
-                .filter(|p| in_box(p) && hand_query.is_inside(**p))
-                .count()
+            let near: Vec<[f32; 3]> = v.centres.iter().copied().filter(|p| in_box(p)).collect();
+            let sides = lattice_insides(&hand_query, &near, v.pitch);
+            (0..near.len()).filter(|&i| sides.inside(i)).count()
         };
         let cm3 = |n: usize| n as f64 * (c.voxel_pitch_m as f64).powi(3) * 1e6;
         let volume = PenetrationVolume {
@@ -457,6 +472,7 @@ impl ObjectContext {
             penetration_depth_cm: 100.0 * depth as f64,
             penetration_volume_cm3: volume,
             simulation_displacement_cm: simulation::displacement_cm(&self.decomposition, hand, &c.simulation),
+            simulation_disputed: depth > c.disputed_depth_m,
             contact: object_in_contact > 0 || depth > 0.0,
             object_contact_pct: 100.0 * object_in_contact as f64 / self.points.len() as f64,
             hand_contact_pct: 100.0 * hand_in_contact as f64 / hand.vertices.len() as f64,
@@ -490,6 +506,7 @@ mod tests {
                 m.penetration_depth_cm
             );
             assert!(m.contact);
+            assert_eq!(m.simulation_disputed, d > 0.005, "d = {d}");
             assert_eq!(m.fingers_in_contact, None);
         }
         let away = uv_sphere([0.0, 0.0, 0.05], 0.03, 16, 32);

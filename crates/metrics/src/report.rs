@@ -13,12 +13,13 @@ use crate::GraspMetrics;
 
 /// Per-grasp CSV columns: the JSON field names, with the volume split in two and the finger
 /// names joined by `;`.
-const GRASP_COLUMNS: [&str; 11] = [
+const GRASP_COLUMNS: [&str; 12] = [
     "grasp",
     "penetration_depth_cm",
     "penetration_volume_surface_cm3",
     "penetration_volume_solid_cm3",
     "simulation_displacement_cm",
+    "simulation_disputed",
     "contact",
     "object_contact_pct",
     "hand_contact_pct",
@@ -46,6 +47,7 @@ pub fn grasps_csv(grasps: &[(String, GraspMetrics)]) -> String {
             m.penetration_volume_cm3.surface.to_string(),
             m.penetration_volume_cm3.solid.to_string(),
             m.simulation_displacement_cm.to_string(),
+            m.simulation_disputed.to_string(),
             m.contact.to_string(),
             m.object_contact_pct.to_string(),
             m.hand_contact_pct.to_string(),
@@ -389,6 +391,7 @@ mod tests {
                 solid: surface / 2.0,
             },
             simulation_displacement_cm: displacement,
+            simulation_disputed: false,
             contact,
             object_contact_pct: 10.0,
             hand_contact_pct: 5.0,
@@ -478,7 +481,10 @@ mod tests {
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines.len(), 3);
         assert_eq!(lines[0].split(',').count(), GRASP_COLUMNS.len());
-        assert_eq!(lines[1], "\"a,b.obj\",0.25,3.5,1.75,1.5,true,10,5,2,index;thumb,20");
+        assert_eq!(
+            lines[1],
+            "\"a,b.obj\",0.25,3.5,1.75,1.5,false,true,10,5,2,index;thumb,20"
+        );
     }
 
     #[test]

@@ -205,16 +205,42 @@ pub fn displacement_cm(object_shape: &SharedShape, hand: &Mesh, config: &Simulat
                 .restitution(config.restitution_hand),
         );
     }
+    let hand_box = world.colliders.iter().next().map(|(_, c)| c.compute_aabb());
     let object = ColliderBuilder::new(object_shape.clone())
         .friction(config.friction)
         .restitution(config.restitution_object)
         .mass(config.object_mass_kg);
-    let (body, _) = world.insert(RigidBodyBuilder::dynamic(), object);
+    let (body, object) = world.insert(RigidBodyBuilder::dynamic(), object);
     let start = world.bodies[body].center_of_mass();
-    for _ in 0..config.steps {
+    let dt = config.dt;
+    let mut end = start;
+    for step in 0..config.steps {
         world.step();
+        end = world.bodies[body].center_of_mass();
+        // Falling clear of the hand: untouched, and its remaining free fall (semi-implicit
+        // Euler, as the solver integrates: v += g·dt, then x += v·dt) stays out of the hand's
+        // bounding box grown by the contact distance. Its end is then known in closed form.
+        let left = (config.steps - step - 1) as f32;
+        if left == 0.0 {
+            break;
+        }
+        let touching = world
+            .narrow_phase
+            .contact_pairs()
+            .any(|pair| pair.has_any_active_contact());
+        if touching {
+            continue;
+        }
+        let v = world.bodies[body].linvel();
+        let travel = v * (left * dt) + world.gravity * (dt * dt * left * (left + 1.0) / 2.0);
+        let now = world.colliders[object].compute_aabb();
+        let later = now.translated(travel);
+        let swept = now.merged(&later).loosened(config.contact_prediction_m);
+        if hand_box.is_none_or(|h| !h.intersects(&swept)) {
+            end += travel;
+            break;
+        }
     }
-    let end = world.bodies[body].center_of_mass();
     100.0 * (end - start).length() as f64
 }
 

@@ -94,6 +94,7 @@ mod tests {
                 solid: 2.0 * depth,
             },
             simulation_displacement_cm: 1.0,
+            simulation_disputed: false,
             contact,
             object_contact_pct: 0.0,
             hand_contact_pct: 0.0,
