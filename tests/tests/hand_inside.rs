@@ -226,7 +226,7 @@ fn lattice_winding_numbers_of_a_crossing_hand_are_the_brute_force_ones() {
                 }
             }
         }
-        let windings = query.closed_windings(&points, &pairs).expect("the hand is closed");
+        let windings = query.windings_along(&points, &pairs).expect("a winding-number query");
         let (mut checked, mut twice) = (0, 0);
         for (i, &p) in points.iter().enumerate() {
             // Every 7th point against the brute force, and a sub-point beside each from it.
@@ -234,17 +234,13 @@ fn lattice_winding_numbers_of_a_crossing_hand_are_the_brute_force_ones() {
                 continue;
             }
             if let Some(w) = brute_winding(&hand, p, &mut rng) {
-                assert_eq!(windings[i], i64::from(w), "{name}: {p:?}");
+                assert_eq!(windings[i], (f64::from(w), 0.0), "{name}: {p:?}");
                 checked += 1;
                 twice += usize::from(w >= 2);
             }
             let q = [0, 1, 2].map(|k| p[k] + rng.random_range(-0.5..0.5) * pitch);
             if let Some(w) = brute_winding(&hand, q, &mut rng) {
-                assert_eq!(
-                    query.closed_winding_from(p, windings[i], q),
-                    i64::from(w),
-                    "{name}: {q:?}"
-                );
+                assert_eq!(query.inside_near(p, windings[i], q), w >= 1, "{name}: {q:?}");
             }
         }
         assert!(

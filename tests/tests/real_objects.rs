@@ -208,3 +208,56 @@ fn the_origin_surface_grid_is_the_reference_voxelisers() {
         assert_eq!(pair[0], pair[1]);
     }
 }
+
+/// On open meshes the winding number also changes through the holes; carried along a lattice
+/// (crossings plus the open edges' bound) it still gives the exact sum's inside test, and the
+/// depth and solid grid that use it match a test per point.
+#[test]
+fn winding_numbers_carried_along_a_lattice_of_an_open_mesh_are_exact() {
+    for name in ["pybullet_mug", "soda_can"] {
+        let mesh = object(name);
+        let q = MeshQuery::new(&mesh).unwrap();
+        assert_eq!(q.inside_test(), InsideTest::WindingNumber);
+        let (lo, hi) = mesh.bounds();
+        let pitch = 0.0037;
+        let dims = [0, 1, 2].map(|k| ((hi[k] - lo[k]) / pitch) as usize + 3);
+        let index = |i: usize, j: usize, k: usize| i + dims[0] * (j + dims[1] * k);
+        let (mut points, mut pairs) = (Vec::new(), Vec::new());
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    points.push([i, j, k].map(|n| n as f32 * pitch - pitch));
+                    let p = points.last_mut().unwrap();
+                    for a in 0..3 {
+                        p[a] += lo[a];
+                    }
+                    for (di, dj, dk) in [(1, 0, 0), (0, 1, 0), (0, 0, 1)] {
+                        if i + di < dims[0] && j + dj < dims[1] && k + dk < dims[2] {
+                            pairs.push((index(i, j, k), index(i + di, j + dj, k + dk)));
+                        }
+                    }
+                }
+            }
+        }
+        let carried = q.windings_along(&points, &pairs).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        let mut checked = 0;
+        for (p, (w, bound)) in points.iter().zip(&carried) {
+            let exact = winding_number(&mesh, *p);
+            assert!(
+                (w - exact).abs() <= bound + 1e-9,
+                "{name} {p:?}: {w} ± {bound} vs {exact}"
+            );
+            assert_eq!(*w >= 0.5, exact >= 0.5, "{name} {p:?}");
+            // A point nearby from this one.
+            let r = [0, 1, 2].map(|k| p[k] + rng.random_range(-0.5..0.5) * pitch);
+            assert_eq!(
+                q.inside_near(*p, (*w, *bound), r),
+                winding_number(&mesh, r) >= 0.5,
+                "{name} {r:?}"
+            );
+            checked += 1;
+        }
+        assert!(checked > 1000, "{checked}");
+    }
+}

@@ -34,6 +34,9 @@ pub struct MeshQuery {
     winding: Option<winding::WindingTree>,
     /// The winding number is the test and the mesh is closed and oriented.
     closed_winding: bool,
+    /// Edges whose uses in the two directions do not cancel (end points, |forward − backward|):
+    /// the boundary through which the winding number changes away from the surface.
+    open_edges: Vec<([f64; 3], [f64; 3], f64)>,
 }
 
 impl MeshQuery {
@@ -67,6 +70,7 @@ impl MeshQuery {
             mesh: mesh.clone(),
             winding: (!closed).then(|| winding::WindingTree::new(mesh)),
             closed_winding: !closed && topology::edge_report(mesh).is_watertight(),
+            open_edges: if closed { Vec::new() } else { open_edges(mesh) },
         })
     }
 
@@ -110,36 +114,45 @@ impl MeshQuery {
         ((proj.point - q).length(), inside)
     }
 
-    /// The winding numbers of points joined by `pairs` (a lattice's neighbours), when the mesh is
-    /// closed and oriented and its test is the winding number; `None` otherwise. On such a mesh
-    /// the winding number is an integer that changes by one where a segment crosses the surface
-    /// (down where it leaves through a face's front), so one winding number per connected group
-    /// and the signed crossings of each joining segment give them all exactly. A segment that
-    /// passes too close to an edge or vertex to count reliably is not used: its far end gets
-    /// a winding number of its own.
-    pub fn closed_windings(&self, points: &[[f32; 3]], pairs: &[(usize, usize)]) -> Option<Vec<i64>> {
-        let tree = self.winding.as_ref().filter(|_| self.closed_winding)?;
+    /// The winding numbers of points joined by `pairs` (a lattice's neighbours, a mesh's edges),
+    /// each as (value, bound) with the exact number within the bound and the interval clear of
+    /// ½, so that `value ≥ ½` is the exact inside test; `None` when the test is the
+    /// pseudo-normal one. Along a segment the number changes by one per signed crossing of the
+    /// surface and elsewhere only through open edges (see [`MeshQuery::inside_near`]), so it is
+    /// carried from point to point; where the carried interval reaches ½, or a segment grazes
+    /// an edge, the point gets an estimate of its own. On a closed mesh the numbers are exact
+    /// integers (bound 0).
+    pub fn windings_along(&self, points: &[[f32; 3]], pairs: &[(usize, usize)]) -> Option<Vec<(f64, f64)>> {
+        let tree = self.winding.as_ref()?;
+        let own = |p: [f32; 3]| {
+            if self.closed_winding {
+                (tree.closed_winding(p) as f64, 0.0)
+            } else {
+                tree.settled(p)
+            }
+        };
         let mut next: Vec<Vec<usize>> = vec![Vec::new(); points.len()];
         for &(a, b) in pairs {
             next[a].push(b);
             next[b].push(a);
         }
-        let mut winding: Vec<Option<i64>> = vec![None; points.len()];
+        let mut winding: Vec<Option<(f64, f64)>> = vec![None; points.len()];
         let mut queue = std::collections::VecDeque::new();
         for start in 0..points.len() {
             if winding[start].is_some() {
                 continue;
             }
-            winding[start] = Some(tree.closed_winding(points[start]));
+            winding[start] = Some(own(points[start]));
             queue.push_back(start);
             while let Some(i) = queue.pop_front() {
-                let w = winding[i].expect("set before queued");
+                let at = winding[i].expect("set before queued");
                 for &j in &next[i] {
                     if winding[j].is_none() {
-                        if let Some(c) = self.segment_crossings(points[i], points[j]) {
-                            winding[j] = Some(w - c);
-                            queue.push_back(j);
-                        }
+                        let carried = self
+                            .winding_carried(points[i], at, points[j])
+                            .filter(|&(w, bound)| (w - 0.5).abs() > bound + 1e-9);
+                        winding[j] = Some(carried.unwrap_or_else(|| own(points[j])));
+                        queue.push_back(j);
                     }
                 }
             }
@@ -147,14 +160,50 @@ impl MeshQuery {
         Some(winding.into_iter().map(|w| w.expect("every point reached")).collect())
     }
 
-    /// The winding number at `to` of a closed mesh (see [`MeshQuery::closed_windings`]) from
-    /// the one at `from`, by the crossings of the segment between them, or by its own test
-    /// when they cannot be counted reliably. Meaningful only where `closed_windings` is `Some`.
-    pub fn closed_winding_from(&self, from: [f32; 3], winding: i64, to: [f32; 3]) -> i64 {
-        match self.segment_crossings(from, to) {
-            Some(c) => winding - c,
-            None => self.winding.as_ref().map_or(0, |t| t.closed_winding(to)),
+    /// The winding number at `to` carried from (value, bound) at `from`: `None` when the
+    /// crossings cannot be counted or the segment comes too close to an open edge.
+    fn winding_carried(&self, from: [f32; 3], at_from: (f64, f64), to: [f32; 3]) -> Option<(f64, f64)> {
+        self.winding.as_ref()?;
+        let crossings = self.segment_crossings(from, to)?;
+        let drift = self.open_edge_drift(from, to)?;
+        Some((at_from.0 - crossings as f64, at_from.1 + drift))
+    }
+
+    /// The winding number around `p` and a bound on its error ([`winding::WindingTree::estimate`]),
+    /// when the winding number is the inside test.
+    pub fn winding_estimate(&self, p: [f32; 3]) -> Option<(f64, f64)> {
+        self.winding.as_ref().map(|t| t.estimate(p))
+    }
+
+    /// Whether `to` is inside, from the winding number at a nearby point `from` known to within
+    /// a bound (`at_from` = (value, bound)): the value changes by one per signed crossing of the
+    /// segment between them, and elsewhere only through the mesh's open edges, whose pull is
+    /// bounded by the Biot–Savart line integral (|∇w| ≤ Σ len_e / (4π dist_e²) over them). When
+    /// the interval that leaves cannot settle ½, or the crossings cannot be counted, or the
+    /// test is the pseudo-normal one, `to` is tested on its own. On a closed mesh with an exact
+    /// integer at `from` this is exact and costs one segment query.
+    pub fn inside_near(&self, from: [f32; 3], at_from: (f64, f64), to: [f32; 3]) -> bool {
+        match self.winding_carried(from, at_from, to) {
+            Some((w, bound)) if (w - 0.5).abs() > bound + 1e-9 => w >= 0.5,
+            _ => self.is_inside(to),
         }
+    }
+
+    /// Bound on how much the winding number changes along the segment a → b apart from its
+    /// jumps at the surface: |b − a| · Σ_e |net_e| len_e / (4π (dist(a, e) − |b − a|)²) over the
+    /// edges whose uses do not cancel (`None` when the segment may come too close to one).
+    fn open_edge_drift(&self, a: [f32; 3], b: [f32; 3]) -> Option<f64> {
+        let (a, b) = (a.map(f64::from), b.map(f64::from));
+        let length = norm(sub(b, a));
+        let mut drift = 0.0;
+        for &(p, q, weight) in &self.open_edges {
+            let gap = point_segment_distance(a, p, q) - length;
+            if gap <= 0.0 {
+                return None;
+            }
+            drift += weight * norm(sub(q, p)) / (gap * gap);
+        }
+        Some(length * drift / (4.0 * std::f64::consts::PI))
     }
 
     /// Signed crossings of the segment a → b with the surface: +1 for each face it leaves
@@ -215,6 +264,20 @@ impl MeshQuery {
         hit
     }
 
+    /// [`MeshQuery::distance_and_inside`] of many points joined by `pairs` (neighbours on a
+    /// lattice or a mesh): with the winding-number test, the inside tests are carried along the
+    /// pairs ([`MeshQuery::windings_along`]) instead of made one by one.
+    pub fn distances_and_insides(&self, points: &[[f32; 3]], pairs: &[(usize, usize)]) -> Vec<(f32, bool)> {
+        match self.windings_along(points, pairs) {
+            Some(w) => points
+                .iter()
+                .zip(w)
+                .map(|(&p, (w, _))| (self.closest_point(p).1, w >= 0.5))
+                .collect(),
+            None => points.iter().map(|&p| self.distance_and_inside(p)).collect(),
+        }
+    }
+
     /// Signed distance to the surface, metres: negative inside.
     pub fn signed_distance(&self, p: [f32; 3]) -> f32 {
         match self.distance_and_inside(p) {
@@ -227,6 +290,36 @@ impl MeshQuery {
     pub fn mesh(&self) -> &Mesh {
         &self.mesh
     }
+}
+
+/// Edges of `mesh` whose uses in the two directions do not cancel, with that difference.
+fn open_edges(mesh: &Mesh) -> Vec<([f64; 3], [f64; 3], f64)> {
+    let mut net: std::collections::HashMap<(u32, u32), i64> = std::collections::HashMap::new();
+    for t in &mesh.triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            if a != b {
+                *net.entry((a.min(b), a.max(b))).or_default() += if a < b { 1 } else { -1 };
+            }
+        }
+    }
+    let vertex = |i: u32| mesh.vertices[i as usize].map(f64::from);
+    net.into_iter()
+        .filter(|&(_, n)| n != 0)
+        .map(|((a, b), n)| (vertex(a), vertex(b), n.unsigned_abs() as f64))
+        .collect()
+}
+
+/// Distance from `p` to the segment a–b.
+fn point_segment_distance(p: [f64; 3], a: [f64; 3], b: [f64; 3]) -> f64 {
+    let ab = sub(b, a);
+    let len2 = dot(ab, ab);
+    let t = if len2 > 0.0 {
+        (dot(sub(p, a), ab) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    norm(sub(p, [0, 1, 2].map(|k| a[k] + t * ab[k])))
 }
 
 #[cfg(test)]
@@ -278,13 +371,13 @@ mod tests {
         // Along a lattice through the cube: 1 inside, 0 outside.
         let points: Vec<[f32; 3]> = (0..12).map(|i| [-0.45 + 0.2 * i as f32, 0.3, 0.6]).collect();
         let pairs: Vec<(usize, usize)> = (0..11).map(|i| (i, i + 1)).collect();
-        let w = q.closed_windings(&points, &pairs).unwrap();
+        let w = q.windings_along(&points, &pairs).unwrap();
         for (p, w) in points.iter().zip(w) {
-            assert_eq!(w, i64::from((0.0..=1.0).contains(&p[0])), "{p:?}");
+            assert_eq!(w, (f64::from(u8::from((0.0..=1.0).contains(&p[0]))), 0.0), "{p:?}");
         }
         // The pseudo-normal test has no winding numbers to share.
         let pn = MeshQuery::new(&cube).unwrap();
-        assert!(pn.closed_windings(&points, &pairs).is_none());
+        assert!(pn.windings_along(&points, &pairs).is_none());
     }
 
     #[test]

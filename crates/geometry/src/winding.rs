@@ -207,6 +207,21 @@ impl WindingTree {
         self.order[range].iter().map(|&t| solid_angle(&self.mesh, t, p)).sum()
     }
 
+    /// The winding number around `p` as (value, bound), the interval clear of ½: the estimate
+    /// when its bound allows, else every triangle summed (bound 0).
+    pub fn settled(&self, p: [f32; 3]) -> (f64, f64) {
+        for tolerance in NODE_TOLERANCES {
+            let (w, bound) = self.estimate_within(p, tolerance);
+            if (w - 0.5).abs() > bound {
+                return (w, bound);
+            }
+        }
+        (
+            self.exact_sum(0..self.order.len(), p.map(f64::from)) / (4.0 * std::f64::consts::PI),
+            0.0,
+        )
+    }
+
     /// The winding number around `p` of a closed, oriented mesh, where it is an integer: the
     /// estimate rounded when its bound is below ½, every triangle summed otherwise.
     pub fn closed_winding(&self, p: [f32; 3]) -> i64 {

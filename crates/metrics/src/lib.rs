@@ -151,9 +151,8 @@ enum Cell {
     Boundary(std::sync::OnceLock<u64>),
 }
 
-/// Inside tests of the hand at points of a lattice of spacing `pitch` (voxel centres). On a
-/// closed hand they are integer winding numbers shared along the lattice
-/// ([`MeshQuery::closed_windings`]), else one test per point.
+/// Inside tests of the hand at points of a lattice of spacing `pitch` (voxel centres): winding
+/// numbers carried along the lattice ([`MeshQuery::windings_along`]).
 fn lattice_insides(hand: &MeshQuery, points: &[[f32; 3]], pitch: f32) -> HandSides {
     let Some(&origin) = points.first() else {
         return HandSides::Tested(Vec::new());
@@ -173,22 +172,22 @@ fn lattice_insides(hand: &MeshQuery, points: &[[f32; 3]], pitch: f32) -> HandSid
             })
         })
         .collect();
-    match hand.closed_windings(points, &pairs) {
+    match hand.windings_along(points, &pairs) {
         Some(w) => HandSides::Windings(w),
         None => HandSides::Tested(points.par_iter().map(|&p| hand.is_inside(p)).collect()),
     }
 }
 
-/// The hand's side of points: winding numbers (closed hand) or inside tests.
+/// The hand's side of points: winding numbers (value, bound) or inside tests.
 enum HandSides {
-    Windings(Vec<i64>),
+    Windings(Vec<(f64, f64)>),
     Tested(Vec<bool>),
 }
 
 impl HandSides {
     fn inside(&self, i: usize) -> bool {
         match self {
-            HandSides::Windings(w) => w[i] >= 1,
+            HandSides::Windings(w) => w[i].0 >= 0.5,
             HandSides::Tested(t) => t[i],
         }
     }
@@ -196,7 +195,7 @@ impl HandSides {
     /// Whether `q`, near point `i` (`from`), is inside the hand.
     fn inside_near(&self, hand: &MeshQuery, i: usize, from: [f32; 3], q: [f32; 3]) -> bool {
         match self {
-            HandSides::Windings(w) => hand.closed_winding_from(from, w[i], q) >= 1,
+            HandSides::Windings(w) => hand.inside_near(from, w[i], q),
             HandSides::Tested(_) => hand.is_inside(q),
         }
     }
@@ -255,23 +254,44 @@ impl SolidGrid {
     /// The cells of block `b` (its BLOCK³ voxels, x fastest; voxels past the grid are outside).
     fn fill_block(&self, query: &MeshQuery, b: [usize; 3]) -> Vec<Cell> {
         let h = Self::half_diagonal(self.pitch);
-        (0..BLOCK * BLOCK * BLOCK)
-            .map(|n| {
-                let r = [n % BLOCK, (n / BLOCK) % BLOCK, n / (BLOCK * BLOCK)];
-                let ix = [0, 1, 2].map(|k| b[k] * BLOCK + r[k]);
-                if (0..3).any(|k| ix[k] >= self.dims[k]) {
-                    return Cell::Outside;
-                }
-                let sd = query.signed_distance(self.centre(ix));
-                if sd < -h {
-                    Cell::Interior
-                } else if sd > h {
-                    Cell::Outside
-                } else {
-                    Cell::Boundary(std::sync::OnceLock::new())
-                }
+        let n = BLOCK * BLOCK * BLOCK;
+        let index = |r: [usize; 3]| r[0] + BLOCK * (r[1] + BLOCK * r[2]);
+        let voxel = |i: usize| {
+            let r = [i % BLOCK, (i / BLOCK) % BLOCK, i / (BLOCK * BLOCK)];
+            [0, 1, 2].map(|k| b[k] * BLOCK + r[k])
+        };
+        let in_grid: Vec<usize> = (0..n).filter(|&i| (0..3).all(|k| voxel(i)[k] < self.dims[k])).collect();
+        let slot: std::collections::HashMap<usize, usize> = in_grid.iter().enumerate().map(|(s, &i)| (i, s)).collect();
+        let pairs: Vec<(usize, usize)> = in_grid
+            .iter()
+            .enumerate()
+            .flat_map(|(s, &i)| {
+                let slot = &slot;
+                let r = [i % BLOCK, (i / BLOCK) % BLOCK, i / (BLOCK * BLOCK)];
+                (0..3).filter_map(move |k| {
+                    let mut next = r;
+                    next[k] += 1;
+                    (next[k] < BLOCK)
+                        .then(|| slot.get(&index(next)).map(|&t| (s, t)))
+                        .flatten()
+                })
             })
-            .collect()
+            .collect();
+        let centres: Vec<[f32; 3]> = in_grid.iter().map(|&i| self.centre(voxel(i))).collect();
+        let sides = query.distances_and_insides(&centres, &pairs);
+        let mut cells: Vec<Cell> = (0..n).map(|_| Cell::Outside).collect();
+        for (&i, &(d, inside)) in in_grid.iter().zip(&sides) {
+            cells[i] = if d > h {
+                if inside {
+                    Cell::Interior
+                } else {
+                    Cell::Outside
+                }
+            } else {
+                Cell::Boundary(std::sync::OnceLock::new())
+            };
+        }
+        cells
     }
 
     /// Bit n set when sub-point n of the voxel centred at `p` is inside the object.
@@ -280,9 +300,14 @@ impl SolidGrid {
             Cell::Outside => 0,
             Cell::Interior => u64::MAX,
             Cell::Boundary(mask) => *mask.get_or_init(|| {
+                // An open object's winding number carried from the centre where provable.
+                let centre = query.winding_estimate(p);
                 Self::sub_points(p, self.pitch)
                     .enumerate()
-                    .filter(|&(_, q)| query.is_inside(q))
+                    .filter(|&(_, q)| match centre {
+                        Some(at_centre) => query.inside_near(p, at_centre, q),
+                        None => query.is_inside(q),
+                    })
                     .fold(0u64, |m, (i, _)| m | 1 << i)
             }),
         }
@@ -416,8 +441,14 @@ impl ObjectContext {
         // Penetration depth: hand vertices inside the object, their distance to its surface.
         let mut depth: f32 = 0.0;
         let mut vertex_dist = Vec::with_capacity(hand.vertices.len());
-        for &v in &hand.vertices {
-            let (d, inside) = self.query.distance_and_inside(v);
+        let edges: Vec<(usize, usize)> = hand
+            .triangles
+            .iter()
+            .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+            .filter(|&(a, b)| a < b)
+            .map(|(a, b)| (a as usize, b as usize))
+            .collect();
+        for (d, inside) in self.query.distances_and_insides(&hand.vertices, &edges) {
             if inside {
                 depth = depth.max(d);
             }
