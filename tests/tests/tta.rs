@@ -357,6 +357,14 @@ fn offline_is_order_free_online_is_not_and_seeds_repeat() {
         params_bytes(&online_first.after),
         "online kept no history"
     );
+    // The grasps before adaptation are the network's as given, whatever was adapted before.
+    for (second, mode) in [(&lemon_second, "offline"), (&online_second, "online")] {
+        assert_eq!(
+            params_bytes(&second.before),
+            params_bytes(&lemon_first.before),
+            "{mode}: the second object's grasps before TTA came from a decoder adapted to the first"
+        );
+    }
     // The same seed gives the same bytes; another seed does not.
     let again = run(Mode::Offline, &lemon, &can).0;
     assert_eq!(params_bytes(&again.after), params_bytes(&lemon_first.after));

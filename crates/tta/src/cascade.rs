@@ -271,10 +271,15 @@ impl<'a> Adapter<'a> {
     /// Restores the decoder's weights to what they were at [`Adapter::new`] and forgets the
     /// online optimiser: the start of a new sequence.
     pub fn reset(&mut self) -> Result<()> {
-        for (var, init) in self.decoder.iter().zip(&self.initial) {
-            var.set(init)?;
-        }
+        self.set_decoder(&self.initial)?;
         self.online = None;
+        Ok(())
+    }
+
+    fn set_decoder(&self, weights: &[Tensor]) -> Result<()> {
+        for (var, w) in self.decoder.iter().zip(weights) {
+            var.set(w)?;
+        }
         Ok(())
     }
 
@@ -303,17 +308,33 @@ impl<'a> Adapter<'a> {
         let z = normal(&mut rng, (k, latent), dtype, &dev)?;
         // One encoder pass: BatchNorm is in evaluation mode, so the K copies' features are equal.
         let f_o = self.nets.cvae.object_feature(object, false)?.detach().repeat((k, 1))?;
+        let cvae = self.nets.cvae;
         let decode = |z: &Tensor, f_o: &Tensor| -> Result<ManoParams> {
-            ManoParams::from_reference_vector(&self.nets.cvae.decode(z, f_o)?.detach())
-                .map_err(candle_core::Error::wrap)
+            ManoParams::from_reference_vector(&cvae.decode(z, f_o)?.detach()).map_err(candle_core::Error::wrap)
         };
-        let before = decode(&z, &f_o)?;
+        // "Before" is always the network as given: offline and noise reset the decoder first;
+        // online decodes with the initial weights and goes on from the adapted ones.
+        let before = match self.config.mode {
+            Mode::Offline | Mode::Noise => {
+                self.reset()?;
+                decode(&z, &f_o)?
+            }
+            Mode::Online => {
+                let adapted: Vec<Tensor> = self
+                    .decoder
+                    .iter()
+                    .map(|v| v.as_tensor().copy())
+                    .collect::<Result<_>>()?;
+                self.set_decoder(&self.initial)?;
+                let before = decode(&z, &f_o)?;
+                self.set_decoder(&adapted)?;
+                before
+            }
+            Mode::None | Mode::Optm | Mode::Released => decode(&z, &f_o)?,
+        };
         let (after, losses) = match self.config.mode {
             Mode::None => (before.clone(), Vec::new()),
             Mode::Offline | Mode::Noise | Mode::Online => {
-                if self.config.mode != Mode::Online {
-                    self.reset()?;
-                }
                 let losses = self.learn(object, &mut rng)?;
                 (decode(&z, &f_o)?, losses)
             }
