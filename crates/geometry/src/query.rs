@@ -32,10 +32,9 @@ pub struct MeshQuery {
     mesh: Mesh,
     /// The winding-number tree; `None` when the pseudo-normal test applies.
     winding: Option<winding::WindingTree>,
-    /// The winding number is the test and the mesh is closed and oriented.
-    closed_winding: bool,
     /// Edges whose uses in the two directions do not cancel (end points, |forward − backward|):
-    /// the boundary through which the winding number changes away from the surface.
+    /// the boundary through which the winding number changes away from the surface. With none
+    /// the winding number is an integer.
     open_edges: Vec<([f64; 3], [f64; 3], f64)>,
 }
 
@@ -69,7 +68,6 @@ impl MeshQuery {
             trimesh,
             mesh: mesh.clone(),
             winding: (!closed).then(|| winding::WindingTree::new(mesh)),
-            closed_winding: !closed && topology::edge_report(mesh).is_watertight(),
             open_edges: if closed { Vec::new() } else { open_edges(mesh) },
         })
     }
@@ -124,8 +122,9 @@ impl MeshQuery {
     /// integers (bound 0).
     pub fn windings_along(&self, points: &[[f32; 3]], pairs: &[(usize, usize)]) -> Option<Vec<(f64, f64)>> {
         let tree = self.winding.as_ref()?;
+        let integer = self.open_edges.is_empty();
         let own = |p: [f32; 3]| {
-            if self.closed_winding {
+            if integer {
                 (tree.closed_winding(p) as f64, 0.0)
             } else {
                 tree.settled(p)

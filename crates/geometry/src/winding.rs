@@ -207,12 +207,12 @@ impl WindingTree {
         self.order[range].iter().map(|&t| solid_angle(&self.mesh, t, p)).sum()
     }
 
-    /// The winding number around `p` as (value, bound), the interval clear of ½: the estimate
-    /// when its bound allows, else every triangle summed (bound 0).
-    pub fn settled(&self, p: [f32; 3]) -> (f64, f64) {
+    /// The first estimate of the tolerances that `accept` takes as (value, bound), or every
+    /// triangle summed (bound 0).
+    fn refined(&self, p: [f32; 3], accept: impl Fn(f64, f64) -> bool) -> (f64, f64) {
         for tolerance in NODE_TOLERANCES {
             let (w, bound) = self.estimate_within(p, tolerance);
-            if (w - 0.5).abs() > bound {
+            if accept(w, bound) {
                 return (w, bound);
             }
         }
@@ -222,30 +222,23 @@ impl WindingTree {
         )
     }
 
+    /// The winding number around `p` as (value, bound), the interval clear of ½: the estimate
+    /// when its bound allows, else every triangle summed (bound 0).
+    pub fn settled(&self, p: [f32; 3]) -> (f64, f64) {
+        self.refined(p, |w, bound| (w - 0.5).abs() > bound)
+    }
+
     /// The winding number around `p` of a closed, oriented mesh, where it is an integer: the
     /// estimate rounded when its bound is below ½, every triangle summed otherwise.
     pub fn closed_winding(&self, p: [f32; 3]) -> i64 {
-        for tolerance in NODE_TOLERANCES {
-            let (w, bound) = self.estimate_within(p, tolerance);
-            // Only one integer lies within the bound of the estimate (a margin for rounding).
-            if bound < 0.49 {
-                return w.round() as i64;
-            }
-        }
-        (self.exact_sum(0..self.order.len(), p.map(f64::from)) / (4.0 * std::f64::consts::PI)).round() as i64
+        // Only one integer lies within the bound of the estimate (a margin for rounding).
+        self.refined(p, |_, bound| bound < 0.49).0.round() as i64
     }
 
     /// Whether `p` is inside by winding number (≥ ½), exactly: the estimate decides when its
     /// error bound cannot reach ½, every triangle is summed otherwise.
     pub fn is_inside(&self, p: [f32; 3]) -> bool {
-        for tolerance in NODE_TOLERANCES {
-            let (w, bound) = self.estimate_within(p, tolerance);
-            if (w - 0.5).abs() > bound {
-                return w >= 0.5;
-            }
-        }
-        let total = self.exact_sum(0..self.order.len(), p.map(f64::from));
-        total / (4.0 * std::f64::consts::PI) >= 0.5
+        self.settled(p).0 >= 0.5
     }
 }
 

@@ -151,16 +151,15 @@ enum Cell {
     Boundary(std::sync::OnceLock<u64>),
 }
 
-/// Inside tests of the hand at points of a lattice of spacing `pitch` (voxel centres): winding
-/// numbers carried along the lattice ([`MeshQuery::windings_along`]).
-fn lattice_insides(hand: &MeshQuery, points: &[[f32; 3]], pitch: f32) -> HandSides {
+/// Neighbour pairs (one step along an axis) of points on a lattice of spacing `pitch`.
+fn lattice_pairs(points: &[[f32; 3]], pitch: f32) -> Vec<(usize, usize)> {
     let Some(&origin) = points.first() else {
-        return HandSides::Tested(Vec::new());
+        return Vec::new();
     };
     let key = |p: &[f32; 3]| [0, 1, 2].map(|k| ((p[k] - origin[k]) / pitch).round() as i64);
     let slot: std::collections::HashMap<[i64; 3], usize> =
         points.iter().enumerate().map(|(i, p)| (key(p), i)).collect();
-    let pairs: Vec<(usize, usize)> = points
+    points
         .iter()
         .enumerate()
         .flat_map(|(i, p)| {
@@ -171,34 +170,20 @@ fn lattice_insides(hand: &MeshQuery, points: &[[f32; 3]], pitch: f32) -> HandSid
                 slot.get(&next).map(|&j| (i, j))
             })
         })
-        .collect();
-    match hand.windings_along(points, &pairs) {
-        Some(w) => HandSides::Windings(w),
-        None => HandSides::Tested(points.par_iter().map(|&p| hand.is_inside(p)).collect()),
-    }
+        .collect()
 }
 
-/// The hand's side of points: winding numbers (value, bound) or inside tests.
-enum HandSides {
-    Windings(Vec<(f64, f64)>),
-    Tested(Vec<bool>),
-}
-
-impl HandSides {
-    fn inside(&self, i: usize) -> bool {
-        match self {
-            HandSides::Windings(w) => w[i].0 >= 0.5,
-            HandSides::Tested(t) => t[i],
-        }
-    }
-
-    /// Whether `q`, near point `i` (`from`), is inside the hand.
-    fn inside_near(&self, hand: &MeshQuery, i: usize, from: [f32; 3], q: [f32; 3]) -> bool {
-        match self {
-            HandSides::Windings(w) => hand.inside_near(from, w[i], q),
-            HandSides::Tested(_) => hand.is_inside(q),
-        }
-    }
+/// The hand's winding numbers (value, bound) at points of a lattice of spacing `pitch` (voxel
+/// centres), carried along the lattice ([`MeshQuery::windings_along`]); with the pseudo-normal
+/// test, its answers as 0 or 1.
+fn lattice_windings(hand: &MeshQuery, points: &[[f32; 3]], pitch: f32) -> Vec<(f64, f64)> {
+    hand.windings_along(points, &lattice_pairs(points, pitch))
+        .unwrap_or_else(|| {
+            points
+                .par_iter()
+                .map(|&p| (f64::from(u8::from(hand.is_inside(p))), 0.0))
+                .collect()
+        })
 }
 
 /// The filled object on a voxel grid for the solid penetration volume: voxels entirely inside
@@ -255,30 +240,13 @@ impl SolidGrid {
     fn fill_block(&self, query: &MeshQuery, b: [usize; 3]) -> Vec<Cell> {
         let h = Self::half_diagonal(self.pitch);
         let n = BLOCK * BLOCK * BLOCK;
-        let index = |r: [usize; 3]| r[0] + BLOCK * (r[1] + BLOCK * r[2]);
         let voxel = |i: usize| {
             let r = [i % BLOCK, (i / BLOCK) % BLOCK, i / (BLOCK * BLOCK)];
             [0, 1, 2].map(|k| b[k] * BLOCK + r[k])
         };
         let in_grid: Vec<usize> = (0..n).filter(|&i| (0..3).all(|k| voxel(i)[k] < self.dims[k])).collect();
-        let slot: std::collections::HashMap<usize, usize> = in_grid.iter().enumerate().map(|(s, &i)| (i, s)).collect();
-        let pairs: Vec<(usize, usize)> = in_grid
-            .iter()
-            .enumerate()
-            .flat_map(|(s, &i)| {
-                let slot = &slot;
-                let r = [i % BLOCK, (i / BLOCK) % BLOCK, i / (BLOCK * BLOCK)];
-                (0..3).filter_map(move |k| {
-                    let mut next = r;
-                    next[k] += 1;
-                    (next[k] < BLOCK)
-                        .then(|| slot.get(&index(next)).map(|&t| (s, t)))
-                        .flatten()
-                })
-            })
-            .collect();
         let centres: Vec<[f32; 3]> = in_grid.iter().map(|&i| self.centre(voxel(i))).collect();
-        let sides = query.distances_and_insides(&centres, &pairs);
+        let sides = query.distances_and_insides(&centres, &lattice_pairs(&centres, self.pitch));
         let mut cells: Vec<Cell> = (0..n).map(|_| Cell::Outside).collect();
         for (&i, &(d, inside)) in in_grid.iter().zip(&sides) {
             cells[i] = if d > h {
@@ -360,7 +328,7 @@ impl SolidGrid {
         let (lo, hi) = hand.mesh().bounds();
         let cells = self.cells_within(object, lo.map(|x| x - h), hi.map(|x| x + h));
         let centres: Vec<[f32; 3]> = cells.iter().map(|c| c.0).collect();
-        let sides = lattice_insides(hand, &centres, pitch);
+        let windings = lattice_windings(hand, &centres, pitch);
         let sub = (SUB * SUB * SUB) as f64;
         let volumes: Vec<f64> = (0..cells.len())
             .into_par_iter()
@@ -368,7 +336,7 @@ impl SolidGrid {
                 let (p, cell) = cells[i];
                 if !hand.may_cross_box(p, 0.5 * pitch) {
                     // No hand surface in the voxel: all of it is on its centre's side.
-                    return if sides.inside(i) {
+                    return if windings[i].0 >= 0.5 {
                         self.object_mask(object, cell, p).count_ones() as f64 / sub
                     } else {
                         0.0
@@ -378,7 +346,7 @@ impl SolidGrid {
                 // object's for those in the hand.
                 let hand_mask = Self::sub_points(p, pitch)
                     .enumerate()
-                    .filter(|&(_, q)| sides.inside_near(hand, i, p, q))
+                    .filter(|&(_, q)| hand.inside_near(p, windings[i], q))
                     .fold(0u64, |m, (n, _)| m | 1 << n);
                 if hand_mask == 0 {
                     return 0.0;
@@ -464,8 +432,10 @@ impl ObjectContext {
         let in_box = |p: &[f32; 3]| (0..3).all(|k| p[k] >= hand_lo[k] && p[k] <= hand_hi[k]);
         let inside_count = |v: &voxels::Voxels| {
             let near: Vec<[f32; 3]> = v.centres.iter().copied().filter(|p| in_box(p)).collect();
-            let sides = lattice_insides(&hand_query, &near, v.pitch);
-            (0..near.len()).filter(|&i| sides.inside(i)).count()
+            lattice_windings(&hand_query, &near, v.pitch)
+                .iter()
+                .filter(|&&(w, _)| w >= 0.5)
+                .count()
         };
         let cm3 = |n: usize| n as f64 * (c.voxel_pitch_m as f64).powi(3) * 1e6;
         let volume = PenetrationVolume {

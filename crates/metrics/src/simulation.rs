@@ -197,15 +197,16 @@ pub fn displacement_cm(object_shape: &SharedShape, hand: &Mesh, config: &Simulat
     world.integration_parameters.num_internal_pgs_iterations = config.solver_iterations;
     world.integration_parameters.contact_recycling = false;
     world.integration_parameters.normalized_prediction_distance = config.contact_prediction_m;
+    let mut hand_box = None;
     if let Ok(hand_collider) = ColliderBuilder::trimesh(vectors(hand), hand.triangles.clone()) {
-        world.insert(
+        let (_, collider) = world.insert(
             RigidBodyBuilder::fixed(),
             hand_collider
                 .friction(config.friction)
                 .restitution(config.restitution_hand),
         );
+        hand_box = Some(world.colliders[collider].compute_aabb());
     }
-    let hand_box = world.colliders.iter().next().map(|(_, c)| c.compute_aabb());
     let object = ColliderBuilder::new(object_shape.clone())
         .friction(config.friction)
         .restitution(config.restitution_object)
