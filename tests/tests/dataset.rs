@@ -153,6 +153,42 @@ fn synthesised_grasps_pass_the_filter_and_their_parameters_give_their_hands() {
     let again = synthesize(&object, &ctx, &model, &config, 5).unwrap();
     assert_eq!(again.grasps.len(), r.grasps.len());
     assert_eq!(again.grasps[0].mano_params, r.grasps[0].mano_params);
+
+    // Settings out of range, and a hand without the contact-prior regions, are refused with
+    // the field or the set named (they were silently changed, or panicked).
+    for (bad, name) in [
+        (
+            SynthConfig {
+                candidates: 0,
+                ..config.clone()
+            },
+            "candidates",
+        ),
+        (
+            SynthConfig {
+                w_penetration: -1.0,
+                ..config.clone()
+            },
+            "w_penetration",
+        ),
+        (
+            SynthConfig {
+                energy_points: usize::MAX,
+                ..config.clone()
+            },
+            "energy_points",
+        ),
+    ] {
+        let e = synthesize(&object, &ctx, &model, &bad, 5).err().unwrap().to_string();
+        assert!(e.contains(name) && e.contains("must be in"), "{e}");
+    }
+    let mut no_palm = model.clone();
+    no_palm.regions.remove("palm");
+    let e = synthesize(&object, &ctx, &no_palm, &config, 5)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("region.palm"), "{e}");
 }
 
 #[test]

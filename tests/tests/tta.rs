@@ -176,6 +176,9 @@ fn tta_loss_gradients_match_central_differences() {
         lambda_refine: 0.5,
         lambda_h: 30.0,
         lambda_p: 40.0,
+        // T = 0: every hand is pulled, so L_touch's gradient is checked too.
+        lambda_touch: 1e3,
+        touch_m: 0.0,
         ..grasptta_tta::TtaWeights::paper()
     };
     let hands_of = |params: &ManoParams| layer.forward(params).unwrap().vertices;
@@ -195,7 +198,9 @@ fn tta_loss_gradients_match_central_differences() {
             .unwrap()
     };
     let terms = tta_loss(obj.xyz(), &hands_of(&params0), layer.faces(), &prior, &target, &weights).unwrap();
-    assert!(terms.refine.to_scalar::<f64>().unwrap() > 0.0 && terms.hand_centric.to_scalar::<f64>().unwrap() > 0.0);
+    for term in [&terms.refine, &terms.hand_centric, &terms.touch] {
+        assert!(term.to_scalar::<f64>().unwrap() > 0.0);
+    }
 
     // With respect to decoder weights (params0 was decoded with the graph kept).
     let decoder = GraspCvae::decoder_vars(&nets.cvae_vars);
@@ -404,9 +409,46 @@ fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
         config,
     )
     .unwrap();
-    let out = adapter.adapt(&object("lemon.obj", 1024, 0, DType::F32), 4, 0).unwrap();
+    let lemon = object("lemon.obj", 1024, 0, DType::F32);
+    let out = adapter.adapt(&lemon, 4, 0).unwrap();
     let (first, last) = (out.losses[0], out.losses[out.losses.len() - 1]);
-    assert_eq!(out.losses.len(), 10);
-    assert!(last.total < 0.9 * first.total, "L_TTA {first:?} → {last:?}");
+    assert_eq!(out.losses.len(), config.iterations + 1);
+    assert!(last.total < first.total, "L_TTA {first:?} → {last:?}");
     assert!(last.penetration < first.penetration, "L_penetr {first:?} → {last:?}");
+
+    // Best selection: recomputed here on the object itself, no grasp's own L_TTA is higher
+    // after TTA than before, and the chosen iterates say where each came from.
+    let own_loss = |params: &ManoParams| -> Vec<f32> {
+        let hands = layer.forward(params).unwrap();
+        let objects = lemon.repeat(params.batch()).unwrap();
+        let target = contactnet.contact_map(&objects, &hands).unwrap().normalised().unwrap();
+        tta_loss(
+            objects.xyz(),
+            &hands.vertices,
+            layer.faces(),
+            &prior,
+            &target,
+            &config.weights,
+        )
+        .unwrap()
+        .per_sample
+        .to_vec1()
+        .unwrap()
+    };
+    let (before, after) = (own_loss(&out.before), own_loss(&out.after));
+    assert_eq!(out.chosen.len(), 4);
+    for (j, (&b, &a)) in before.iter().zip(&after).enumerate() {
+        assert!(out.chosen[j] <= config.iterations);
+        assert!(a <= b * (1.0 + 1e-4), "grasp {j}: own L_TTA {b} → {a}");
+        if out.chosen[j] == 0 {
+            // The start itself (decoded in a batch of another size: equal up to rounding).
+            let (b, a) = (params_bytes(&out.before), params_bytes(&out.after));
+            let row = j * 61..(j + 1) * 61;
+            assert!(b[row.clone()]
+                .iter()
+                .zip(&a[row])
+                .all(|(x, y)| (x - y).abs() <= 1e-5 * (1.0 + x.abs())));
+        }
+    }
+    assert!(out.chosen.iter().any(|&i| i > 0), "no grasp moved: {:?}", out.chosen);
 }

@@ -22,7 +22,7 @@ use grasptta_metrics::report;
 use grasptta_metrics::summary::{summarize, Summary};
 use grasptta_metrics::{GraspMetrics, MetricsConfig, ObjectContext};
 use grasptta_pointnet::ObjectFrame;
-use grasptta_tta::{Adapter, KeepFilter, Mode, Networks, Terms, TtaConfig, TtaWeights};
+use grasptta_tta::{Adapter, KeepFilter, Mode, Networks, Selection, Terms, TtaConfig, TtaWeights};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -96,6 +96,13 @@ pub struct TtaArgs {
     /// λ_p, weight of L_penetr (measured 20; paper 5; released 840).
     #[arg(long)]
     pub lambda_p: Option<f64>,
+    /// λ_touch, weight of L_touch, which pulls a hand farther than --touch from the object back
+    /// (not in the paper: 0 there).
+    #[arg(long)]
+    pub lambda_touch: Option<f64>,
+    /// The gap L_touch allows between hand and object, metres.
+    #[arg(long)]
+    pub touch: Option<f64>,
     /// L_H's form: `paper` (T = 1 cm to the prior vertices) or `reference` (T = 2 cm to any vertex).
     #[arg(long, value_parser = ["paper", "reference"])]
     pub lh: Option<String>,
@@ -117,6 +124,10 @@ pub struct TtaArgs {
     /// Random translation of each copy, U[−t, t] per axis, metres (measured 0; paper 0.05).
     #[arg(long)]
     pub translation: Option<f64>,
+    /// Which iterate of each grasp is returned: `best` (where its own L_TTA was lowest; the
+    /// measured preset) or `last` (after the last step; the paper and the released script).
+    #[arg(long, value_parser = ["best", "last"])]
+    pub select: Option<String>,
     /// Released mode: largest penetration volume kept, cm³ (4).
     #[arg(long)]
     pub keep_volume: Option<f64>,
@@ -136,6 +147,11 @@ impl TtaArgs {
         w.lambda_refine = self.lambda_refine.unwrap_or(w.lambda_refine);
         w.lambda_h = self.lambda_h.unwrap_or(w.lambda_h);
         w.lambda_p = self.lambda_p.unwrap_or(w.lambda_p);
+        w.lambda_touch = self.lambda_touch.unwrap_or(w.lambda_touch);
+        w.touch_m = self.touch.unwrap_or(w.touch_m);
+        if !(w.touch_m.is_finite() && (0.0..=0.05).contains(&w.touch_m)) {
+            bail!("--touch must be a distance in [0, 0.05] metres, got {}", w.touch_m);
+        }
         let threshold = |h: HandCentric| match h {
             HandCentric::Paper { threshold_m } | HandCentric::Reference { threshold_m } => threshold_m,
         };
@@ -156,6 +172,11 @@ impl TtaArgs {
         c.lr = self.lr.unwrap_or(c.lr);
         c.momentum = self.momentum.unwrap_or(c.momentum);
         c.translation_m = self.translation.unwrap_or(c.translation_m);
+        c.select = match self.select.as_deref() {
+            Some("best") => Selection::Best,
+            Some("last") => Selection::Last,
+            _ => c.select,
+        };
         if self.keep_volume.is_some() || self.keep_displacement.is_some() {
             let k = c.keep.get_or_insert(KeepFilter::released());
             k.max_volume_cm3 = self.keep_volume.unwrap_or(k.max_volume_cm3);
@@ -182,8 +203,11 @@ pub struct TtaRecord {
     pub motion: RigidMotion,
     /// Seconds for the cascade and the adaptation of this object (metrics not included).
     pub seconds: f64,
-    /// L_TTA's terms at each iteration.
+    /// L_TTA's terms at the start and after each step.
     pub losses: Vec<Terms>,
+    /// For each grasp, the iterate returned (0: the start; i: after step i).
+    #[serde(default)]
+    pub chosen: Vec<usize>,
     /// The grasps before adaptation (the GraspCVAE's prior, same latents), with their metrics.
     pub before: Vec<GraspReport>,
     /// Their summary.
@@ -512,6 +536,7 @@ pub fn run_object(
         motion: placed.motion,
         seconds,
         losses: adapted.losses,
+        chosen: adapted.chosen,
         before: before_reports,
         summary_before,
     };

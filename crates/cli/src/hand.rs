@@ -66,8 +66,8 @@ pub enum HandCommand {
         /// Colour the contact-prior regions.
         #[arg(long)]
         regions: bool,
-        /// Panel size in pixels.
-        #[arg(long, default_value_t = 400)]
+        /// Panel size in pixels, 16 to 4096 (three panels side by side: 4096 makes a 150 MB image).
+        #[arg(long, default_value_t = 400, value_parser = clap::value_parser!(u32).range(16..=4096))]
         size: u32,
         /// Output PNG.
         #[arg(long)]

@@ -113,6 +113,9 @@ pub fn run(args: SynthArgs) -> Result<()> {
         None => SynthConfig::default(),
         Some(text) => crate::args::json_arg(text, "synthesiser configuration")?,
     };
+    config
+        .check()
+        .map_err(|e| anyhow::anyhow!("synthesiser configuration: {e}"))?;
     if args.points == 0 || args.grasps_per_object == 0 {
         bail!("--points and --grasps-per-object must be at least 1");
     }

@@ -170,13 +170,27 @@ fn run_options(args: &TrainArgs, model: &ManoModel) -> Result<RunOptions> {
     if args.pose_noise < 0.0 || !args.pose_noise.is_finite() {
         bail!("--pose-noise must be a non-negative number");
     }
+    let batch = args.batch.unwrap_or(preset.batch);
+    // BatchNorm's batch statistics need two samples.
+    if !(2..=4096).contains(&batch) {
+        bail!("--batch must be 2 to 4096 (BatchNorm needs two samples), got {batch}");
+    }
+    if !(1..=100_000).contains(&schedule.epochs) {
+        bail!("--epochs must be 1 to 100000, got {}", schedule.epochs);
+    }
+    if !(schedule.lr.is_finite() && schedule.lr > 0.0) {
+        bail!("--lr must be a positive number, got {}", schedule.lr);
+    }
+    if !(1..=100_000).contains(&points) {
+        bail!("--points must be 1 to 100000, got {points}");
+    }
     Ok(RunOptions {
         net: args.net.clone(),
         preset: args.preset.clone(),
         cvae,
         contactnet,
         points,
-        batch: args.batch.unwrap_or(preset.batch).max(2),
+        batch,
         schedule,
         objective,
         pose_noise: args.pose_noise,

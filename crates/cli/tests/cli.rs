@@ -343,7 +343,7 @@ fn gravity_and_config_override_the_simulation() {
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        !out.status.success() && err.contains("voxel_pitch_m must be a positive"),
+        !out.status.success() && err.contains("voxel_pitch_m must be in"),
         "{err}"
     );
 }
@@ -623,7 +623,8 @@ fn check_generated(dir: &Path, grasps: usize, iterations: usize) -> serde_json::
         );
     }
     let tta = &report["tta"];
-    assert_eq!(tta["losses"].as_array().unwrap().len(), iterations);
+    // The loss at the start and after each step.
+    assert_eq!(tta["losses"].as_array().unwrap().len(), iterations + 1);
     assert_eq!(tta["before"].as_array().unwrap().len(), grasps);
     assert!(dir.join("sheet.png").is_file());
     report

@@ -476,6 +476,19 @@ impl GraspSet {
                 ),
             ));
         }
+        // Relative paths in a manifest are joined to the set's folder (and, by `merge`, to its
+        // output folder, where the mesh is copied): one that climbs out with '..' would write
+        // outside it. Absolute object paths, as `convert` writes for meshes left where the
+        // dataset is, are read in place and never copied. Shards always lie in the folder.
+        let objects = manifest.objects.iter().map(|o| ("object", &o.path, true));
+        for (kind, p, may_be_absolute) in objects.chain(manifest.shards.iter().map(|s| ("shard", &s.file, false))) {
+            if !(is_confined(p) || may_be_absolute && Path::new(p).is_absolute()) {
+                return Err(invalid(
+                    &path,
+                    format!("{kind} path '{p}' leaves the set's folder: a relative path here may not be empty or contain '..'"),
+                ));
+            }
+        }
         Ok(GraspSet {
             root: root.to_path_buf(),
             manifest,
@@ -486,11 +499,32 @@ impl GraspSet {
     pub fn read_split(&self, split: Split) -> Result<Vec<Grasp>, DataError> {
         let mut out = Vec::new();
         for shard in self.manifest.shards.iter().filter(|s| s.split == split) {
-            let grasps = read_shard(&self.root.join(&shard.file))?;
+            let file = self.root.join(&shard.file);
+            let grasps = read_shard(&file)?;
             if grasps.len() != shard.grasps {
                 return Err(invalid(
-                    &self.root.join(&shard.file),
+                    &file,
                     format!("{} grasps, the manifest says {}", grasps.len(), shard.grasps),
+                ));
+            }
+            let n = self.manifest.points_per_object;
+            if let Some(g) = grasps.iter().find(|g| g.object_points.len() != n) {
+                return Err(invalid(
+                    &file,
+                    format!(
+                        "object clouds of {} points, the manifest says {n}",
+                        g.object_points.len()
+                    ),
+                ));
+            }
+            let objects = self.manifest.objects.len();
+            if let Some(g) = grasps.iter().find(|g| g.object_id as usize >= objects) {
+                return Err(invalid(
+                    &file,
+                    format!(
+                        "a grasp of object {}, but the manifest lists {objects} objects",
+                        g.object_id
+                    ),
                 ));
             }
             out.extend(grasps);
@@ -504,12 +538,33 @@ impl GraspSet {
     }
 }
 
+/// Whether `path` is relative and stays inside the folder it is joined to: only plain names
+/// (and `.`), no `..`, root or drive prefix.
+fn is_confined(path: &str) -> bool {
+    use std::path::Component;
+    !path.is_empty()
+        && Path::new(path)
+            .components()
+            .all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
+}
+
 /// Joins grasp sets made with the same hand and settings (the parts of `synth --shard`) into
 /// one at `out`: objects are renumbered and their meshes copied to `out`, grasps rewritten into
 /// new shards of `per_shard`.
 pub fn merge_sets(parts: &[PathBuf], out: &Path, per_shard: usize) -> Result<Manifest, DataError> {
     let sets: Vec<GraspSet> = parts.iter().map(|p| GraspSet::open(p)).collect::<Result<_, _>>()?;
     let first = sets.first().ok_or_else(|| invalid(out, "no sets to merge"))?;
+    let mut seen = Vec::new();
+    for path in parts {
+        let real = path.canonicalize().map_err(|e| DataError::Io {
+            file: path.clone(),
+            cause: e.to_string(),
+        })?;
+        if seen.contains(&real) {
+            return Err(invalid(path, "given twice: its grasps would be counted twice"));
+        }
+        seen.push(real);
+    }
     for (set, path) in sets.iter().zip(parts) {
         let m = &set.manifest;
         if m.hand != first.manifest.hand
@@ -522,7 +577,18 @@ pub fn merge_sets(parts: &[PathBuf], out: &Path, per_shard: usize) -> Result<Man
             ));
         }
     }
-    let fm = &first.manifest;
+    let existed = out.exists();
+    let merged = write_merged(&sets, out, per_shard);
+    if merged.is_err() && !existed {
+        // Nothing half-made is left where the merged set was to be.
+        let _ = std::fs::remove_dir_all(out);
+    }
+    merged
+}
+
+/// The writing half of [`merge_sets`], on checked parts.
+fn write_merged(sets: &[GraspSet], out: &Path, per_shard: usize) -> Result<Manifest, DataError> {
+    let fm = &sets[0].manifest;
     let mut writer = SetWriter::create(
         out,
         fm.hand.clone(),
@@ -531,7 +597,7 @@ pub fn merge_sets(parts: &[PathBuf], out: &Path, per_shard: usize) -> Result<Man
         fm.seed,
         per_shard,
     )?;
-    for set in &sets {
+    for set in sets {
         let mut ids = Vec::new();
         for (i, o) in set.manifest.objects.iter().enumerate() {
             let (from, to) = (set.object_path(i as u32).expect("listed"), out.join(&o.path));
@@ -776,5 +842,68 @@ mod tests {
         assert!(w.add_grasp(grasp(a, 40, 0)).is_err());
         assert!(w.add_grasp(grasp(a + 1, 50, 0)).is_err());
         std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    /// A manifest edited by hand: paths that leave the folder are refused before anything is
+    /// read or copied, a grasp of an object the manifest does not list is refused, and `merge`
+    /// refuses a part given twice.
+    #[test]
+    fn a_crafted_manifest_cannot_reach_outside_its_set() {
+        let base = std::env::temp_dir().join(format!("grasptta-shards-crafted-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&base);
+        let root = base.join("set");
+        let mut w = SetWriter::create(&root, hand(), 10, serde_json::json!({}), 0, 8).unwrap();
+        w.add_object("a.obj".into(), None, Split::Train);
+        let b = w.add_object("b.obj".into(), None, Split::Train);
+        w.add_grasp(grasp(b, 10, 0)).unwrap();
+        w.finish().unwrap();
+        std::fs::write(root.join("a.obj"), "v 0 0 0\n").unwrap();
+        std::fs::write(root.join("b.obj"), "v 0 0 0\n").unwrap();
+        let path = root.join("manifest.json");
+        let original: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let write = |edit: &dyn Fn(&mut serde_json::Value)| {
+            let mut m = original.clone();
+            edit(&mut m);
+            std::fs::write(&path, serde_json::to_string(&m).unwrap()).unwrap();
+        };
+        for bad in ["../escaped.obj", "objects/../../escaped.obj", ""] {
+            write(&|m| m["objects"][0]["path"] = bad.into());
+            let err = GraspSet::open(&root).err().expect(bad).to_string();
+            assert!(err.contains("leaves the set's folder"), "{bad}: {err}");
+            let out = base.join("merged");
+            assert!(merge_sets(std::slice::from_ref(&root), &out, 8).is_err());
+            assert!(!base.join("escaped.obj").exists() && !out.exists());
+        }
+        write(&|m| m["shards"][0]["file"] = "../train-00000.safetensors".into());
+        assert!(GraspSet::open(&root).is_err());
+        let absolute = root.join("a.obj").to_string_lossy().into_owned();
+        write(&|m| m["shards"][0]["file"] = absolute.clone().into());
+        assert!(GraspSet::open(&root).is_err(), "a shard outside the folder");
+        // An absolute object path (a converted dataset's mesh) is read where it is.
+        write(&|m| m["objects"][0]["path"] = absolute.clone().into());
+        assert_eq!(
+            GraspSet::open(&root).unwrap().object_path(0).unwrap(),
+            root.join("a.obj")
+        );
+
+        // The grasp is of object 1; a manifest listing one object cannot place it.
+        write(&|m| {
+            m["objects"].as_array_mut().unwrap().pop();
+        });
+        let err = GraspSet::open(&root)
+            .unwrap()
+            .read_split(Split::Train)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("object 1") && err.contains("lists 1 objects"), "{err}");
+
+        write(&|_| {});
+        let twice = [root.clone(), base.join("set/.")];
+        let err = merge_sets(&twice, &base.join("merged"), 8).err().unwrap().to_string();
+        assert!(err.contains("given twice"), "{err}");
+        let merged = merge_sets(std::slice::from_ref(&root), &base.join("merged"), 8).unwrap();
+        assert_eq!(merged.splits["train"], 1);
+        std::fs::remove_dir_all(&base).unwrap();
     }
 }

@@ -106,6 +106,35 @@ impl Default for SynthConfig {
     }
 }
 
+impl SynthConfig {
+    /// Refuses settings outside their documented ranges (docs/reliability.md), naming the field:
+    /// a batch of 10⁹ candidates or 10⁹ iterations would not finish, a negative weight inverts
+    /// its term.
+    pub fn check(&self) -> Result<(), String> {
+        let a = &self.acceptance;
+        let ranges: [(&str, f64, f64, f64); 12] = [
+            ("candidates", self.candidates as f64, 1.0, 1024.0),
+            ("iterations", self.iterations as f64, 0.0, 100_000.0),
+            ("energy_points", self.energy_points as f64, 16.0, 100_000.0),
+            ("w_contact", self.w_contact, 0.0, 1e6),
+            ("w_penetration", self.w_penetration, 0.0, 1e6),
+            ("w_opposition", self.w_opposition, 0.0, 1e6),
+            ("w_prior", self.w_prior, 0.0, 1e6),
+            ("distinct_cm", self.distinct_cm, 0.0, 100.0),
+            ("acceptance.min_fingers", a.min_fingers as f64, 0.0, 5.0),
+            ("acceptance.max_depth_cm", a.max_depth_cm, 0.0, 100.0),
+            ("acceptance.max_volume_cm3", a.max_volume_cm3, 0.0, 1e4),
+            ("acceptance.max_displacement_cm", a.max_displacement_cm, 0.0, 100.0),
+        ];
+        for (name, v, lo, hi) in ranges {
+            if !(v >= lo && v <= hi) {
+                return Err(format!("{name} must be in [{lo}, {hi}], got {v}"));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// One kept grasp.
 #[derive(Debug, Clone)]
 pub struct SynthGrasp {
@@ -165,8 +194,27 @@ pub fn synthesize(
     config: &SynthConfig,
     seed: u64,
 ) -> Result<SynthResult, Error> {
+    // A hand imported with another topology has no region sets (docs/hands.md): say so here
+    // rather than fail on the first lookup.
+    for name in ["thumb", "index", "middle", "ring", "pinky", "palm"] {
+        if model.regions.get(name).is_none_or(|r| r.is_empty()) {
+            return Err(format!(
+                "the hand '{}' has no 'region.{name}' vertex set: synth places the contact-prior regions of MANO's topology; use a hand file that has them (the default hand, or `hand import` of the official MANO pickle)",
+                model.name
+            )
+            .into());
+        }
+    }
+    if model.fingers.is_empty() {
+        return Err(format!(
+            "the hand '{}' has no 'finger.*' vertex sets, which the metrics need",
+            model.name
+        )
+        .into());
+    }
+    config.check()?;
     let dev = Device::Cpu;
-    let b = config.candidates.max(1);
+    let b = config.candidates;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let layer = ManoLayer::new(model, LayerOptions::reference(), DType::F32, &dev)?;
 

@@ -104,12 +104,45 @@ fn read_obj(path: &Path) -> Result<Mesh, GeometryError> {
     Ok(Mesh { vertices, triangles })
 }
 
+/// Checks each `element NAME COUNT` line of a PLY header before ply-rs sees it: ply-rs panics
+/// on a count that does not fit u64 and allocates for whatever count is claimed. Every element
+/// takes at least one byte, so a count above the file's length is refused.
+fn check_ply_counts(path: &Path, bytes: &[u8]) -> Result<(), GeometryError> {
+    let end = bytes
+        .windows(10)
+        .position(|w| w == b"end_header")
+        .ok_or_else(|| parse_err(path, "no 'end_header' line: not a PLY file"))?;
+    let header = String::from_utf8_lossy(&bytes[..end]);
+    for line in header.lines() {
+        let mut words = line.split_whitespace();
+        if words.next() != Some("element") {
+            continue;
+        }
+        let (name, count) = (words.next().unwrap_or(""), words.next().unwrap_or(""));
+        match count.parse::<u64>() {
+            Ok(n) if n <= bytes.len() as u64 => {}
+            _ => {
+                return Err(parse_err(
+                    path,
+                    format!(
+                        "element '{name}' claims {count} items, more than this {}-byte file can hold",
+                        bytes.len()
+                    ),
+                ))
+            }
+        }
+    }
+    Ok(())
+}
+
 fn read_ply(path: &Path) -> Result<Mesh, GeometryError> {
     use ply_rs::ply::Property;
-    let file = std::fs::File::open(path).map_err(io_err(path))?;
-    let mut reader = std::io::BufReader::new(file);
+    let bytes = std::fs::read(path).map_err(io_err(path))?;
+    check_ply_counts(path, &bytes)?;
     let parser = ply_rs::parser::Parser::<ply_rs::ply::DefaultElement>::new();
-    let ply = parser.read_ply(&mut reader).map_err(|e| parse_err(path, e))?;
+    let ply = parser
+        .read_ply(&mut std::io::Cursor::new(&bytes))
+        .map_err(|e| parse_err(path, e))?;
     let scalar = |p: &Property| -> Option<f64> {
         Some(match *p {
             Property::Float(v) => v as f64,
@@ -198,8 +231,19 @@ fn read_off(path: &Path) -> Result<Mesh, GeometryError> {
             .and_then(|t| t.parse::<f64>().ok())
             .ok_or_else(|| parse_err(path, format!("expected {what}")))
     };
-    let nv = next_num("the vertex count")? as usize;
-    let nf = next_num("the face count")? as usize;
+    // A count is checked against the file's length before anything is allocated for it: a
+    // vertex takes at least 6 bytes ("0 0 0\n"), a face at least 8 ("3 0 1 2\n").
+    let count = |n: f64, what: &str, bytes_each: usize| -> Result<usize, GeometryError> {
+        if n < 0.0 || n.fract() != 0.0 || n * bytes_each as f64 > text.len() as f64 {
+            return Err(parse_err(
+                path,
+                format!("{what} {n} is not a count this {}-byte file can hold", text.len()),
+            ));
+        }
+        Ok(n as usize)
+    };
+    let nv = count(next_num("the vertex count")?, "the vertex count", 6)?;
+    let nf = count(next_num("the face count")?, "the face count", 8)?;
     let _edges = next_num("the edge count")?;
     let mut vertices = Vec::with_capacity(nv);
     for i in 0..nv {
@@ -211,12 +255,16 @@ fn read_off(path: &Path) -> Result<Mesh, GeometryError> {
     }
     let mut triangles = Vec::with_capacity(nf);
     for f in 0..nf {
-        let n = next_num(&format!("face {f}'s vertex count"))? as usize;
+        let what = format!("face {f}'s vertex count");
+        let n = count(next_num(&what)?, &what, 2)?;
         let mut idx = Vec::with_capacity(n);
         for _ in 0..n {
             let i = next_num(&format!("face {f}'s indices"))?;
-            if i < 0.0 || i.fract() != 0.0 {
-                return Err(parse_err(path, format!("face {f} has a bad index {i}")));
+            if i < 0.0 || i.fract() != 0.0 || i >= nv as f64 {
+                return Err(parse_err(
+                    path,
+                    format!("face {f} has index {i}; the file has {nv} vertices"),
+                ));
             }
             idx.push(i as u32);
         }
@@ -425,5 +473,41 @@ pub(crate) mod tests {
         let e = read_mesh(Path::new("mesh.xyz")).unwrap_err().to_string();
         assert!(e.contains("unsupported"), "{e}");
         assert!(read_mesh(Path::new("/nonexistent/a.obj")).is_err());
+    }
+
+    /// Counts in headers are checked against the file's length before anything is allocated,
+    /// and an index past the vertices is named.
+    #[test]
+    fn header_counts_that_lie_are_refused() {
+        let cases: [(&str, &str, &str); 6] = [
+            ("huge.off", "OFF\n2147483648 1 0\n0 0 0\n", "not a count"),
+            ("negative.off", "OFF\n-3 1 0\n", "not a count"),
+            (
+                "wide_face.off",
+                "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n99999999 0 1 2\n",
+                "not a count",
+            ),
+            ("index.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n", "index 7"),
+            (
+                "huge.ply",
+                "ply\nformat ascii 1.0\nelement vertex 99999999999999999999999\nproperty float x\nend_header\n",
+                "claims 99999999999999999999999",
+            ),
+            (
+                "big.ply",
+                "ply\nformat ascii 1.0\nelement vertex 4294967296\nproperty float x\nend_header\n0\n",
+                "claims 4294967296",
+            ),
+        ];
+        for (name, text, expect) in cases {
+            let p = tmp(name);
+            std::fs::write(&p, text).unwrap();
+            let e = read_mesh(&p).unwrap_err().to_string();
+            assert!(e.contains(name) && e.contains(expect), "{name}: {e}");
+        }
+        // The same files with honest counts read.
+        let p = tmp("honest.off");
+        std::fs::write(&p, "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n").unwrap();
+        assert_eq!(read_mesh(&p).unwrap().triangles, vec![[0, 1, 2]]);
     }
 }

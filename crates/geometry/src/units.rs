@@ -27,6 +27,13 @@ pub fn check_metres(mesh: &mut Mesh, file: &Path, scale: Option<f32>) -> Result<
             }
         }
     }
+    if let Some(v) = mesh.vertices.iter().find(|v| v.iter().any(|c| !c.is_finite())) {
+        let after = scale.map(|s| format!(" after --scale {s}")).unwrap_or_default();
+        return Err(GeometryError::Invalid {
+            file: Some(file.to_path_buf()),
+            reason: format!("a vertex is {v:?}{after}: every coordinate must be a finite number"),
+        });
+    }
     let largest = mesh.extent().into_iter().fold(0.0f32, f32::max);
     if (MIN_EXTENT_M..=MAX_EXTENT_M).contains(&largest) {
         return Ok(());
@@ -79,5 +86,17 @@ mod tests {
         check_metres(&mut m, f, Some(0.001)).unwrap();
         assert!((m.extent()[0] - 0.12).abs() < 1e-6);
         assert!(check_metres(&mut box_of(1.0), f, Some(-1.0)).is_err());
+    }
+
+    /// Finite coordinates that --scale overflows to inf, and NaN in the file, are refused.
+    #[test]
+    fn coordinates_must_stay_finite() {
+        let f = Path::new("big.obj");
+        let e = check_metres(&mut box_of(1e30), f, Some(1e10)).unwrap_err().to_string();
+        assert!(e.contains("after --scale") && e.contains("finite"), "{e}");
+        let mut m = box_of(0.1);
+        m.vertices[3][1] = f32::NAN;
+        let e = check_metres(&mut m, f, None).unwrap_err().to_string();
+        assert!(e.contains("big.obj") && e.contains("NaN"), "{e}");
     }
 }

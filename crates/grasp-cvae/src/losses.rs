@@ -89,13 +89,17 @@ pub enum Penetration {
 
 /// L_penetr over the object points inside the hand, averaged over the batch, m².
 pub fn penetration_loss(d: &HandObjectDistances, form: Penetration) -> Result<Tensor> {
-    let b = d.sq.dims()[0];
+    let b = d.sq.dims()[0] as f64;
+    penetration_per_sample(d, form)?.sum_all()? / b
+}
+
+/// L_penetr of each sample, [B], m² ([`penetration_loss`] is their mean).
+pub fn penetration_per_sample(d: &HandObjectDistances, form: Penetration) -> Result<Tensor> {
     let per_sample = (&d.sq * &d.inside)?.sum(1)?;
-    let per_sample = match form {
-        Penetration::Sum => per_sample,
-        Penetration::Mean => (per_sample / d.inside.sum(1)?.clamp(1.0, f64::INFINITY)?)?,
-    };
-    per_sample.sum_all()? / b as f64
+    match form {
+        Penetration::Sum => Ok(per_sample),
+        Penetration::Mean => per_sample / d.inside.sum(1)?.clamp(1.0, f64::INFINITY)?,
+    }
 }
 
 /// Which object points L_H pulls the hand's contact-prior vertices towards.
@@ -125,15 +129,21 @@ impl HandCentric {
 /// L_H, the hand-centric loss (SPEC "Contact quantities"), averaged over the batch, m².
 pub fn hand_centric_loss(d: &HandObjectDistances, form: HandCentric) -> Result<Tensor> {
     let b = d.sq.dims()[0] as f64;
+    hand_centric_per_sample(d, form)?.sum_all()? / b
+}
+
+/// Each sample's share of L_H, [B], m² ([`hand_centric_loss`] is their mean). In the
+/// reference form the count that normalises it is the whole batch's, as in the released script.
+pub fn hand_centric_per_sample(d: &HandObjectDistances, form: HandCentric) -> Result<Tensor> {
     match form {
         HandCentric::Paper { threshold_m } => {
             let mask = d.prior_sq.le(threshold_m * threshold_m)?.to_dtype(d.prior_sq.dtype())?;
-            (&d.prior_sq * mask)?.sum_all()? / b
+            (&d.prior_sq * mask)?.sum(1)
         }
         HandCentric::Reference { threshold_m } => {
             let mask = d.sq.lt(threshold_m * threshold_m)?.to_dtype(d.prior_sq.dtype())?;
             let count = mask.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
-            (&d.prior_sq * mask)?.sum_all()? * (3000.0 / (b * count.max(1.0)))
+            (&d.prior_sq * mask)?.sum(1)? * (3000.0 / count.max(1.0))
         }
     }
 }

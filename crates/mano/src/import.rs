@@ -31,8 +31,47 @@ fn not_mano(msg: impl Into<String>) -> ManoError {
     ManoError::NotMano(msg.into())
 }
 
+/// How deep chumpy objects may wrap one another (MANO's nest two or three): a pickle can make
+/// an object that contains itself, and following it without a bound overflows the stack.
+const MAX_WRAPPING: usize = 16;
+
+/// The most values a decoded array may hold (MANO's largest, `shapedirs`, has 778·3·10): sizes
+/// come from the file and are checked before anything is allocated.
+const MAX_VALUES: usize = 1 << 24;
+
+/// The product of `shape`, refused when it overflows or exceeds [`MAX_VALUES`].
+fn element_count(shape: &[usize], key: &str) -> Result<usize, ManoError> {
+    shape
+        .iter()
+        .try_fold(1usize, |n, &d| n.checked_mul(d))
+        .filter(|&n| n <= MAX_VALUES)
+        .ok_or_else(|| {
+            not_mano(format!(
+                "'{key}': shape {shape:?} is larger than any MANO array ({MAX_VALUES} values)"
+            ))
+        })
+}
+
+/// Non-negative integers of a tuple (shapes), or None.
+fn dims(v: &Value) -> Option<Vec<usize>> {
+    v.items()?
+        .iter()
+        .map(|d| d.as_int().and_then(|d| usize::try_from(d).ok()))
+        .collect()
+}
+
 /// Decodes a pickled value into an array: numpy ndarray, chumpy Ch/Select, scipy CSC/CSR matrix.
 pub fn to_array(v: &Value, key: &str) -> Result<Array, ManoError> {
+    array_within(v, key, MAX_WRAPPING)
+}
+
+/// [`to_array`] following at most `depth` more levels of wrapping.
+fn array_within(v: &Value, key: &str, depth: usize) -> Result<Array, ManoError> {
+    let Some(depth) = depth.checked_sub(1) else {
+        return Err(not_mano(format!(
+            "'{key}': objects nested more than {MAX_WRAPPING} deep (or one that contains itself)"
+        )));
+    };
     let Value::Object(o) = v else {
         return Err(not_mano(format!("'{key}' is a {}, not an array", v.kind())));
     };
@@ -50,19 +89,19 @@ pub fn to_array(v: &Value, key: &str) -> Result<Array, ManoError> {
                     .dict_get(f)
                     .ok_or_else(|| not_mano(format!("'{key}': Select has no '{f}'")))
             };
-            let a = to_array(&field("a")?, key)?;
-            let idxs = to_array(&field("idxs")?, key)?;
-            let shape: Vec<usize> = field("preferred_shape")?
-                .items()
-                .ok_or_else(|| not_mano(format!("'{key}': preferred_shape is not a tuple")))?
-                .iter()
-                .map(|d| d.as_int().map(|d| d as usize))
-                .collect::<Option<_>>()
-                .ok_or_else(|| not_mano(format!("'{key}': preferred_shape holds a non-integer")))?;
+            let a = array_within(&field("a")?, key, depth)?;
+            let idxs = array_within(&field("idxs")?, key, depth)?;
+            let shape = dims(&field("preferred_shape")?)
+                .ok_or_else(|| not_mano(format!("'{key}': preferred_shape is not a tuple of integers ≥ 0")))?;
+            element_count(&shape, key)?;
             let data = idxs
                 .data
                 .iter()
-                .map(|&i| a.data.get(i as usize).copied())
+                .map(|&i| {
+                    (i >= 0.0 && i.fract() == 0.0)
+                        .then(|| a.data.get(i as usize).copied())
+                        .flatten()
+                })
                 .collect::<Option<Vec<f64>>>()
                 .ok_or_else(|| not_mano(format!("'{key}': Select index out of range")))?;
             if shape.iter().product::<usize>() != data.len() {
@@ -79,9 +118,11 @@ pub fn to_array(v: &Value, key: &str) -> Result<Array, ManoError> {
                 .as_ref()
                 .and_then(|s| s.dict_get("x"))
                 .ok_or_else(|| not_mano(format!("'{key}': {module}.{name} has no 'x' in its state")))?;
-            to_array(&x, key)
+            array_within(&x, key, depth)
         }
-        "csc_matrix" | "csr_matrix" if module.starts_with("scipy.sparse") => sparse(&o, name == "csc_matrix", key),
+        "csc_matrix" | "csr_matrix" if module.starts_with("scipy.sparse") => {
+            sparse(&o, name == "csc_matrix", key, depth)
+        }
         _ => Err(not_mano(format!("'{key}' is a {module}.{name}, not an array"))),
     }
 }
@@ -101,13 +142,7 @@ fn ndarray(o: &Object, key: &str) -> Result<Array, ManoError> {
     } else {
         return Err(bad("state has an unexpected length"));
     };
-    let shape: Vec<usize> = s[0]
-        .items()
-        .ok_or_else(|| bad("shape is not a tuple"))?
-        .iter()
-        .map(|d| d.as_int().filter(|&d| d >= 0).map(|d| d as usize))
-        .collect::<Option<_>>()
-        .ok_or_else(|| bad("shape holds a non-integer"))?;
+    let shape = dims(&s[0]).ok_or_else(|| bad("shape is not a tuple of integers ≥ 0"))?;
     let (code, big_endian) = dtype(&s[1]).ok_or_else(|| bad("has an unreadable dtype"))?;
     let fortran = s[2].as_int().ok_or_else(|| bad("has no order flag"))? != 0;
     let Value::Bytes(raw) = &s[3] else {
@@ -116,7 +151,7 @@ fn ndarray(o: &Object, key: &str) -> Result<Array, ManoError> {
             s[3].kind()
         )));
     };
-    let n: usize = shape.iter().product();
+    let n = element_count(&shape, key)?;
     let size = match code.as_str() {
         "f8" | "i8" | "u8" => 8,
         "f4" | "i4" | "u4" => 4,
@@ -195,7 +230,7 @@ fn fortran_to_c(data: &[f64], shape: &[usize]) -> Vec<f64> {
     out
 }
 
-fn sparse(o: &Object, csc: bool, key: &str) -> Result<Array, ManoError> {
+fn sparse(o: &Object, csc: bool, key: &str, depth: usize) -> Result<Array, ManoError> {
     let state = o
         .state
         .as_ref()
@@ -205,16 +240,15 @@ fn sparse(o: &Object, csc: bool, key: &str) -> Result<Array, ManoError> {
             .dict_get(f)
             .ok_or_else(|| not_mano(format!("'{key}': sparse matrix has no '{f}'")))
     };
-    let shape: Vec<usize> = field("_shape")?
-        .items()
-        .and_then(|s| s.iter().map(|d| d.as_int().map(|d| d as usize)).collect())
-        .ok_or_else(|| not_mano(format!("'{key}': sparse _shape is not a pair of ints")))?;
+    let shape = dims(&field("_shape")?)
+        .ok_or_else(|| not_mano(format!("'{key}': sparse _shape is not a pair of integers ≥ 0")))?;
     if shape.len() != 2 {
         return Err(not_mano(format!("'{key}': sparse matrix of rank {}", shape.len())));
     }
-    let data = to_array(&field("data")?, key)?.data;
-    let indices = to_array(&field("indices")?, key)?.data;
-    let indptr = to_array(&field("indptr")?, key)?.data;
+    element_count(&shape, key)?;
+    let data = array_within(&field("data")?, key, depth)?.data;
+    let indices = array_within(&field("indices")?, key, depth)?.data;
+    let indptr = array_within(&field("indptr")?, key, depth)?.data;
     let (outer, inner) = if csc {
         (shape[1], shape[0])
     } else {
@@ -389,4 +423,36 @@ pub fn import_pickle(path: &Path, side: Option<Side>) -> Result<ManoModel, ManoE
         .map(|n| n.to_string_lossy().to_string())
         .unwrap_or_default();
     from_pickle_bytes(&bytes, side, &source).map_err(|e| e.in_file(path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A chumpy object whose state's `x` is itself: refused with a message, not a stack overflow.
+    #[test]
+    fn an_object_that_contains_itself_is_refused() {
+        let p = b"\x80\x02cchumpy.ch\nCh\nq\x01)\x81q\x02}q\x03X\x01\x00\x00\x00xh\x02sb.";
+        let v = pickle::parse(p).unwrap();
+        let err = to_array(&v, "v_template").unwrap_err().to_string();
+        assert!(err.contains("v_template") && err.contains("contains itself"), "{err}");
+    }
+
+    /// A sparse matrix claiming (2^31 − 1)² entries: refused before the dense copy is allocated.
+    #[test]
+    fn sizes_from_the_file_are_checked_before_allocating() {
+        let p = b"\x80\x02cscipy.sparse.csc\ncsc_matrix\n)\x81}X\x06\x00\x00\x00_shapeJ\xff\xff\xff\x7fJ\xff\xff\xff\x7f\x86sb.";
+        let v = pickle::parse(p).unwrap();
+        let err = to_array(&v, "J_regressor").unwrap_err().to_string();
+        assert!(
+            err.contains("J_regressor") && err.contains("larger than any MANO array"),
+            "{err}"
+        );
+        // A negative dimension is not a size.
+        let p = b"\x80\x02cscipy.sparse.csc\ncsc_matrix\n)\x81}X\x06\x00\x00\x00_shapeJ\xff\xff\xff\xffK\x03\x86sb.";
+        let err = to_array(&pickle::parse(p).unwrap(), "J_regressor")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("integers ≥ 0"), "{err}");
+    }
 }

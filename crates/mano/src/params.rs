@@ -50,11 +50,43 @@ pub enum PoseSpaceName {
 }
 
 impl ParamsFile {
-    /// Reads and parses a file, naming it in errors.
+    /// Reads, parses and [`ParamsFile::check`]s a file, naming it in errors.
     pub fn read(path: &std::path::Path) -> Result<Self, ManoError> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| ManoError::Io(format!("cannot read '{}': {e}", path.display())))?;
-        serde_json::from_str(&text).map_err(|e| ManoError::Params(format!("'{}': {e}", path.display())))
+        let bad = |e: String| ManoError::Params(format!("'{}': {e}", path.display()));
+        // serde would also take a JSON array as the fields in order, so `[]` would be a flat
+        // hand at the origin: only an object is a parameter file.
+        let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        if !value.is_object() {
+            return Err(bad(
+                "a parameter file is a JSON object ({\"betas\": …}), not an array or a number".into(),
+            ));
+        }
+        let params: ParamsFile = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;
+        params.check().map_err(bad)?;
+        Ok(params)
+    }
+
+    /// Refuses values no hand has: |β| ≤ 10 (MANO's shape space is a few units wide),
+    /// rotations and pose values ≤ 100 in magnitude (radians, or PCA coefficients), |t| ≤ 10 m.
+    pub fn check(&self) -> Result<(), String> {
+        let fields: [(&str, &[f64], f64); 4] = [
+            ("betas", &self.betas, 10.0),
+            (
+                "global_orient",
+                self.global_orient.as_ref().map_or(&[], |v| v.as_slice()),
+                100.0,
+            ),
+            ("hand_pose", &self.hand_pose, 100.0),
+            ("transl", self.transl.as_ref().map_or(&[], |v| v.as_slice()), 10.0),
+        ];
+        for (name, values, limit) in fields {
+            if let Some((i, v)) = values.iter().enumerate().find(|(_, v)| v.is_nan() || v.abs() > limit) {
+                return Err(format!("{name}[{i}] is {v}: values must lie in [−{limit}, {limit}]"));
+            }
+        }
+        Ok(())
     }
 
     /// The layer options these parameters need.
@@ -110,5 +142,47 @@ impl ParamsFile {
             t(&self.transl.unwrap_or_default())?,
             space,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn read(name: &str, text: &str) -> Result<ParamsFile, String> {
+        let dir = std::env::temp_dir().join(format!("grasptta-params-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        ParamsFile::read(&path).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn only_an_object_of_plausible_numbers_is_a_parameter_file() {
+        let ok = read(
+            "ok.json",
+            r#"{"betas": [0.5], "transl": [0.1, 0, -0.2], "hand_pose": []}"#,
+        )
+        .unwrap();
+        assert_eq!(ok.transl, Some([0.1, 0.0, -0.2]));
+        for (name, text, expect) in [
+            ("empty_array.json", "[]", "JSON object"),
+            ("number.json", "3", "JSON object"),
+            (
+                "far.json",
+                r#"{"transl": [1e19, 0, 0]}"#,
+                "transl[0] is 10000000000000000000",
+            ),
+            ("betas.json", r#"{"betas": [0, 0, 1e3]}"#, "betas[2]"),
+            (
+                "pose.json",
+                r#"{"hand_pose": [1e300], "pose_space": "pca"}"#,
+                "hand_pose[0]",
+            ),
+            ("nan.json", r#"{"transl": [NaN, 0, 0]}"#, "nan.json"),
+        ] {
+            let e = read(name, text).unwrap_err();
+            assert!(e.contains(name) && e.contains(expect), "{name}: {e}");
+        }
     }
 }

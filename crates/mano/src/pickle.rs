@@ -141,7 +141,8 @@ struct Reader<'a> {
 
 impl<'a> Reader<'a> {
     fn take(&mut self, n: usize) -> Result<&'a [u8], ManoError> {
-        if self.pos + n > self.data.len() {
+        // `n` comes from the file (up to 2^64 − 1): compared against what is left, never added.
+        if n > self.data.len() - self.pos {
             return Err(err(format!(
                 "truncated: needed {n} bytes at offset {} of {}",
                 self.pos,
@@ -581,6 +582,19 @@ mod tests {
         let v = parse(p).unwrap();
         let ints: Vec<i64> = v.items().unwrap().iter().map(|x| x.as_int().unwrap()).collect();
         assert_eq!(ints, vec![255, 65535, -2, 4294967295, 4294967295, -3]);
+    }
+
+    #[test]
+    fn lengths_near_2_to_the_64_are_errors_not_overflows() {
+        for op in [0x8eu8, 0x8d] {
+            let mut p = vec![0x80, 0x04, op];
+            p.extend_from_slice(&u64::MAX.to_le_bytes());
+            p.push(b'.');
+            assert!(
+                parse(&p).unwrap_err().to_string().contains("truncated"),
+                "opcode {op:#x}"
+            );
+        }
     }
 
     #[test]

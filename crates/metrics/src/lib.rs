@@ -63,31 +63,88 @@ impl Default for MetricsConfig {
 }
 
 impl MetricsConfig {
-    /// Refuses values no metric can work with (a zero pitch would never finish voxelising).
+    /// Refuses values no metric can work with, or that would not finish: every number has a
+    /// documented range (docs/reliability.md), named with the value in the message. A pitch of
+    /// 1e-9 m would voxelise for ever, 10⁹ simulation steps take days, a negative friction or a
+    /// zero mass is not physics.
     pub fn check(&self) -> Result<(), String> {
         let s = &self.simulation;
-        let positive = [
-            ("voxel_pitch_m", self.voxel_pitch_m),
-            ("contact_threshold_m", self.contact_threshold_m),
-            ("finger_threshold_m", self.finger_threshold_m),
-            ("disputed_depth_m", self.disputed_depth_m),
-            ("simulation.dt", s.dt),
-            ("simulation.contact_prediction_m", s.contact_prediction_m),
+        // (name, value, lowest, highest, whether the lowest itself is allowed)
+        let ranges: [(&str, f64, f64, f64, bool); 19] = [
+            ("voxel_pitch_m", self.voxel_pitch_m.into(), 5e-4, 0.05, true),
+            ("contact_threshold_m", self.contact_threshold_m.into(), 0.0, 0.05, false),
+            ("finger_threshold_m", self.finger_threshold_m.into(), 0.0, 0.05, false),
+            ("disputed_depth_m", self.disputed_depth_m.into(), 0.0, 0.1, false),
+            ("object_points", self.object_points as f64, 1.0, 1e6, true),
+            ("simulation.gravity_m_s2", s.gravity_m_s2.into(), 0.0, 1000.0, true),
+            ("simulation.dt", s.dt.into(), 0.0, 0.1, false),
+            ("simulation.steps", s.steps as f64, 0.0, 1e5, true),
+            (
+                "simulation.solver_iterations",
+                s.solver_iterations as f64,
+                1.0,
+                1000.0,
+                true,
+            ),
+            ("simulation.friction", s.friction.into(), 0.0, 10.0, true),
+            ("simulation.restitution_hand", s.restitution_hand.into(), 0.0, 1.0, true),
+            (
+                "simulation.restitution_object",
+                s.restitution_object.into(),
+                0.0,
+                1.0,
+                true,
+            ),
+            ("simulation.object_mass_kg", s.object_mass_kg.into(), 0.0, 1000.0, false),
+            (
+                "simulation.vhacd_resolution",
+                s.vhacd_resolution.into(),
+                8.0,
+                512.0,
+                true,
+            ),
+            (
+                "simulation.max_convex_hulls",
+                s.max_convex_hulls.into(),
+                1.0,
+                1024.0,
+                true,
+            ),
+            (
+                "simulation.max_hull_vertices",
+                s.max_hull_vertices as f64,
+                4.0,
+                1024.0,
+                true,
+            ),
+            ("simulation.convex_tolerance", s.convex_tolerance, 0.0, 10.0, true),
+            (
+                "simulation.contact_prediction_m",
+                s.contact_prediction_m.into(),
+                0.0,
+                0.1,
+                false,
+            ),
+            (
+                "simulation.gravity_direction (largest component)",
+                s.gravity_direction.iter().fold(0f64, |m, &x| m.max(f64::from(x).abs())),
+                0.0,
+                1e6,
+                false,
+            ),
         ];
-        if let Some((name, v)) = positive.iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
-            return Err(format!("{name} must be a positive number, got {v}"));
+        for (name, v, lo, hi, closed) in ranges {
+            // The ends with f32's rounding: 0.05 read into an f32 is 0.05000000074.
+            let (lo_r, hi_r) = (lo * (1.0 - 1e-7), hi * (1.0 + 1e-7));
+            let above = if closed { v >= lo_r } else { v > lo };
+            // NaN fails both comparisons.
+            if !(above && v <= hi_r) {
+                let open = if closed { '[' } else { '(' };
+                return Err(format!("{name} must be in {open}{lo}, {hi}], got {v}"));
+            }
         }
-        if self.object_points == 0 {
-            return Err("object_points must be at least 1".into());
-        }
-        if s.max_hull_vertices < 4 || s.max_convex_hulls == 0 || s.vhacd_resolution == 0 {
-            return Err(
-                "the decomposition needs max_hull_vertices ≥ 4, max_convex_hulls ≥ 1 and vhacd_resolution ≥ 1".into(),
-            );
-        }
-        let g = s.gravity_direction;
-        if !s.gravity_m_s2.is_finite() || g.iter().any(|x| !x.is_finite()) || g == [0.0; 3] {
-            return Err("gravity needs a finite magnitude and a non-zero direction".into());
+        if s.gravity_direction.iter().any(|x| !x.is_finite()) {
+            return Err("simulation.gravity_direction must be finite".into());
         }
         Ok(())
     }
@@ -590,5 +647,48 @@ mod tests {
         let sets = BTreeMap::from([("index".to_string(), low), ("thumb".to_string(), high)]);
         let m = ctx.evaluate(&p, Some(&sets)).unwrap();
         assert_eq!(m.fingers, Some(vec!["index".to_string()]));
+    }
+
+    /// Each out-of-range value is refused with its name and range; the defaults and the range
+    /// ends themselves pass.
+    #[test]
+    fn config_values_outside_their_ranges_are_refused() {
+        assert_eq!(MetricsConfig::default().check(), Ok(()));
+        type Edit = fn(&mut MetricsConfig);
+        let bad: [(Edit, &str); 12] = [
+            (|c| c.voxel_pitch_m = 1e-9, "voxel_pitch_m"),
+            (|c| c.voxel_pitch_m = f32::NAN, "voxel_pitch_m"),
+            (|c| c.object_points = 0, "object_points"),
+            (|c| c.object_points = 10_000_000, "object_points"),
+            (|c| c.simulation.steps = 1_000_000_000, "simulation.steps"),
+            (|c| c.simulation.friction = -1.0, "simulation.friction"),
+            (|c| c.simulation.object_mass_kg = 0.0, "simulation.object_mass_kg"),
+            (|c| c.simulation.dt = 1e30, "simulation.dt"),
+            (
+                |c| c.simulation.gravity_direction = [0.0, 0.0, 1e30],
+                "gravity_direction",
+            ),
+            (|c| c.simulation.gravity_direction = [0.0; 3], "gravity_direction"),
+            (|c| c.simulation.restitution_object = 1.5, "restitution_object"),
+            (|c| c.contact_threshold_m = 0.0, "contact_threshold_m"),
+        ];
+        for (edit, name) in bad {
+            let mut c = MetricsConfig::default();
+            edit(&mut c);
+            let e = c.check().unwrap_err();
+            assert!(e.contains(name) && e.contains("must be in"), "{name}: {e}");
+        }
+        let ends = MetricsConfig {
+            voxel_pitch_m: 5e-4,
+            contact_threshold_m: 0.05,
+            simulation: simulation::SimulationConfig {
+                steps: 0,
+                friction: 0.0,
+                restitution_object: 1.0,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        assert_eq!(ends.check(), Ok(()));
     }
 }

@@ -14,7 +14,7 @@ use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::loss::{tta_loss, TtaWeights};
+use crate::loss::{tta_loss, TtaLoss, TtaWeights};
 use crate::sgd::SgdMomentum;
 
 /// How grasps are adapted (paper § 4.5.3 and the released script).
@@ -108,6 +108,24 @@ pub struct TtaConfig {
     pub translation_m: f64,
     /// The released script's keep-filter (applied by the caller, which has the metrics).
     pub keep: Option<KeepFilter>,
+    /// Which iterate of each grasp is returned.
+    #[serde(default)]
+    pub select: Selection,
+}
+
+/// Which of a grasp's iterates TTA returns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Selection {
+    /// The one after the last step (the paper).
+    #[default]
+    Last,
+    /// The one, among the start and the state after every step, where the grasp's own L_TTA
+    /// was lowest. The decoder is shared by the batch, so a step that helps most grasps can
+    /// make one worse; this returns no grasp worse by its own loss than it started. The
+    /// grasps returned are evaluated on the object itself: with a translated batch, their
+    /// copies are the untranslated ones.
+    Best,
 }
 
 impl TtaConfig {
@@ -117,16 +135,24 @@ impl TtaConfig {
     /// step on this sum over points), λ_p = 20, λ_H = 1, and no translation of the copies (the
     /// networks were trained on centred objects only; ±5 cm made the adapted grasps worse).
     /// TTA-optm steps its pose coefficients with lr 1: at the decoder's 6.25e-6 they do not
-    /// move at all. [`Mode::Released`] keeps the released script's settings.
+    /// move at all. Not in the paper: each grasp is returned at its best iterate
+    /// ([`Selection::Best`]) and, in the decoder modes, λ_touch = TOUCH_WEIGHT pulls hands
+    /// farther than 2 mm back (TTA-optm keeps contact without it, and at its lr 1 that pull
+    /// diverges). [`Mode::Released`] keeps the released script's settings.
     pub fn measured(mode: Mode) -> Self {
         let mut c = Self::paper(mode);
-        if mode != Mode::Released {
-            c.weights.lambda_refine = 5e-5;
-            c.weights.lambda_p = 20.0;
-            c.translation_m = 0.0;
+        if mode == Mode::Released {
+            return c;
         }
+        c.weights.lambda_refine = 5e-5;
+        c.weights.lambda_p = 20.0;
+        c.translation_m = 0.0;
+        c.select = Selection::Best;
         if mode == Mode::Optm {
             c.lr = 1.0;
+        } else {
+            c.weights.lambda_touch = TOUCH_WEIGHT;
+            c.weights.touch_m = 0.002;
         }
         c
     }
@@ -148,6 +174,7 @@ impl TtaConfig {
             momentum: 0.8,
             translation_m: 0.05,
             keep: released.then(KeepFilter::released),
+            select: Selection::Last,
         }
     }
 
@@ -158,6 +185,8 @@ impl TtaConfig {
             w.lambda_refine,
             w.lambda_h,
             w.lambda_p,
+            w.lambda_touch,
+            w.touch_m,
             self.lr,
             self.momentum,
             self.translation_m,
@@ -180,6 +209,9 @@ impl TtaConfig {
         Ok(())
     }
 }
+
+/// λ_touch of the `measured` preset (chosen on the bundled set's training split, docs/tta.md).
+pub const TOUCH_WEIGHT: f64 = 1e5;
 
 /// The networks and hand model of the cascade.
 pub struct Networks<'a> {
@@ -206,6 +238,9 @@ pub struct Terms {
     pub hand_centric: f64,
     /// L_penetr, m².
     pub penetration: f64,
+    /// L_touch, m².
+    #[serde(default)]
+    pub touch: f64,
 }
 
 /// The grasps of one object before and after adaptation.
@@ -215,8 +250,11 @@ pub struct Adapted {
     pub before: ManoParams,
     /// The same latents after TTA (equal to `before` for [`Mode::None`]).
     pub after: ManoParams,
-    /// The loss at each iteration, before its step.
+    /// The loss at the start and after each step (`iterations + 1` entries; empty for
+    /// [`Mode::None`]).
     pub losses: Vec<Terms>,
+    /// For each grasp, the iterate returned: 0 is the start, i the state after step i.
+    pub chosen: Vec<usize>,
 }
 
 /// Values from N(0, 1) drawn from `rng`, as a tensor of `shape` (latents [B, latent]).
@@ -332,52 +370,83 @@ impl<'a> Adapter<'a> {
             }
             Mode::None | Mode::Optm | Mode::Released => decode(&z, &f_o)?,
         };
-        let (after, losses) = match self.config.mode {
-            Mode::None => (before.clone(), Vec::new()),
-            Mode::Offline | Mode::Noise | Mode::Online => {
-                let losses = self.learn(object, &mut rng)?;
-                (decode(&z, &f_o)?, losses)
-            }
+        let (after, losses, chosen) = match self.config.mode {
+            Mode::None => (before.clone(), Vec::new(), vec![0; k]),
+            Mode::Offline | Mode::Noise | Mode::Online => self.learn(object, &z, &mut rng)?,
             Mode::Optm | Mode::Released => self.optimise(&object.repeat(k)?, &before)?,
         };
-        Ok(Adapted { before, after, losses })
+        Ok(Adapted {
+            before,
+            after,
+            losses,
+            chosen,
+        })
     }
 
-    /// The learning modes: the object under `batch` random translations, the decoder updated
-    /// by SGD on L_TTA for `iterations` steps. Object features and ContactNet's object branch
-    /// do not change across iterations (the encoders are frozen), so they are computed once.
-    fn learn(&mut self, object: &ObjectPoints, rng: &mut rand_chacha::ChaCha8Rng) -> Result<Vec<Terms>> {
+    /// The learning modes: the object under random translations, the decoder updated by SGD on
+    /// L_TTA for `iterations` steps. The batch is the grasps asked for (latents `z` [K, latent])
+    /// and, up to `batch` copies, grasps of fresh latents: the grasps returned are among those
+    /// adapted. Object features and ContactNet's object branch do not change across iterations
+    /// (the encoders are frozen), so they are computed once.
+    fn learn(&mut self, object: &ObjectPoints, z: &Tensor, rng: &mut rand_chacha::ChaCha8Rng) -> Result<Outcome> {
         let c = self.config;
         let (dtype, dev) = (object.xyz().dtype(), object.xyz().device().clone());
-        let t: Vec<f32> = (0..c.batch * 3)
-            .map(|_| rng.random_range(-c.translation_m..=c.translation_m) as f32)
+        let (k, latent) = z.dims2()?;
+        let size = c.batch.max(k);
+        // Drawn for every copy whatever the selection, so that both see the same fresh latents.
+        let t: Vec<f32> = (0..size * 3)
+            .map(|i| {
+                let t = rng.random_range(-c.translation_m..=c.translation_m) as f32;
+                if c.select == Selection::Best && i < 3 * k {
+                    0.0
+                } else {
+                    t
+                }
+            })
             .collect();
-        let t = Tensor::from_vec(t, (c.batch, 3), &dev)?.to_dtype(dtype)?;
-        let z = normal(rng, (c.batch, self.nets.cvae.config().latent), dtype, &dev)?;
-        let batch = object.repeat(c.batch)?.translated(&t)?;
+        let t = Tensor::from_vec(t, (size, 3), &dev)?.to_dtype(dtype)?;
+        let z = match size - k {
+            0 => z.clone(),
+            fresh => Tensor::cat(&[z, &normal(rng, (fresh, latent), dtype, &dev)?], 0)?,
+        };
+        let batch = object.repeat(size)?.translated(&t)?;
         let f_o = self.nets.cvae.object_feature(&batch, false)?.detach();
         let branch = self.nets.contactnet.object_branch(&batch)?;
         let mut opt = match (c.mode, self.online.take()) {
             (Mode::Online, Some(opt)) => opt,
             _ => SgdMomentum::new(self.decoder.clone(), c.lr, c.momentum),
         };
-        let mut losses = Vec::with_capacity(c.iterations);
-        for i in 0..c.iterations {
-            let params = ManoParams::from_reference_vector(&self.nets.cvae.decode(&z, &f_o)?)
-                .map_err(candle_core::Error::wrap)?;
-            let hand = self.hands(&params)?;
-            let terms = self.step(&batch, &branch, &hand, &mut opt, i)?;
-            losses.push(terms);
+        let mut best = BestIterates::new(k);
+        let mut losses = Vec::with_capacity(c.iterations + 1);
+        for i in 0..=c.iterations {
+            let vector = self.nets.cvae.decode(&z, &f_o)?;
+            let params = ManoParams::from_reference_vector(&vector).map_err(candle_core::Error::wrap)?;
+            let loss = self.loss(&batch, &branch, &self.hands(&params)?, i)?;
+            best.offer(i, &loss.per_sample, &vector)?;
+            losses.push(Terms::of(&loss)?);
+            if i < c.iterations {
+                self.step(&loss, &mut opt, i)?;
+            }
         }
         if c.mode == Mode::Online {
             self.online = Some(opt);
         }
-        Ok(losses)
+        let (after, chosen) = match c.select {
+            Selection::Best => best.finish(dtype, &dev)?,
+            // The decoder as the last step left it, on the object itself.
+            Selection::Last => {
+                let f_o = self.nets.cvae.object_feature(object, false)?.detach().repeat((k, 1))?;
+                let vector = self.nets.cvae.decode(&z.narrow(0, 0, k)?, &f_o)?.detach();
+                (vector, vec![c.iterations; k])
+            }
+        };
+        let after = ManoParams::from_reference_vector(&after).map_err(candle_core::Error::wrap)?;
+        Ok((after, losses, chosen))
     }
 
     /// The direct modes: optm optimises each grasp's 45 pose coefficients, released its whole
     /// 61-D vector, on the object itself (no augmentation: each grasp is its own variable).
-    fn optimise(&self, objects: &ObjectPoints, start: &ManoParams) -> Result<(ManoParams, Vec<Terms>)> {
+    fn optimise(&self, objects: &ObjectPoints, start: &ManoParams) -> Result<Outcome> {
         let c = self.config;
         let branch = self.nets.contactnet.object_branch(objects)?;
         let var = match c.mode {
@@ -398,25 +467,37 @@ impl<'a> Adapter<'a> {
             };
             p.map_err(candle_core::Error::wrap)
         };
+        let k = objects.batch();
         let mut opt = SgdMomentum::new(vec![var.clone()], c.lr, c.momentum);
-        let mut losses = Vec::with_capacity(c.iterations);
-        for i in 0..c.iterations {
-            let hand = self.hands(&params_of(var.as_tensor())?)?;
-            losses.push(self.step(objects, &branch, &hand, &mut opt, i)?);
+        let mut best = BestIterates::new(k);
+        let mut losses = Vec::with_capacity(c.iterations + 1);
+        for i in 0..=c.iterations {
+            let params = params_of(var.as_tensor())?;
+            let loss = self.loss(objects, &branch, &self.hands(&params)?, i)?;
+            let vector = params.to_reference_vector().map_err(candle_core::Error::wrap)?;
+            best.offer(i, &loss.per_sample, &vector)?;
+            losses.push(Terms::of(&loss)?);
+            if i < c.iterations {
+                self.step(&loss, &mut opt, i)?;
+            }
         }
-        Ok((params_of(&var.as_tensor().detach())?, losses))
+        let (after, chosen) = match c.select {
+            Selection::Best => {
+                let (v, chosen) = best.finish(objects.xyz().dtype(), objects.xyz().device())?;
+                (
+                    ManoParams::from_reference_vector(&v).map_err(candle_core::Error::wrap)?,
+                    chosen,
+                )
+            }
+            Selection::Last => (params_of(&var.as_tensor().detach())?, vec![c.iterations; k]),
+        };
+        Ok((after, losses, chosen))
     }
 
-    /// One SGD step on L_TTA of `hand` [B, V, 3] against `objects` (same batch): the target is
-    /// ContactNet's map of the current hands, normalised per sample, without gradient.
-    fn step(
-        &self,
-        objects: &ObjectPoints,
-        branch: &ObjectBranch,
-        hand: &Tensor,
-        opt: &mut SgdMomentum,
-        iteration: usize,
-    ) -> Result<Terms> {
+    /// L_TTA of `hand` [B, V, 3] against `objects` (same batch): the target is ContactNet's map
+    /// of the current hands, normalised per sample, without gradient. A loss that is not finite
+    /// stops the run.
+    fn loss(&self, objects: &ObjectPoints, branch: &ObjectBranch, hand: &Tensor, iteration: usize) -> Result<TtaLoss> {
         let target = self
             .nets
             .contactnet
@@ -430,22 +511,83 @@ impl<'a> Adapter<'a> {
             &target,
             &self.config.weights,
         )?;
-        let value = |t: &Tensor| -> Result<f64> { t.to_dtype(DType::F64)?.to_scalar::<f64>() };
-        let terms = Terms {
-            total: value(&loss.total)?,
-            refine: value(&loss.refine)?,
-            hand_centric: value(&loss.hand_centric)?,
-            penetration: value(&loss.penetration)?,
-        };
-        if !terms.total.is_finite() {
+        let total = loss.total.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+        if !total.is_finite() {
             candle_core::bail!(
-                "the TTA loss is not finite at iteration {iteration} ({terms:?}): lower --lr or the loss weights"
+                "the TTA loss is not finite at iteration {iteration} ({:?}): lower --lr or the loss weights",
+                Terms::of(&loss)?
             );
         }
+        Ok(loss)
+    }
+
+    /// One SGD step on `loss`.
+    fn step(&self, loss: &TtaLoss, opt: &mut SgdMomentum, iteration: usize) -> Result<()> {
         opt.step(&loss.total.backward()?)?;
         if let Some(f) = &self.progress {
             f(iteration + 1, self.config.iterations);
         }
-        Ok(terms)
+        Ok(())
+    }
+}
+
+/// A mode's result: the grasps after TTA, the loss at each iterate, each grasp's chosen iterate.
+type Outcome = (ManoParams, Vec<Terms>, Vec<usize>);
+
+impl Terms {
+    fn of(loss: &TtaLoss) -> Result<Terms> {
+        let value = |t: &Tensor| -> Result<f64> { t.to_dtype(DType::F64)?.to_scalar::<f64>() };
+        Ok(Terms {
+            total: value(&loss.total)?,
+            refine: value(&loss.refine)?,
+            hand_centric: value(&loss.hand_centric)?,
+            penetration: value(&loss.penetration)?,
+            touch: value(&loss.touch)?,
+        })
+    }
+}
+
+/// The iterate of each of the first K grasps of a batch where its own L_TTA was lowest.
+struct BestIterates {
+    loss: Vec<f64>,
+    vectors: Vec<Vec<f64>>,
+    chosen: Vec<usize>,
+}
+
+impl BestIterates {
+    fn new(k: usize) -> Self {
+        BestIterates {
+            loss: vec![f64::INFINITY; k],
+            vectors: vec![Vec::new(); k],
+            chosen: vec![0; k],
+        }
+    }
+
+    /// Iterate `i`: per-sample losses [B] and reference vectors [B, 61], B ≥ K. A tie keeps
+    /// the earlier iterate.
+    fn offer(&mut self, i: usize, per_sample: &Tensor, vectors: &Tensor) -> Result<()> {
+        let k = self.loss.len();
+        let loss: Vec<f64> = per_sample.narrow(0, 0, k)?.to_dtype(DType::F64)?.to_vec1()?;
+        let mut rows: Option<Vec<Vec<f64>>> = None;
+        for (j, &l) in loss.iter().enumerate() {
+            if l < self.loss[j] {
+                let rows = match &mut rows {
+                    Some(r) => r,
+                    None => rows.insert(vectors.narrow(0, 0, k)?.detach().to_dtype(DType::F64)?.to_vec2()?),
+                };
+                self.loss[j] = l;
+                self.vectors[j] = std::mem::take(&mut rows[j]);
+                self.chosen[j] = i;
+            }
+        }
+        Ok(())
+    }
+
+    /// The chosen vectors [K, 61] and iterates.
+    fn finish(self, dtype: DType, dev: &Device) -> Result<(Tensor, Vec<usize>)> {
+        let k = self.vectors.len();
+        let flat: Vec<f64> = self.vectors.into_iter().flatten().collect();
+        let width = flat.len() / k;
+        Ok((Tensor::from_vec(flat, (k, width), dev)?.to_dtype(dtype)?, self.chosen))
     }
 }

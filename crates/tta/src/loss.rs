@@ -1,9 +1,12 @@
-//! L_TTA = λ_O·L_refine + λ_H·L_H + λ_p·L_penetr (paper § 3.3, SPEC "Test-time adaptation").
+//! L_TTA = λ_O·L_refine + λ_H·L_H + λ_p·L_penetr (paper § 3.3, SPEC "Test-time adaptation"),
+//! plus this project's λ_touch·L_touch, which holds each hand within touching distance.
 //! Lengths in metres (the distances are m²), maps in [0, 1], each term averaged over the batch.
 
 use candle_core::{Result, Tensor};
 use grasptta_geometry::contact::contact_map;
-use grasptta_grasp_cvae::losses::{hand_centric_loss, penetration_loss, HandCentric, HandObjectDistances, Penetration};
+use grasptta_grasp_cvae::losses::{
+    hand_centric_per_sample, penetration_per_sample, HandCentric, HandObjectDistances, Penetration,
+};
 use grasptta_pointnet::ContactMap;
 use serde::{Deserialize, Serialize};
 
@@ -20,6 +23,15 @@ pub struct TtaWeights {
     /// L_H's form: the paper's (T = 1 cm, a sum) or the released script's (T = 2 cm to any
     /// hand vertex, 3000·mean).
     pub hand_centric: HandCentric,
+    /// λ_touch, the weight of L_touch = Σ_b max(0, g_b − T_touch)² / B, where g_b is the gap
+    /// between hand b and the object (the smallest object point–hand vertex distance). Not in
+    /// the paper (0 there): L_penetr pushes a hand out and L_H stops pulling beyond its
+    /// threshold, so without it a grasp that barely touched can end up not touching.
+    #[serde(default)]
+    pub lambda_touch: f64,
+    /// T_touch, the gap L_touch allows, metres.
+    #[serde(default)]
+    pub touch_m: f64,
 }
 
 impl TtaWeights {
@@ -30,6 +42,8 @@ impl TtaWeights {
             lambda_h: 1.0,
             lambda_p: 5.0,
             hand_centric: HandCentric::paper(),
+            lambda_touch: 0.0,
+            touch_m: 0.0,
         }
     }
 
@@ -41,14 +55,17 @@ impl TtaWeights {
             lambda_h: 2.5,
             lambda_p: 7.0 * 120.0,
             hand_centric: HandCentric::Reference { threshold_m: 0.02 },
+            lambda_touch: 0.0,
+            touch_m: 0.0,
         }
     }
 }
 
-/// The three terms and their weighted sum, each a scalar tensor.
+/// The four terms and their weighted sum, each a scalar tensor (the mean over the batch), and
+/// the weighted sum of each sample.
 #[derive(Debug, Clone)]
 pub struct TtaLoss {
-    /// λ_O·L_refine + λ_H·L_H + λ_p·L_penetr (differentiable in the hand).
+    /// λ_O·L_refine + λ_H·L_H + λ_p·L_penetr + λ_touch·L_touch (differentiable in the hand).
     pub total: Tensor,
     /// L_refine, unweighted.
     pub refine: Tensor,
@@ -56,6 +73,10 @@ pub struct TtaLoss {
     pub hand_centric: Tensor,
     /// L_penetr, unweighted, m².
     pub penetration: Tensor,
+    /// L_touch, unweighted, m².
+    pub touch: Tensor,
+    /// Each sample's weighted sum, [B], without gradient (`total` is their mean).
+    pub per_sample: Tensor,
 }
 
 /// L_TTA of hand vertices `hand` [B, V, 3] against `object` [B, N, 3] (metres, one frame), with
@@ -71,16 +92,96 @@ pub fn tta_loss(
 ) -> Result<TtaLoss> {
     let b = hand.dims()[0] as f64;
     let d = HandObjectDistances::new(object, hand, faces, prior)?;
-    // SPEC "Contact quantities": consistency Σ (Ω_hand − Ω_pred)² / B.
-    let refine = ((contact_map(&d.sq)? - target.values())?.sqr()?.sum_all()? / b)?;
-    let hand_centric = hand_centric_loss(&d, weights.hand_centric)?;
-    let penetration = penetration_loss(&d, Penetration::Sum)?;
-    let total = (((&refine * weights.lambda_refine)? + (&hand_centric * weights.lambda_h)?)?
-        + (&penetration * weights.lambda_p)?)?;
+    // SPEC "Contact quantities": consistency Σ (Ω_hand − Ω_pred)² per sample.
+    let refine = (contact_map(&d.sq)? - target.values())?.sqr()?.sum(1)?;
+    let hand_centric = hand_centric_per_sample(&d, weights.hand_centric)?;
+    let penetration = penetration_per_sample(&d, Penetration::Sum)?;
+    let touch = touch_per_sample(&d.sq, weights.touch_m)?;
+    let per_sample = (((&refine * weights.lambda_refine)? + (&hand_centric * weights.lambda_h)?)?
+        + (&penetration * weights.lambda_p)?
+        + (&touch * weights.lambda_touch)?)?;
+    let mean = |t: &Tensor| -> Result<Tensor> { t.sum_all()? / b };
     Ok(TtaLoss {
-        total,
-        refine,
-        hand_centric,
-        penetration,
+        total: mean(&per_sample)?,
+        refine: mean(&refine)?,
+        hand_centric: mean(&hand_centric)?,
+        penetration: mean(&penetration)?,
+        touch: mean(&touch)?,
+        per_sample: per_sample.detach(),
     })
+}
+
+/// Beyond this excess gap L_touch grows linearly, not quadratically, metres. A bounded pull:
+/// a hand thrown far away (online TTA carries a drifted decoder from object to object) would
+/// otherwise get a pull that grows with the distance, and the SGD steps diverge.
+pub const TOUCH_QUADRATIC_M: f64 = 0.01;
+
+/// L_touch of each sample from `sq` [B, N] (m², object points to their nearest hand vertex) →
+/// [B], m²: with e = max(0, g_b − `allowed_m`), g_b = √(min_p D_b(p)), it is e² up to
+/// e = δ = [`TOUCH_QUADRATIC_M`] and δ·(2e − δ) beyond (the Huber form: value and slope
+/// continuous). Zero for a hand that touches or penetrates, a pull along the closest pair for
+/// one that is away.
+pub fn touch_per_sample(sq: &Tensor, allowed_m: f64) -> Result<Tensor> {
+    // The tiny offset keeps √'s gradient finite where a hand vertex lies on an object point.
+    let gap = (sq.min(1)? + 1e-12)?.sqrt()?;
+    let excess = (gap - allowed_m)?.relu()?;
+    let near = excess.clamp(0.0, TOUCH_QUADRATIC_M)?;
+    let far = (excess - &near)?;
+    // e² = n² + 2n·f + f² for e = n + f; Huber keeps n² + 2δ·f (n = δ wherever f > 0).
+    near.sqr()? + (far * (2.0 * TOUCH_QUADRATIC_M))?
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    /// L_touch and its gradient against the closed form: only each row's smallest distance
+    /// counts, and d/ds (√s − T)² = (√s − T)/√s there.
+    #[test]
+    fn touch_matches_its_closed_form() {
+        let allowed = 0.002;
+        // Smallest gaps: 3 mm (pulled), 1 mm (within T), 0 (touching), 4 cm (the linear part).
+        let rows = [
+            [4e-4f64, 9e-6, 1e-3],
+            [1e-6, 2e-5, 5e-4],
+            [0.0, 1e-4, 3e-4],
+            [2.5e-3, 1.6e-3, 1e-2],
+        ];
+        let sq = Var::from_tensor(&Tensor::new(&rows, &Device::Cpu).unwrap()).unwrap();
+        let touch = touch_per_sample(sq.as_tensor(), allowed).unwrap();
+        let values: Vec<f64> = touch.to_vec1().unwrap();
+        let grads: Vec<Vec<f64>> = touch
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap()
+            .get(sq.as_tensor())
+            .unwrap()
+            .to_vec2()
+            .unwrap();
+        for (b, row) in rows.iter().enumerate() {
+            let (arg, s) = row
+                .iter()
+                .copied()
+                .enumerate()
+                .min_by(|x, y| x.1.total_cmp(&y.1))
+                .unwrap();
+            let gap = (s + 1e-12).sqrt();
+            let (e, delta) = ((gap - allowed).max(0.0), TOUCH_QUADRATIC_M);
+            let expected = if e <= delta { e * e } else { delta * (2.0 * e - delta) };
+            assert!(
+                (values[b] - expected).abs() < 1e-15,
+                "row {b}: {} vs {expected}",
+                values[b]
+            );
+            // d/ds: dL/de · de/dg · dg/ds, dg/ds = 1/(2g); dL/de = 2e or 2δ.
+            let slope = 2.0 * e.min(delta) / (2.0 * gap);
+            for (p, &g) in grads[b].iter().enumerate() {
+                let expected = if p == arg && gap > allowed { slope } else { 0.0 };
+                assert!((g - expected).abs() < 1e-9, "row {b}, point {p}: {g} vs {expected}");
+            }
+        }
+        assert!(values[0] > 0.0 && values[1] == 0.0 && values[2] == 0.0 && values[3] > 0.0);
+    }
 }
