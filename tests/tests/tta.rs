@@ -176,9 +176,11 @@ fn tta_loss_gradients_match_central_differences() {
         lambda_refine: 0.5,
         lambda_h: 30.0,
         lambda_p: 40.0,
-        // T = 0: every hand is pulled, so L_touch's gradient is checked too.
+        // T = 0: every hand is pulled, so L_touch's gradient is checked too; these hands
+        // also sink into the object, so L_depth's is.
         lambda_touch: 1e3,
         touch_m: 0.0,
+        lambda_depth: 50.0,
         ..grasptta_tta::TtaWeights::paper()
     };
     let hands_of = |params: &ManoParams| layer.forward(params).unwrap().vertices;
@@ -191,14 +193,24 @@ fn tta_loss_gradients_match_central_differences() {
         .normalised()
         .unwrap();
     let loss_of = |hand: &Tensor| -> f64 {
-        tta_loss(obj.xyz(), hand, layer.faces(), &prior, &target, &weights)
+        tta_loss(obj.xyz(), obj.normals(), hand, layer.faces(), &prior, &target, &weights)
             .unwrap()
             .total
             .to_scalar::<f64>()
             .unwrap()
     };
-    let terms = tta_loss(obj.xyz(), &hands_of(&params0), layer.faces(), &prior, &target, &weights).unwrap();
-    for term in [&terms.refine, &terms.hand_centric, &terms.touch] {
+    let terms = tta_loss(
+        obj.xyz(),
+        obj.normals(),
+        &hands_of(&params0),
+        layer.faces(),
+        &prior,
+        &target,
+        &weights,
+    )
+    .unwrap();
+    // Every term is active, so each one's gradient is checked.
+    for term in [&terms.refine, &terms.hand_centric, &terms.touch, &terms.depth] {
         assert!(term.to_scalar::<f64>().unwrap() > 0.0);
     }
 
@@ -258,6 +270,7 @@ fn tta_loss_gradients_match_central_differences() {
     };
     let loss = tta_loss(
         obj.xyz(),
+        obj.normals(),
         &hands_of(&with_pose(pose.as_tensor())),
         layer.faces(),
         &prior,
@@ -424,6 +437,7 @@ fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
         let target = contactnet.contact_map(&objects, &hands).unwrap().normalised().unwrap();
         tta_loss(
             objects.xyz(),
+            objects.normals(),
             &hands.vertices,
             layer.faces(),
             &prior,

@@ -103,6 +103,9 @@ pub struct TtaArgs {
     /// The gap L_touch allows between hand and object, metres.
     #[arg(long)]
     pub touch: Option<f64>,
+    /// λ_depth, weight of L_depth, the hand vertices inside the object (not in the paper: 0 there).
+    #[arg(long)]
+    pub lambda_depth: Option<f64>,
     /// L_H's form: `paper` (T = 1 cm to the prior vertices) or `reference` (T = 2 cm to any vertex).
     #[arg(long, value_parser = ["paper", "reference"])]
     pub lh: Option<String>,
@@ -148,6 +151,7 @@ impl TtaArgs {
         w.lambda_h = self.lambda_h.unwrap_or(w.lambda_h);
         w.lambda_p = self.lambda_p.unwrap_or(w.lambda_p);
         w.lambda_touch = self.lambda_touch.unwrap_or(w.lambda_touch);
+        w.lambda_depth = self.lambda_depth.unwrap_or(w.lambda_depth);
         w.touch_m = self.touch.unwrap_or(w.touch_m);
         if !(w.touch_m.is_finite() && (0.0..=0.05).contains(&w.touch_m)) {
             bail!("--touch must be a distance in [0, 0.05] metres, got {}", w.touch_m);

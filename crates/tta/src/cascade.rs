@@ -137,8 +137,8 @@ impl TtaConfig {
     /// TTA-optm steps its pose coefficients with lr 1: at the decoder's 6.25e-6 they do not
     /// move at all. Not in the paper: each grasp is returned at its best iterate
     /// ([`Selection::Best`]) and, in the decoder modes, λ_touch = TOUCH_WEIGHT pulls hands
-    /// farther than 2 mm back (TTA-optm keeps contact without it, and at its lr 1 that pull
-    /// diverges). [`Mode::Released`] keeps the released script's settings.
+    /// farther than 2 mm back and λ_depth = DEPTH_WEIGHT pushes out hand vertices inside the
+    /// object (TTA-optm keeps contact without them, and at its lr 1 the pull diverges). [`Mode::Released`] keeps the released script's settings.
     pub fn measured(mode: Mode) -> Self {
         let mut c = Self::paper(mode);
         if mode == Mode::Released {
@@ -153,6 +153,7 @@ impl TtaConfig {
         } else {
             c.weights.lambda_touch = TOUCH_WEIGHT;
             c.weights.touch_m = 0.002;
+            c.weights.lambda_depth = DEPTH_WEIGHT;
         }
         c
     }
@@ -187,6 +188,7 @@ impl TtaConfig {
             w.lambda_p,
             w.lambda_touch,
             w.touch_m,
+            w.lambda_depth,
             self.lr,
             self.momentum,
             self.translation_m,
@@ -212,6 +214,9 @@ impl TtaConfig {
 
 /// λ_touch of the `measured` preset (chosen on the bundled set's training split, docs/tta.md).
 pub const TOUCH_WEIGHT: f64 = 1e5;
+
+/// λ_depth of the `measured` preset (chosen on the bundled set's training split, docs/tta.md).
+pub const DEPTH_WEIGHT: f64 = 20.0;
 
 /// The networks and hand model of the cascade.
 pub struct Networks<'a> {
@@ -241,6 +246,9 @@ pub struct Terms {
     /// L_touch, m².
     #[serde(default)]
     pub touch: f64,
+    /// L_depth, m².
+    #[serde(default)]
+    pub depth: f64,
 }
 
 /// The grasps of one object before and after adaptation.
@@ -505,6 +513,7 @@ impl<'a> Adapter<'a> {
             .normalised()?;
         let loss = tta_loss(
             objects.xyz(),
+            objects.normals(),
             hand,
             self.nets.layer.faces(),
             self.nets.prior,
@@ -543,6 +552,7 @@ impl Terms {
             hand_centric: value(&loss.hand_centric)?,
             penetration: value(&loss.penetration)?,
             touch: value(&loss.touch)?,
+            depth: value(&loss.depth)?,
         })
     }
 }

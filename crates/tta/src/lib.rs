@@ -9,6 +9,8 @@ pub mod cascade;
 pub mod loss;
 pub mod sgd;
 
-pub use cascade::{Adapted, Adapter, KeepFilter, Mode, Networks, Selection, Terms, TtaConfig, TOUCH_WEIGHT};
+pub use cascade::{
+    Adapted, Adapter, KeepFilter, Mode, Networks, Selection, Terms, TtaConfig, DEPTH_WEIGHT, TOUCH_WEIGHT,
+};
 pub use loss::{tta_loss, TtaLoss, TtaWeights};
 pub use sgd::SgdMomentum;

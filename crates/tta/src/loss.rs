@@ -2,8 +2,8 @@
 //! plus this project's λ_touch·L_touch, which holds each hand within touching distance.
 //! Lengths in metres (the distances are m²), maps in [0, 1], each term averaged over the batch.
 
-use candle_core::{Result, Tensor};
-use grasptta_geometry::contact::contact_map;
+use candle_core::{Result, Tensor, D};
+use grasptta_geometry::contact::{contact_map, gather_points, nearest_indices, nearest_sq_distances};
 use grasptta_grasp_cvae::losses::{
     hand_centric_per_sample, penetration_per_sample, HandCentric, HandObjectDistances, Penetration,
 };
@@ -32,6 +32,13 @@ pub struct TtaWeights {
     /// T_touch, the gap L_touch allows, metres.
     #[serde(default)]
     pub touch_m: f64,
+    /// λ_depth, the weight of L_depth = Σ_v D_O(v) over the hand vertices inside the object
+    /// (D_O: squared distance to the nearest object point), summed per sample, averaged over
+    /// the batch. Not in the paper (0 there): L_penetr counts object points inside the hand,
+    /// and a fingertip can sink into the object between them; the depth metric counts hand
+    /// vertices. Needs the object's normals ([`grasptta_pointnet::ObjectPoints::normals`]).
+    #[serde(default)]
+    pub lambda_depth: f64,
 }
 
 impl TtaWeights {
@@ -44,6 +51,7 @@ impl TtaWeights {
             hand_centric: HandCentric::paper(),
             lambda_touch: 0.0,
             touch_m: 0.0,
+            lambda_depth: 0.0,
         }
     }
 
@@ -57,6 +65,7 @@ impl TtaWeights {
             hand_centric: HandCentric::Reference { threshold_m: 0.02 },
             lambda_touch: 0.0,
             touch_m: 0.0,
+            lambda_depth: 0.0,
         }
     }
 }
@@ -75,6 +84,8 @@ pub struct TtaLoss {
     pub penetration: Tensor,
     /// L_touch, unweighted, m².
     pub touch: Tensor,
+    /// L_depth, unweighted, m² (zero when λ_depth is 0: it is then not computed).
+    pub depth: Tensor,
     /// Each sample's weighted sum, [B], without gradient (`total` is their mean).
     pub per_sample: Tensor,
 }
@@ -84,6 +95,7 @@ pub struct TtaLoss {
 /// map divided by its per-sample maximum, no gradient; see [`ContactMap::normalised`]).
 pub fn tta_loss(
     object: &Tensor,
+    object_normals: Option<&Tensor>,
     hand: &Tensor,
     faces: &[[u32; 3]],
     prior: &[u32],
@@ -97,9 +109,15 @@ pub fn tta_loss(
     let hand_centric = hand_centric_per_sample(&d, weights.hand_centric)?;
     let penetration = penetration_per_sample(&d, Penetration::Sum)?;
     let touch = touch_per_sample(&d.sq, weights.touch_m)?;
+    let depth = match (weights.lambda_depth > 0.0, object_normals) {
+        (false, _) => touch.zeros_like()?,
+        (true, Some(normals)) => depth_per_sample(object, normals, hand)?,
+        (true, None) => candle_core::bail!("λ_depth > 0 needs the object's normals (objects sampled from a mesh)"),
+    };
     let per_sample = (((&refine * weights.lambda_refine)? + (&hand_centric * weights.lambda_h)?)?
         + (&penetration * weights.lambda_p)?
-        + (&touch * weights.lambda_touch)?)?;
+        + (&touch * weights.lambda_touch)?
+        + (&depth * weights.lambda_depth)?)?;
     let mean = |t: &Tensor| -> Result<Tensor> { t.sum_all()? / b };
     Ok(TtaLoss {
         total: mean(&per_sample)?,
@@ -107,8 +125,25 @@ pub fn tta_loss(
         hand_centric: mean(&hand_centric)?,
         penetration: mean(&penetration)?,
         touch: mean(&touch)?,
+        depth: mean(&depth)?,
         per_sample: per_sample.detach(),
     })
+}
+
+/// L_depth of each sample: Σ over hand vertices v inside the object of |v − p|², p the nearest
+/// object point of v, from `object` [B, N, 3], its outward unit `normals` [B, N, 3] and `hand`
+/// [B, V, 3] (metres) → [B], m². v is inside when (v − p)·n_p < 0: L_penetr's interior test
+/// with hand and object exchanged. The mask has no gradient; the distance has, in the hand.
+pub fn depth_per_sample(object: &Tensor, normals: &Tensor, hand: &Tensor) -> Result<Tensor> {
+    let object = object.detach();
+    let idx = nearest_indices(hand, &object)?;
+    let sq = nearest_sq_distances(hand, &object, &idx)?;
+    let offset = (hand.detach() - gather_points(&object, &idx)?)?;
+    let inside = (offset * gather_points(normals, &idx)?)?
+        .sum(D::Minus1)?
+        .lt(0.0)?
+        .to_dtype(sq.dtype())?;
+    (sq * inside)?.sum(1)
 }
 
 /// Beyond this excess gap L_touch grows linearly, not quadratically, metres. A bounded pull:
@@ -183,5 +218,58 @@ mod tests {
             }
         }
         assert!(values[0] > 0.0 && values[1] == 0.0 && values[2] == 0.0 && values[3] > 0.0);
+    }
+
+    /// L_depth against the closed form on a plane of object points z = 0 with normals +z:
+    /// only vertices below it count, each with its squared distance to its nearest point, and
+    /// the gradient is 2(v − p) there, 0 elsewhere.
+    #[test]
+    fn depth_matches_its_closed_form() {
+        let dev = Device::Cpu;
+        let grid = [[0.0f64, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.1, 0.1, 0.0]];
+        let object = Tensor::new(&[grid], &dev).unwrap();
+        let normals = Tensor::new(&[[[0.0f64, 0.0, 1.0]; 4]], &dev).unwrap();
+        let verts = [
+            [0.0f64, 0.0, -0.01],
+            [0.1, 0.0, 0.02],
+            [0.02, 0.01, -0.003],
+            [0.09, 0.1, 0.001],
+        ];
+        let hand = Var::from_tensor(&Tensor::new(&[verts], &dev).unwrap()).unwrap();
+        let depth = depth_per_sample(&object, &normals, hand.as_tensor()).unwrap();
+        let value: Vec<f64> = depth.to_vec1().unwrap();
+        let grads: Vec<Vec<f64>> = depth
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap()
+            .get(hand.as_tensor())
+            .unwrap()
+            .squeeze(0)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
+        let mut expected = 0.0;
+        for (v, g) in verts.iter().zip(&grads) {
+            let p = grid
+                .iter()
+                .min_by(|a, b| {
+                    let d = |q: &&[f64; 3]| (0..3).map(|k| (v[k] - q[k]).powi(2)).sum::<f64>();
+                    d(a).total_cmp(&d(b))
+                })
+                .unwrap();
+            let below = v[2] < 0.0;
+            if below {
+                expected += (0..3).map(|k| (v[k] - p[k]).powi(2)).sum::<f64>();
+            }
+            for k in 0..3 {
+                let want = if below { 2.0 * (v[k] - p[k]) } else { 0.0 };
+                assert!((g[k] - want).abs() < 1e-12, "{v:?}: {g:?}");
+            }
+        }
+        assert!(
+            (value[0] - expected).abs() < 1e-12 && expected > 0.0,
+            "{value:?} vs {expected}"
+        );
     }
 }
