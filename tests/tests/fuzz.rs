@@ -347,3 +347,26 @@ fn no_parser_panics_on_mutated_inputs() {
         failures.join("\n")
     );
 }
+
+/// What campaigns found, kept: each was a panic, each must stay a refusal.
+#[test]
+fn inputs_the_campaigns_found_are_refused() {
+    // Seed 1, 100 inputs per target: candle's pickle reader indexed past a list's end.
+    let pth = repo("tests/fixtures/nets/fuzz_found_damaged.pth");
+    let Err(e) = grasptta_pointnet::Checkpoint::read(&pth) else {
+        panic!("the damaged checkpoint was accepted")
+    };
+    let e = e.to_string();
+    assert!(e.contains("fuzz_found_damaged.pth"), "{e}");
+    // The same campaign: ply-rs unwrapped a format version that overflows.
+    let dir = std::env::temp_dir().join(format!("grasptta-fuzz-found-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let ply = dir.join("version.ply");
+    let header = "ply\nformat binary_little_endian 18446744073709551616\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n";
+    let mut bytes = header.as_bytes().to_vec();
+    bytes.extend_from_slice(&[0u8; 12]);
+    std::fs::write(&ply, &bytes).unwrap();
+    let e = grasptta_geometry::io::read_mesh(&ply).unwrap_err().to_string();
+    assert!(e.contains("version 1.0"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

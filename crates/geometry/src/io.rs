@@ -115,8 +115,22 @@ fn check_ply_counts(path: &Path, bytes: &[u8]) -> Result<(), GeometryError> {
     let header = String::from_utf8_lossy(&bytes[..end]);
     for line in header.lines() {
         let mut words = line.split_whitespace();
-        if words.next() != Some("element") {
-            continue;
+        match words.next() {
+            // ply-rs parses the version with an unwrap; PLY has only 1.0.
+            Some("format") => {
+                let kind = words.next().unwrap_or("");
+                let version = words.next().unwrap_or("");
+                let known = ["ascii", "binary_little_endian", "binary_big_endian"].contains(&kind);
+                if !known || !matches!(version, "1.0" | "1") {
+                    return Err(parse_err(
+                        path,
+                        format!("format line '{line}': expected ascii or binary_little/big_endian, version 1.0"),
+                    ));
+                }
+                continue;
+            }
+            Some("element") => {}
+            _ => continue,
         }
         let (name, count) = (words.next().unwrap_or(""), words.next().unwrap_or(""));
         match count.parse::<u64>() {
@@ -278,7 +292,9 @@ fn read_off(path: &Path) -> Result<Mesh, GeometryError> {
     Ok(Mesh { vertices, triangles })
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file beside it, then a rename.
+/// Writes `bytes` to `path` atomically: a temporary file beside it, then a rename, so `path`
+/// holds either its old content or all of the new. On failure (a full disk, a missing
+/// permission) the temporary file is removed and nothing is left behind.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), GeometryError> {
     let tmp: PathBuf = {
         let mut name = path.file_name().unwrap_or_default().to_os_string();
@@ -288,8 +304,13 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), GeometryError> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     }
-    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io_err(path))
+    let written = std::fs::write(&tmp, bytes)
+        .map_err(io_err(&tmp))
+        .and_then(|()| std::fs::rename(&tmp, path).map_err(io_err(path)));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
 }
 
 /// Writes a mesh, choosing OBJ or PLY by extension. `colours`, when given, has one entry per vertex.
@@ -475,11 +496,28 @@ pub(crate) mod tests {
         assert!(read_mesh(Path::new("/nonexistent/a.obj")).is_err());
     }
 
+    /// A write that fails leaves neither the target nor its temporary file.
+    #[test]
+    fn a_failed_atomic_write_leaves_nothing() {
+        // The rename fails: the target is a non-empty directory.
+        let dir = tmp("occupied");
+        std::fs::create_dir_all(dir.join("inside")).unwrap();
+        let e = write_atomic(&dir, b"data").unwrap_err().to_string();
+        assert!(e.contains("occupied"), "{e}");
+        let parent = dir.parent().unwrap();
+        let left: Vec<_> = std::fs::read_dir(parent)
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_name().to_string_lossy().starts_with("occupied.tmp"))
+            .collect();
+        assert!(left.is_empty(), "{left:?}");
+    }
+
     /// Counts in headers are checked against the file's length before anything is allocated,
     /// and an index past the vertices is named.
     #[test]
     fn header_counts_that_lie_are_refused() {
-        let cases: [(&str, &str, &str); 6] = [
+        let cases: [(&str, &str, &str); 7] = [
             ("huge.off", "OFF\n2147483648 1 0\n0 0 0\n", "not a count"),
             ("negative.off", "OFF\n-3 1 0\n", "not a count"),
             (
@@ -497,6 +535,11 @@ pub(crate) mod tests {
                 "big.ply",
                 "ply\nformat ascii 1.0\nelement vertex 4294967296\nproperty float x\nend_header\n0\n",
                 "claims 4294967296",
+            ),
+            (
+                "version.ply",
+                "ply\nformat binary_little_endian 18446744073709551616\nelement vertex 1\nproperty float x\nend_header\n0000",
+                "version 1.0",
             ),
         ];
         for (name, text, expect) in cases {

@@ -150,6 +150,28 @@ impl MetricsConfig {
     }
 }
 
+/// Refuses a mesh no metric can measure: a coordinate that is not finite, or no area at all
+/// (every triangle degenerate; parry's shapes and the inside tests need a surface).
+fn check_surface(mesh: &Mesh, what: &str) -> Result<(), GeometryError> {
+    let invalid = |reason: String| GeometryError::Invalid { file: None, reason };
+    if let Some(v) = mesh.vertices.iter().find(|v| v.iter().any(|c| !c.is_finite())) {
+        return Err(invalid(format!(
+            "the {what} mesh has a vertex {v:?}: coordinates must be finite"
+        )));
+    }
+    let area: f64 = grasptta_geometry::normals::face_area_normals(mesh)
+        .iter()
+        .map(|a| 0.5 * a.iter().map(|&c| f64::from(c).powi(2)).sum::<f64>().sqrt())
+        .sum();
+    if area.is_nan() || area <= 0.0 {
+        return Err(invalid(format!(
+            "the {what} mesh has no area ({} triangles, all degenerate): give a surface",
+            mesh.triangles.len()
+        )));
+    }
+    Ok(())
+}
+
 /// Penetration volume two ways (SPEC): `surface` counts the object's surface voxels whose centre
 /// is inside the hand (the reference's number, an underestimate); `solid` is the volume of the
 /// filled object inside the filled hand, from voxels at the pitch refined near either surface
@@ -433,6 +455,7 @@ impl ObjectContext {
             file: None,
             reason: format!("metrics configuration: {reason}"),
         })?;
+        check_surface(object, "object")?;
         let query = MeshQuery::new(object)?;
         let solid = SolidGrid::new(object, config.voxel_pitch_m);
         let surface_voxels = voxels::surface(object, config.voxel_pitch_m, config.surface_grid);
@@ -463,6 +486,23 @@ impl ObjectContext {
         fingers: Option<&BTreeMap<String, Vec<u32>>>,
     ) -> Result<GraspMetrics, GeometryError> {
         let c = &self.config;
+        check_surface(hand, "hand")?;
+        // A hand far from the object touches nothing; one 10¹⁹ m away would still reach the
+        // physics engine, whose arithmetic breaks down there.
+        let (lo, hi) = self.query.mesh().bounds();
+        let reach = 10.0f32;
+        if let Some(v) = hand
+            .vertices
+            .iter()
+            .find(|v| (0..3).any(|k| v[k] < lo[k] - reach || v[k] > hi[k] + reach))
+        {
+            return Err(GeometryError::Invalid {
+                file: None,
+                reason: format!(
+                    "a hand vertex at {v:?} m is more than {reach} m from the object's box: check the hand's units and frame"
+                ),
+            });
+        }
         // Penetration depth: hand vertices inside the object, their distance to its surface.
         let mut depth: f32 = 0.0;
         let mut vertex_dist = Vec::with_capacity(hand.vertices.len());
@@ -690,5 +730,29 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(ends.check(), Ok(()));
+    }
+
+    /// Meshes no metric can measure are refused, naming what is wrong.
+    #[test]
+    fn degenerate_and_far_meshes_are_refused() {
+        let flat = Mesh {
+            vertices: vec![[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.0, 0.0]],
+            triangles: vec![[0, 1, 2]],
+        };
+        let e = ObjectContext::new(&flat, MetricsConfig::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("object") && e.contains("no area"), "{e}");
+        let ctx = ObjectContext::new(&object_box(), MetricsConfig::default()).unwrap();
+        let mut far = uv_sphere([0.0, 0.0, 0.05], 0.03, 8, 8);
+        far.vertices[0] = [1e19, 0.0, 0.0];
+        let e = ctx.evaluate(&far, None).unwrap_err().to_string();
+        assert!(e.contains("more than 10 m"), "{e}");
+        far.vertices[0] = [f32::NAN, 0.0, 0.0];
+        let e = ctx.evaluate(&far, None).unwrap_err().to_string();
+        assert!(e.contains("hand") && e.contains("finite"), "{e}");
+        let e = ctx.evaluate(&flat, None).unwrap_err().to_string();
+        assert!(e.contains("hand") && e.contains("no area"), "{e}");
     }
 }

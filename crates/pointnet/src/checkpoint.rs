@@ -64,10 +64,15 @@ impl Checkpoint {
         let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
         let mut metadata = HashMap::new();
         let raw: Vec<(String, Tensor)> = if matches!(ext, "pth" | "pt" | "tar") {
-            let nested = candle_core::pickle::read_all_with_key(path, Some("network"));
-            match nested {
+            // candle's pickle reader panics on some damaged files (found by tests/tests/fuzz.rs:
+            // an index past a list's end); such a file is refused like any other bad one.
+            let guarded = |key: Option<&str>| {
+                std::panic::catch_unwind(|| candle_core::pickle::read_all_with_key(path, key))
+                    .unwrap_or_else(|_| Err(candle_core::Error::Msg("the pickle reader failed on it".into())))
+            };
+            match guarded(Some("network")) {
                 Ok(t) if !t.is_empty() => t,
-                _ => candle_core::pickle::read_all(path).map_err(|e| {
+                _ => guarded(None).map_err(|e| {
                     read_err(format!(
                         "not a PyTorch zip checkpoint ({e}); the legacy pre-1.6 format is not read"
                     ))
@@ -215,18 +220,10 @@ pub fn save_safetensors(
 /// Writes `bytes` to `path` through a temporary file and a rename, so that an interrupted run
 /// never leaves half a file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
-    let io = |file: &Path, e: std::io::Error| CheckpointError::Read {
-        file: file.to_path_buf(),
+    grasptta_geometry::io::write_atomic(path, bytes).map_err(|e| CheckpointError::Read {
+        file: path.to_path_buf(),
         reason: format!("cannot write: {e}"),
-    };
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
-    }
-    let mut tmp = path.as_os_str().to_os_string();
-    tmp.push(format!(".tmp{}", std::process::id()));
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(|e| io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| io(path, e))
+    })
 }
 
 /// Builds a network with fresh variables on `device` (f32) through `make`, then copies the
