@@ -752,3 +752,109 @@ fn generate_skips_bad_objects_says_why_and_its_shards_merge() {
     ]);
     assert!(String::from_utf8_lossy(&one.stderr).contains("--tta 'sideways'"));
 }
+
+/// Every value of a JSON document except timings (keys naming seconds or rates), which are
+/// the only fields allowed to differ between runs.
+fn without_timings(v: &serde_json::Value) -> serde_json::Value {
+    match v {
+        serde_json::Value::Object(m) => m
+            .iter()
+            .filter(|(k, _)| !k.contains("second") && !k.contains("time"))
+            .map(|(k, v)| (k.clone(), without_timings(v)))
+            .collect(),
+        serde_json::Value::Array(a) => a.iter().map(without_timings).collect(),
+        other => other.clone(),
+    }
+}
+
+/// The same seed gives the same outputs with one thread and with two (`RAYON_NUM_THREADS`):
+/// `synth`, `generate` and `evaluate`, every file byte for byte, JSON up to its timings.
+#[test]
+fn outputs_do_not_depend_on_the_thread_count() {
+    let lemon = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/objects/lemon.obj");
+    let lemon = lemon.to_str().unwrap();
+    let mut trees = Vec::new();
+    for threads in ["1", "2"] {
+        let dir = tmp(&format!("threads{threads}"));
+        let run = |args: &[&str]| {
+            let out = Command::new(env!("CARGO_BIN_EXE_grasptta"))
+                .env("RAYON_NUM_THREADS", threads)
+                .args(args)
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "{args:?}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            out.stdout
+        };
+        let d = |name: &str| dir.join(name).to_str().unwrap().to_string();
+        run(&[
+            "synth",
+            "--objects",
+            "2",
+            "--grasps-per-object",
+            "2",
+            "--seed",
+            "3",
+            "--out",
+            &d("synth"),
+        ]);
+        run(&[
+            "generate",
+            "--object",
+            lemon,
+            "--grasps",
+            "3",
+            "--seed",
+            "1",
+            "--tta",
+            "offline",
+            "--out",
+            &d("gen"),
+            "--quiet",
+        ]);
+        let hands = dir.join("hands");
+        std::fs::create_dir_all(&hands).unwrap();
+        for e in std::fs::read_dir(dir.join("gen/lemon")).unwrap() {
+            let e = e.unwrap().path();
+            if e.file_name().unwrap().to_string_lossy().starts_with("grasp_") {
+                std::fs::copy(&e, hands.join(e.file_name().unwrap())).unwrap();
+            }
+        }
+        let evaluated = run(&["evaluate", "--object", lemon, "--dir", &d("hands"), "--json"]);
+        std::fs::write(dir.join("evaluate.json"), evaluated).unwrap();
+        trees.push(dir);
+    }
+    let mut files: Vec<PathBuf> = Vec::new();
+    let mut stack = vec![trees[0].clone()];
+    while let Some(p) = stack.pop() {
+        for e in std::fs::read_dir(&p).unwrap() {
+            let e = e.unwrap().path();
+            if e.is_dir() {
+                stack.push(e)
+            } else {
+                files.push(e.strip_prefix(&trees[0]).unwrap().to_path_buf())
+            }
+        }
+    }
+    assert!(files.len() > 10, "{files:?}");
+    for f in &files {
+        let (a, b) = (
+            std::fs::read(trees[0].join(f)).unwrap(),
+            std::fs::read(trees[1].join(f)).unwrap(),
+        );
+        if f.extension().is_some_and(|e| e == "json") {
+            // Paths name each run's own folder.
+            let parse = |bytes: &[u8], root: &Path| {
+                let text = String::from_utf8(bytes.to_vec()).unwrap();
+                let text = text.replace(root.to_str().unwrap(), "ROOT");
+                without_timings(&serde_json::from_str(&text).unwrap())
+            };
+            assert_eq!(parse(&a, &trees[0]), parse(&b, &trees[1]), "{}", f.display());
+        } else {
+            assert!(a == b, "{} differs between 1 and 2 threads", f.display());
+        }
+    }
+}
