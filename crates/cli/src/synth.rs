@@ -106,8 +106,13 @@ fn jobs(args: &SynthArgs) -> Result<Vec<Job>> {
     }
 }
 
-/// Runs the command.
+/// Runs the command; a run that fails removes the output folder it created.
 pub fn run(args: SynthArgs) -> Result<()> {
+    let out = args.out.clone();
+    crate::args::in_new_folder(&out, || run_into(args))
+}
+
+fn run_into(args: SynthArgs) -> Result<()> {
     let model = grasptta_mano::format::load_hand(args.hand.as_deref())?;
     let config: SynthConfig = match &args.config {
         None => SynthConfig::default(),
