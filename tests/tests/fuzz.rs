@@ -141,13 +141,20 @@ fn mesh_seeds() -> (Vec<u8>, Vec<u8>, Vec<u8>, Vec<u8>) {
     (obj, ply, off.into_bytes(), stl)
 }
 
+/// A parser's result as a target reports it: `Err` with the message is a refusal.
+fn refusal<T, E: std::fmt::Display>(result: Result<T, E>) -> Result<(), String> {
+    result.map(|_| ()).map_err(|e| e.to_string())
+}
+
+/// A settings file parsed as `T` (then the caller runs its `check`).
+fn settings<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| e.to_string())?;
+    serde_json::from_str(&text).map_err(|e| e.to_string())
+}
+
 fn targets(scale: u64) -> Vec<Target> {
     let (obj, ply, off, stl) = mesh_seeds();
-    let mesh: fn(&Path) -> Result<(), String> = |p| {
-        grasptta_geometry::io::read_mesh(p)
-            .map(|_| ())
-            .map_err(|e| e.to_string())
-    };
+    let mesh: fn(&Path) -> Result<(), String> = |p| refusal(grasptta_geometry::io::read_mesh(p));
     let config_seeds = |v: serde_json::Value| vec![serde_json::to_vec_pretty(&v).unwrap()];
     vec![
         Target { name: "OBJ", file: "m.obj", seeds: vec![obj], inputs: 40 * scale, run: mesh },
@@ -160,9 +167,7 @@ fn targets(scale: u64) -> Vec<Target> {
             seeds: vec![read("tests/fixtures/mano/fake_MANO_RIGHT.pkl")],
             inputs: 10 * scale,
             run: |p| {
-                grasptta_mano::import::import_pickle(p, None)
-                    .map(|_| ())
-                    .map_err(|e| e.to_string())
+                refusal(grasptta_mano::import::import_pickle(p, None))
             },
         },
         Target {
@@ -170,7 +175,7 @@ fn targets(scale: u64) -> Vec<Target> {
             file: "hand.safetensors",
             seeds: vec![read("data/hands/procedural_right.safetensors")],
             inputs: 10 * scale,
-            run: |p| grasptta_mano::format::load(p).map(|_| ()).map_err(|e| e.to_string()),
+            run: |p| refusal(grasptta_mano::format::load(p)),
         },
         Target {
             name: "reference .pth",
@@ -178,9 +183,7 @@ fn targets(scale: u64) -> Vec<Target> {
             seeds: vec![read("tests/fixtures/nets/cvae.pth"), read("tests/fixtures/nets/contactnet_paper.pth")],
             inputs: 20 * scale,
             run: |p| {
-                grasptta_pointnet::Checkpoint::read(p)
-                    .map(|_| ())
-                    .map_err(|e| e.to_string())
+                refusal(grasptta_pointnet::Checkpoint::read(p))
             },
         },
         Target {
@@ -189,9 +192,7 @@ fn targets(scale: u64) -> Vec<Target> {
             seeds: vec![read("data/grasps/test-00000.safetensors")],
             inputs: 10 * scale,
             run: |p| {
-                grasptta_dataset::shards::read_shard(p)
-                    .map(|_| ())
-                    .map_err(|e| e.to_string())
+                refusal(grasptta_dataset::shards::read_shard(p))
             },
         },
         Target {
@@ -237,23 +238,14 @@ fn targets(scale: u64) -> Vec<Target> {
             file: "metrics.json",
             seeds: config_seeds(serde_json::to_value(grasptta_metrics::MetricsConfig::default()).unwrap()),
             inputs: 200 * scale,
-            run: |p| {
-                let text = std::fs::read_to_string(p).map_err(|e| e.to_string())?;
-                let c: grasptta_metrics::MetricsConfig = serde_json::from_str(&text).map_err(|e| e.to_string())?;
-                c.check()
-            },
+            run: |p| settings::<grasptta_metrics::MetricsConfig>(p)?.check(),
         },
         Target {
             name: "synth --config",
             file: "synth.json",
             seeds: config_seeds(serde_json::to_value(grasptta_dataset::synth::SynthConfig::default()).unwrap()),
             inputs: 200 * scale,
-            run: |p| {
-                let text = std::fs::read_to_string(p).map_err(|e| e.to_string())?;
-                let c: grasptta_dataset::synth::SynthConfig =
-                    serde_json::from_str(&text).map_err(|e| e.to_string())?;
-                c.check()
-            },
+            run: |p| settings::<grasptta_dataset::synth::SynthConfig>(p)?.check(),
         },
         Target {
             name: "TTA settings",
@@ -262,11 +254,7 @@ fn targets(scale: u64) -> Vec<Target> {
                 serde_json::to_value(grasptta_tta::TtaConfig::measured(grasptta_tta::Mode::Offline)).unwrap(),
             ),
             inputs: 200 * scale,
-            run: |p| {
-                let text = std::fs::read_to_string(p).map_err(|e| e.to_string())?;
-                let c: grasptta_tta::TtaConfig = serde_json::from_str(&text).map_err(|e| e.to_string())?;
-                c.check()
-            },
+            run: |p| settings::<grasptta_tta::TtaConfig>(p)?.check(),
         },
     ]
 }

@@ -1,22 +1,9 @@
-//! Helpers the commands share: JSON settings, folders of inputs, `--shard I/N`, output folders
-//! that a failed run does not leave half-made.
+//! Argument helpers the commands share: JSON settings, folders of inputs, `--shard I/N`.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use serde::de::DeserializeOwned;
-
-/// Runs `work`, which writes the folder `out`. If it fails and `out` did not exist before, the
-/// folder is removed: a failed run leaves no half-made output where a finished one would be.
-/// (A folder that existed is left as it is: it may hold what an earlier run made.)
-pub fn in_new_folder<T>(out: &Path, work: impl FnOnce() -> Result<T>) -> Result<T> {
-    let existed = out.exists();
-    let result = work();
-    if result.is_err() && !existed {
-        let _ = std::fs::remove_dir_all(out);
-    }
-    result
-}
 
 /// Settings given as JSON, either a file name or the JSON itself; `what` names them in errors.
 pub fn json_arg<T: DeserializeOwned>(text: &str, what: &str) -> Result<T> {
@@ -87,28 +74,5 @@ pub fn device(name: &str) -> Result<candle_core::Device> {
             Ok(candle_core::Device::new_cuda(ordinal)?)
         }
         other => anyhow::bail!("unknown device '{other}': use cpu or cuda"),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_failed_run_leaves_no_new_folder_and_keeps_an_old_one() {
-        let base = std::env::temp_dir().join(format!("grasptta-args-{}", std::process::id()));
-        let out = base.join("new");
-        let failed: Result<()> = in_new_folder(&out, || {
-            std::fs::create_dir_all(out.join("objects"))?;
-            std::fs::write(out.join("objects/a.obj"), "v 0 0 0")?;
-            bail!("the disk is full")
-        });
-        assert!(failed.is_err() && !out.exists());
-        std::fs::create_dir_all(&out).unwrap();
-        std::fs::write(out.join("earlier.json"), "{}").unwrap();
-        let failed: Result<()> = in_new_folder(&out, || bail!("again"));
-        assert!(failed.is_err() && out.join("earlier.json").exists());
-        assert_eq!(in_new_folder(&base.join("ok"), || Ok(3)).unwrap(), 3);
-        std::fs::remove_dir_all(&base).unwrap();
     }
 }

@@ -66,7 +66,7 @@ type Converter =
 
 /// Loads the hand, runs `convert` with a progress bar and says what it wrote.
 fn run_with(common: &CommonArgs, meshes: &Path, convert: Converter) -> Result<()> {
-    crate::args::in_new_folder(&common.out, || convert_into(common, meshes, convert))
+    grasptta_geometry::io::in_new_folder(&common.out, || convert_into(common, meshes, convert))
 }
 
 fn convert_into(common: &CommonArgs, meshes: &Path, convert: Converter) -> Result<()> {

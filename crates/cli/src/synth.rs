@@ -109,7 +109,7 @@ fn jobs(args: &SynthArgs) -> Result<Vec<Job>> {
 /// Runs the command; a run that fails removes the output folder it created.
 pub fn run(args: SynthArgs) -> Result<()> {
     let out = args.out.clone();
-    crate::args::in_new_folder(&out, || run_into(args))
+    grasptta_geometry::io::in_new_folder(&out, || run_into(args))
 }
 
 fn run_into(args: SynthArgs) -> Result<()> {

@@ -22,7 +22,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use grasptta_geometry::io::write_atomic;
+use grasptta_geometry::io::{in_new_folder, write_atomic};
 use grasptta_mano::model::FINGER_NAMES;
 use grasptta_metrics::{GraspMetrics, PenetrationVolume};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -577,13 +577,7 @@ pub fn merge_sets(parts: &[PathBuf], out: &Path, per_shard: usize) -> Result<Man
             ));
         }
     }
-    let existed = out.exists();
-    let merged = write_merged(&sets, out, per_shard);
-    if merged.is_err() && !existed {
-        // Nothing half-made is left where the merged set was to be.
-        let _ = std::fs::remove_dir_all(out);
-    }
-    merged
+    in_new_folder(out, || write_merged(&sets, out, per_shard))
 }
 
 /// The writing half of [`merge_sets`], on checked parts.

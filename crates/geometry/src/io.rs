@@ -313,6 +313,18 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), GeometryError> {
     written
 }
 
+/// Runs `work`, which writes the folder `out`. If it fails and `out` did not exist before, the
+/// folder is removed: a failed run leaves no half-made output where a finished one would be.
+/// (A folder that existed is left as it is: it may hold what an earlier run made.)
+pub fn in_new_folder<T, E>(out: &Path, work: impl FnOnce() -> Result<T, E>) -> Result<T, E> {
+    let existed = out.exists();
+    let result = work();
+    if result.is_err() && !existed {
+        let _ = std::fs::remove_dir_all(out);
+    }
+    result
+}
+
 /// Writes a mesh, choosing OBJ or PLY by extension. `colours`, when given, has one entry per vertex.
 pub fn write_mesh(path: &Path, mesh: &Mesh, colours: Option<&[[u8; 3]]>) -> Result<(), GeometryError> {
     if let Some(c) = colours {
@@ -511,6 +523,22 @@ pub(crate) mod tests {
             .filter(|e| e.file_name().to_string_lossy().starts_with("occupied.tmp"))
             .collect();
         assert!(left.is_empty(), "{left:?}");
+    }
+
+    #[test]
+    fn a_failed_run_leaves_no_new_folder_and_keeps_an_old_one() {
+        let out = tmp("new");
+        let failed: Result<(), std::io::Error> = in_new_folder(&out, || {
+            std::fs::create_dir_all(out.join("objects"))?;
+            std::fs::write(out.join("objects/a.obj"), "v 0 0 0")?;
+            Err(std::io::Error::other("the disk is full"))
+        });
+        assert!(failed.is_err() && !out.exists());
+        std::fs::create_dir_all(&out).unwrap();
+        std::fs::write(out.join("earlier.json"), "{}").unwrap();
+        let failed: Result<(), &str> = in_new_folder(&out, || Err("again"));
+        assert!(failed.is_err() && out.join("earlier.json").exists());
+        assert_eq!(in_new_folder(&tmp("ok"), || Ok::<_, ()>(3)), Ok(3));
     }
 
     /// Counts in headers are checked against the file's length before anything is allocated,
