@@ -447,15 +447,41 @@ pub fn run_object(
         .frame
         .place(mesh, pipeline.points, seed, DType::F32, &Device::Cpu)?;
     let (points, back) = (&placed.points, placed.motion.inverse());
-    let adapted = adapter
-        .adapt(points, k, seed)
-        .with_context(|| format!("object '{}'", path.display()))?;
-    let seconds = start.elapsed().as_secs_f64();
     let layer = &pipeline.layer;
-    let before = hand_meshes(layer, &adapted.before, &back)?;
+    let model = pipeline.model();
+    let on_object = || format!("object '{}'", path.display());
+    let prior = adapter.prior(points, k, seed).with_context(on_object)?;
+    let prior_seconds = start.elapsed().as_secs_f64();
+    let before = hand_meshes(layer, &prior.before, &back)?;
+    let before_rows = parameter_rows(&prior.before, model, &back)?;
+    // With no adaptation the prior grasps are the results: measured either way.
+    let measure_before = settings.measure_before || adapter.config().mode == Mode::None;
+    // The object's preparation (mostly its convex decomposition, one thread) and the prior
+    // grasps' metrics run beside the adaptation and fill its serial stretches.
+    let (adapted, prepared) = std::thread::scope(|scope| {
+        let side = scope.spawn(|| -> Result<(ObjectContext, Vec<GraspReport>)> {
+            let ctx = ObjectContext::new(mesh, MetricsConfig::default())?;
+            let reports = if measure_before {
+                measure(&ctx, model, &before, &before_rows, &|i| format!("prior_{i:03}"))?
+            } else {
+                Vec::new()
+            };
+            Ok((ctx, reports))
+        });
+        let refine_start = Instant::now();
+        let adapted = adapter
+            .refine(points, prior)
+            .with_context(on_object)
+            .map(|a| (a, refine_start.elapsed().as_secs_f64()));
+        let prepared = side
+            .join()
+            .unwrap_or_else(|_| Err(anyhow::anyhow!("measuring the prior grasps panicked")));
+        (adapted, prepared)
+    });
+    let ((adapted, refine_seconds), (ctx, mut before_reports)) = (adapted?, prepared?);
+    let seconds = prior_seconds + refine_seconds;
     let after = hand_meshes(layer, &adapted.after, &back)?;
-    let after_rows = parameter_rows(&adapted.after, pipeline.model(), &back)?;
-    let before_rows = parameter_rows(&adapted.before, pipeline.model(), &back)?;
+    let after_rows = parameter_rows(&adapted.after, model, &back)?;
 
     // ContactNet's map of the adapted grasps (their mean), on the object's vertices.
     let maps: Vec<Vec<f32>> = pipeline
@@ -490,40 +516,22 @@ pub fn run_object(
     }
     write_sheet(&dir.join("sheet.png"), mesh, &before, &after, settings.tile)?;
 
-    let ctx = ObjectContext::new(mesh, MetricsConfig::default())?;
-    let model = pipeline.model();
-    // One parallel pass over the grasps after TTA and, when asked, before it (the same hands
-    // when nothing was adapted: measured once).
-    let unchanged = after_rows == before_rows;
-    let measure_before = settings.measure_before && !unchanged;
-    let hands: Vec<Mesh> = after
-        .iter()
-        .chain(before.iter().take(if measure_before { k } else { 0 }))
-        .cloned()
-        .collect();
-    let rows: Vec<Vec<f32>> = after_rows
-        .iter()
-        .chain(&before_rows)
-        .take(hands.len())
-        .cloned()
-        .collect();
-    let mut grasps = measure(&ctx, model, &hands, &rows, &|i| {
-        if i < k {
-            format!("grasp_{i:03}.ply")
-        } else {
-            format!("prior_{:03}", i - k)
-        }
-    })?;
-    let mut before_reports = grasps.split_off(k);
-    if settings.measure_before && unchanged {
-        before_reports = grasps
+    // Grasps that TTA left as they were (mode none, or nothing adapted) were measured as the
+    // prior's.
+    let mut grasps = if measure_before && after_rows == before_rows {
+        before_reports
             .iter()
             .enumerate()
             .map(|(i, g)| GraspReport {
-                file: format!("prior_{i:03}"),
+                file: format!("grasp_{i:03}.ply"),
                 ..g.clone()
             })
-            .collect();
+            .collect()
+    } else {
+        measure(&ctx, model, &after, &after_rows, &|i| format!("grasp_{i:03}.ply"))?
+    };
+    if !settings.measure_before {
+        before_reports.clear();
     }
     let config = *adapter.config();
     if let Some(filter) = &config.keep {

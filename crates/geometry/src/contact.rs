@@ -6,6 +6,8 @@
 
 use candle_core::{DType, Device, Result, Tensor, D};
 
+use rayon::prelude::*;
+
 use crate::neighbours::PointCloud;
 
 /// For each point of `from` [B, N, 3], the index of its nearest point in `to` [B, M, 3]:
@@ -14,12 +16,17 @@ pub fn nearest_indices(from: &Tensor, to: &Tensor) -> Result<Tensor> {
     let (b, n, _) = from.dims3()?;
     let f: Vec<Vec<Vec<f32>>> = from.to_dtype(DType::F32)?.to_device(&Device::Cpu)?.to_vec3()?;
     let t: Vec<Vec<Vec<f32>>> = to.to_dtype(DType::F32)?.to_device(&Device::Cpu)?.to_vec3()?;
-    let mut idx = Vec::with_capacity(b * n);
-    for (fb, tb) in f.iter().zip(&t) {
-        let pts: Vec<[f32; 3]> = tb.iter().map(|p| [p[0], p[1], p[2]]).collect();
-        let cloud = PointCloud::new(&pts);
-        idx.extend(fb.iter().map(|p| cloud.nearest(&[p[0], p[1], p[2]]).0 as u32));
-    }
+    // One tree per sample, the samples in parallel (in TTA 32 of them every step).
+    let per_sample: Vec<Vec<u32>> = f
+        .par_iter()
+        .zip(t.par_iter())
+        .map(|(fb, tb)| {
+            let pts: Vec<[f32; 3]> = tb.iter().map(|p| [p[0], p[1], p[2]]).collect();
+            let cloud = PointCloud::new(&pts);
+            fb.iter().map(|p| cloud.nearest(&[p[0], p[1], p[2]]).0 as u32).collect()
+        })
+        .collect();
+    let idx = per_sample.concat();
     Tensor::from_vec(idx, (b, n), from.device())
 }
 

@@ -265,6 +265,16 @@ pub struct Adapted {
     pub chosen: Vec<usize>,
 }
 
+/// The prior grasps of one object and what their adaptation goes on from ([`Adapter::prior`]).
+pub struct Prior {
+    /// The K prior grasps, reference layout, in the networks' frame.
+    pub before: ManoParams,
+    /// Their latents [K, latent].
+    z: Tensor,
+    /// The random state after drawing them (translations and fresh latents come next).
+    rng: rand_chacha::ChaCha8Rng,
+}
+
 /// Values from N(0, 1) drawn from `rng`, as a tensor of `shape` (latents [B, latent]).
 fn normal(rng: &mut rand_chacha::ChaCha8Rng, shape: (usize, usize), dtype: DType, dev: &Device) -> Result<Tensor> {
     let v: Vec<f32> = (0..shape.0 * shape.1).map(|_| StandardNormal.sample(rng)).collect();
@@ -340,8 +350,16 @@ impl<'a> Adapter<'a> {
     }
 
     /// K = `k` grasps of `object` (a batch of one, in the networks' frame), before and after adaptation, all
-    /// randomness (latents, translations) drawn from `seed`.
+    /// randomness (latents, translations) drawn from `seed`: [`Adapter::prior`] then [`Adapter::refine`].
     pub fn adapt(&mut self, object: &ObjectPoints, k: usize, seed: u64) -> Result<Adapted> {
+        let prior = self.prior(object, k, seed)?;
+        self.refine(object, prior)
+    }
+
+    /// The K = `k` prior grasps of `object` (the "before" of [`Adapter::adapt`]), with the
+    /// latents and random state the adaptation goes on from. Separate so that a caller can work
+    /// on the prior grasps (measure them) while [`Adapter::refine`] runs.
+    pub fn prior(&mut self, object: &ObjectPoints, k: usize, seed: u64) -> Result<Prior> {
         if object.batch() != 1 {
             candle_core::bail!("adapt takes one object at a time, got a batch of {}", object.batch());
         }
@@ -378,6 +396,13 @@ impl<'a> Adapter<'a> {
             }
             Mode::None | Mode::Optm | Mode::Released => decode(&z, &f_o)?,
         };
+        Ok(Prior { before, z, rng })
+    }
+
+    /// Adapts the prior grasps of `object` that [`Adapter::prior`] drew.
+    pub fn refine(&mut self, object: &ObjectPoints, prior: Prior) -> Result<Adapted> {
+        let Prior { before, z, mut rng } = prior;
+        let k = before.batch();
         let (after, losses, chosen) = match self.config.mode {
             Mode::None => (before.clone(), Vec::new(), vec![0; k]),
             Mode::Offline | Mode::Noise | Mode::Online => self.learn(object, &z, &mut rng)?,

@@ -10,7 +10,7 @@ pub mod loss;
 pub mod sgd;
 
 pub use cascade::{
-    Adapted, Adapter, KeepFilter, Mode, Networks, Selection, Terms, TtaConfig, DEPTH_WEIGHT, TOUCH_WEIGHT,
+    Adapted, Adapter, KeepFilter, Mode, Networks, Prior, Selection, Terms, TtaConfig, DEPTH_WEIGHT, TOUCH_WEIGHT,
 };
 pub use loss::{tta_loss, TtaLoss, TtaWeights};
 pub use sgd::SgdMomentum;
