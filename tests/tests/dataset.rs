@@ -340,3 +340,32 @@ fn obman_samples_convert_with_the_mano_parameters_that_made_them() {
     assert!(err.contains("grasptta hand import"), "{err}");
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn an_ho3d_annotation_that_is_not_a_number_is_refused() {
+    // The fixture frame with one value of handTrans made NaN in its raw array bytes.
+    let meta = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/ho3d/root/train/BB12/meta/0000.pkl");
+    let frame = grasptta_dataset::ho3d::read_meta(&meta)
+        .unwrap()
+        .expect("an annotated frame");
+    let x = frame.hand_trans[0];
+    let mut bytes = std::fs::read(&meta).unwrap();
+    let patterns: [(Vec<u8>, Vec<u8>); 2] = [
+        (x.to_le_bytes().to_vec(), f64::NAN.to_le_bytes().to_vec()),
+        ((x as f32).to_le_bytes().to_vec(), f32::NAN.to_le_bytes().to_vec()),
+    ];
+    let (from, to) = patterns
+        .iter()
+        .find(|(p, _)| bytes.windows(p.len()).any(|w| w == p.as_slice()))
+        .expect("handTrans's first value in the pickle's bytes");
+    let at = bytes.windows(from.len()).position(|w| w == from.as_slice()).unwrap();
+    bytes[at..at + to.len()].copy_from_slice(to);
+    let bad = std::env::temp_dir().join(format!("grasptta-ho3d-nan-{}.pkl", std::process::id()));
+    std::fs::write(&bad, &bytes).unwrap();
+    let e = grasptta_dataset::ho3d::read_meta(&bad).unwrap_err().to_string();
+    std::fs::remove_file(&bad).unwrap();
+    assert!(
+        e.contains("handTrans") && e.contains("NaN") && e.contains("grasptta-ho3d-nan"),
+        "{e}"
+    );
+}

@@ -276,6 +276,7 @@ fn no_parser_panics_on_mutated_inputs() {
     limit_memory(env_or("GRASPTTA_FUZZ_MEMORY_GB", 6) << 30);
     let scale = env_or("GRASPTTA_FUZZ_INPUTS", 5);
     let mut rng = ChaCha8Rng::seed_from_u64(env_or("GRASPTTA_FUZZ_SEED", 0));
+    let limit = std::time::Duration::from_secs(env_or("GRASPTTA_FUZZ_SECONDS", 10));
     let dir = std::env::temp_dir().join(format!("grasptta-fuzz-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     // Panics are the finding, counted below; their default report would flood the output.
@@ -294,7 +295,24 @@ fn no_parser_panics_on_mutated_inputs() {
             std::fs::create_dir_all(path.parent().unwrap()).unwrap();
             std::fs::write(&path, &input).unwrap();
             let start = Instant::now();
-            match catch_unwind(AssertUnwindSafe(|| (target.run)(&path))) {
+            // Each input on its own thread under a time limit: a hang is reported (and its
+            // thread left running) instead of stopping the harness.
+            let (sender, receiver) = std::sync::mpsc::channel();
+            let (run, on_thread) = (target.run, path.clone());
+            std::thread::spawn(move || {
+                let _ = sender.send(catch_unwind(AssertUnwindSafe(|| run(&on_thread))));
+            });
+            let Ok(outcome) = receiver.recv_timeout(limit) else {
+                let kept = dir.with_extension(format!("{}-{i}", target.name.replace(' ', "_")));
+                std::fs::write(&kept, &input).unwrap();
+                failures.push(format!(
+                    "{} input {i} (kept at {}): no answer in {limit:?}",
+                    target.name,
+                    kept.display()
+                ));
+                continue;
+            };
+            match outcome {
                 Ok(Ok(())) => accepted += 1,
                 Ok(Err(e)) => {
                     refused += 1;

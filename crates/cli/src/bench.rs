@@ -156,7 +156,7 @@ fn nets(args: NetsArgs) -> Result<()> {
     };
     let threads = rayon::current_num_threads();
     if args.json {
-        println!(
+        say!(
             "{}",
             serde_json::json!({
                 "preset": preset.name,
@@ -171,18 +171,21 @@ fn nets(args: NetsArgs) -> Result<()> {
             })
         );
     } else {
-        println!(
+        say!(
             "preset {}, batch {}, N = {n}, {} ({threads} threads), median of {}:",
-            preset.name, args.batch, args.device, args.repeats
+            preset.name,
+            args.batch,
+            args.device,
+            args.repeats
         );
-        println!("  GraspCVAE inference (with MANO)   {cvae_inference_ms:10.1} ms");
-        println!(
+        say!("  GraspCVAE inference (with MANO)   {cvae_inference_ms:10.1} ms");
+        say!(
             "  ContactNet forward ({:<11})   {contactnet_forward_ms:10.1} ms",
             preset.contactnet.variant.name()
         );
         let show = |t: Option<f64>| t.map_or("    (batch 1)".to_string(), |t| format!("{t:10.1} ms"));
-        println!("  GraspCVAE training step           {}", show(cvae_train_step_ms));
-        println!("  ContactNet training step          {}", show(contactnet_train_step_ms));
+        say!("  GraspCVAE training step           {}", show(cvae_train_step_ms));
+        say!("  ContactNet training step          {}", show(contactnet_train_step_ms));
     }
     Ok(())
 }
@@ -278,7 +281,7 @@ fn tta(args: NetsArgs) -> Result<()> {
     let achieved = flop / (tta_step_ms * 1e-3);
     let threads = rayon::current_num_threads();
     if args.json {
-        println!(
+        say!(
             "{}",
             serde_json::json!({
                 "preset": preset.name, "batch": args.batch, "points": n, "device": args.device,
@@ -288,14 +291,17 @@ fn tta(args: NetsArgs) -> Result<()> {
             })
         );
     } else {
-        println!(
+        say!(
             "preset {}, batch {}, N = {n}, {} ({threads} threads), median of {}:",
-            preset.name, args.batch, args.device, args.repeats
+            preset.name,
+            args.batch,
+            args.device,
+            args.repeats
         );
-        println!("  TTA step (one offline iteration)      {tta_step_ms:10.1} ms");
-        println!("  TTA of one object (cascade + 10 it.)  {tta_object_s:10.2} s");
-        println!("  released-script step                  {released_step_ms:10.1} ms");
-        println!(
+        say!("  TTA step (one offline iteration)      {tta_step_ms:10.1} ms");
+        say!("  TTA of one object (cascade + 10 it.)  {tta_object_s:10.2} s");
+        say!("  released-script step                  {released_step_ms:10.1} ms");
+        say!(
             "  ContactNet work per step {:.1} GFLOP: {:.1} GFLOP/s, {:.0} % of the measured GEMM rate ({:.1} GFLOP/s)",
             flop / 1e9,
             achieved / 1e9,

@@ -83,7 +83,7 @@ fn convert_into(common: &CommonArgs, meshes: &Path, convert: Converter) -> Resul
         bar.set_position(i as u64);
     })?;
     bar.finish_and_clear();
-    println!(
+    say!(
         "{} grasps of {} objects → {}",
         manifest.splits.values().sum::<usize>(),
         manifest.objects.len(),

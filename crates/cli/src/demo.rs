@@ -34,7 +34,7 @@ const OBJECTS: [(&str, &[u8]); 2] = [
 pub fn run(args: DemoArgs) -> Result<()> {
     let model = format::load_hand(None)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create '{}'", args.out.display()))?;
-    print_info(&hand_info(&model)?);
+    print_info(&hand_info(&model)?)?;
     for (name, pose) in [
         ("flat", PoseArg::Flat),
         ("fist", PoseArg::Fist),
@@ -46,7 +46,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         render_hand(&model, &mesh, true, 400, &png)?;
         write_mesh(&args.out.join(format!("hand_{name}.obj")), &mesh, None)?;
     }
-    println!(
+    say!(
         "wrote the default hand in four poses: {}/hand_*.png, hand_*.obj",
         args.out.display()
     );
@@ -66,7 +66,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         write_atomic(&source, bytes)?;
         let mesh = read_object(&source, None)?;
         let report = run_object(&pipeline, &mut adapter, &source, &mesh, &settings, &args.out.join(name))?;
-        print_object(&report);
+        print_object(&report)?;
         reports.push(report);
     }
     let run = RunReport::new(reports, Vec::new());
@@ -76,8 +76,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
     )?;
     let table = run.table(mode.name());
     write_atomic(&args.out.join("table.md"), table.as_bytes())?;
-    println!("\n{table}");
-    println!(
+    say!("\n{table}");
+    say!(
         "wrote per object: object.ply (coloured by ContactNet's map), grasp_*.ply (coloured by contact), \
          sheet.png (before | after TTA), grasps.json; all.json and table.md in {}",
         args.out.display()

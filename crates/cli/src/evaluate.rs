@@ -181,7 +181,7 @@ impl Report {
 pub fn run_merge(args: MergeArgs) -> Result<()> {
     if args.results.iter().all(|p| p.join("manifest.json").is_file()) {
         let m = grasptta_dataset::shards::merge_sets(&args.results, &args.out, 512)?;
-        println!(
+        say!(
             "{} grasps of {} objects → {}",
             m.splits.values().sum::<usize>(),
             m.objects.len(),
@@ -307,7 +307,7 @@ impl ReportOutputs {
             report::write_scatter_png(path, &scatter)?;
         }
         if print && self.table.is_empty() && self.plot.is_none() {
-            print!("{}", report::table1_markdown(&columns));
+            say!("{}", report::table1_markdown(&columns).trim_end());
         }
         Ok(())
     }
@@ -421,19 +421,19 @@ pub fn run(args: EvaluateArgs) -> Result<()> {
         args.outputs.write(&[(args.label.clone(), s, &report.grasps)], false)?;
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        say!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        print_table(&report);
+        print_table(&report)?;
     }
     Ok(())
 }
 
-fn print_table(r: &Report) {
-    println!("| grasp | depth (cm) | volume surface (cm³) | volume solid (cm³) | displacement (cm) | contact | object contact (%) | fingers | CMap |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+fn print_table(r: &Report) -> anyhow::Result<()> {
+    say!("| grasp | depth (cm) | volume surface (cm³) | volume solid (cm³) | displacement (cm) | contact | object contact (%) | fingers | CMap |");
+    say!("|---|---|---|---|---|---|---|---|---|");
     for g in &r.grasps {
         let m = &g.metrics;
-        println!(
+        say!(
             "| {} | {:.2} | {:.2} | {:.2} | {:.2}{} | {} | {:.1} | {} | {:.1} |",
             g.file,
             m.penetration_depth_cm,
@@ -450,7 +450,7 @@ fn print_table(r: &Report) {
         );
     }
     if let Some(s) = &r.summary {
-        println!(
+        say!(
             "| mean ± std ({} grasps) | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.0} % | {:.1} | {} | {:.1} |",
             s.grasps,
             s.penetration_depth_cm.mean,
@@ -468,16 +468,19 @@ fn print_table(r: &Report) {
         );
         let disputed = r.grasps.iter().filter(|g| g.metrics.simulation_disputed).count();
         if disputed > 0 {
-            println!(
+            say!(
                 "\n* {disputed} grasp(s) penetrate deeper than {} cm: how far the simulation pushes hand and object apart decides their displacement, and physics engines disagree there.",
                 100.0 * r.config.disputed_depth_m
             );
         }
         if let Some(d) = &s.diversity {
-            println!(
+            say!(
                 "\nDiversity (k-means on 21 joints, k = {}): entropy {:.2}, cluster size {:.2} cm",
-                d.k, d.entropy, d.cluster_size_cm
+                d.k,
+                d.entropy,
+                d.cluster_size_cm
             );
         }
     }
+    Ok(())
 }

@@ -431,6 +431,16 @@ pub struct RunSettings {
     pub measure_before: bool,
 }
 
+/// Removes `path` (a file that marks finished output) if it is there.
+fn remove_finished_mark(path: &Path) -> Result<()> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            Err(e).with_context(|| format!("cannot remove the earlier '{}'", path.display()))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// Generates, adapts, measures and writes the grasps of one object into `dir`.
 pub fn run_object(
     pipeline: &Pipeline,
@@ -442,6 +452,10 @@ pub fn run_object(
 ) -> Result<Report> {
     let (k, seed) = (settings.grasps, settings.seed);
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create '{}'", dir.display()))?;
+    // grasps.json, written last, marks a finished object: an earlier run's goes first, so a
+    // run killed half-way leaves no report beside other meshes.
+    remove_finished_mark(&dir.join("grasps.json"))?;
+    grasptta_geometry::io::remove_stale_temporaries(dir);
     let start = Instant::now();
     let placed = pipeline
         .frame
@@ -651,6 +665,9 @@ pub fn run(args: GenerateArgs) -> Result<()> {
     )?;
     let mut adapter = pipeline.adapter(config)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create '{}'", args.out.display()))?;
+    for finished in ["all.json", "table.md"] {
+        remove_finished_mark(&args.out.join(finished))?;
+    }
     let bar = if args.quiet || args.json {
         indicatif::ProgressBar::hidden()
     } else {
@@ -696,13 +713,13 @@ pub fn run(args: GenerateArgs) -> Result<()> {
         write_atomic(&args.out.join("table.md"), run.table(mode.name()).as_bytes())?;
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&run)?);
+        say!("{}", serde_json::to_string_pretty(&run)?);
     } else {
         for r in &run.objects {
-            print_object(r);
+            print_object(r)?;
         }
-        println!("\n{}", run.table(mode.name()));
-        println!("outputs in {}", args.out.display());
+        say!("\n{}", run.table(mode.name()));
+        say!("outputs in {}", args.out.display());
     }
     if !run.failed.is_empty() {
         bail!("{} of {} objects failed (see above)", run.failed.len(), files.len());
@@ -711,7 +728,7 @@ pub fn run(args: GenerateArgs) -> Result<()> {
 }
 
 /// One line per object: the means before and after.
-pub fn print_object(r: &Report) {
+pub fn print_object(r: &Report) -> Result<()> {
     let line = |s: &Summary| {
         format!(
             "depth {:.2} cm, volume {:.2} cm³, displacement {:.2} cm, contact {:.0} %",
@@ -723,13 +740,14 @@ pub fn print_object(r: &Report) {
     };
     let before = r.tta.as_ref().and_then(|t| t.summary_before.as_ref());
     let secs = r.tta.as_ref().map(|t| t.seconds).unwrap_or(0.0);
-    println!("{} ({} grasps, TTA {secs:.1} s)", r.object, r.grasps.len());
+    say!("{} ({} grasps, TTA {secs:.1} s)", r.object, r.grasps.len());
     if let Some(b) = before {
-        println!("  before: {}", line(b));
+        say!("  before: {}", line(b));
     }
     if let Some(a) = &r.summary {
-        println!("  after:  {}", line(a));
+        say!("  after:  {}", line(a));
     }
+    Ok(())
 }
 
 /// Options of `grasptta table4`.
@@ -843,7 +861,7 @@ pub fn run_table4(args: Table4Args) -> Result<()> {
                 .next()
                 .flatten(),
         ));
-        println!("{}", report::table4_markdown(&rows));
+        say!("{}", report::table4_markdown(&rows));
     }
     let table = report::table4_markdown(&rows);
     write_atomic(&args.out.join("table4.md"), table.as_bytes())?;
@@ -852,6 +870,6 @@ pub fn run_table4(args: Table4Args) -> Result<()> {
         &args.out.join("table4.json"),
         serde_json::to_string_pretty(&json)?.as_bytes(),
     )?;
-    println!("{table}");
+    say!("{table}");
     Ok(())
 }

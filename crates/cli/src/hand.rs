@@ -102,7 +102,7 @@ pub fn run(cmd: HandCommand) -> Result<()> {
             });
             let model = import::import_pickle(&pkl, side)?;
             format::save(&model, &out)?;
-            println!(
+            say!(
                 "wrote {} ({} hand, {} vertices, {} faces, {} betas, regions: {})",
                 out.display(),
                 model.side.as_str(),
@@ -120,7 +120,7 @@ pub fn run(cmd: HandCommand) -> Result<()> {
         HandCommand::Build { out } => {
             let model = procedural::build();
             format::save(&model, &out)?;
-            println!(
+            say!(
                 "wrote {} ({} vertices, {} faces)",
                 out.display(),
                 model.num_vertices(),
@@ -132,9 +132,9 @@ pub fn run(cmd: HandCommand) -> Result<()> {
             let model = format::load_hand(file.as_deref())?;
             let info = hand_info(&model)?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&info)?);
+                say!("{}", serde_json::to_string_pretty(&info)?);
             } else {
-                print_info(&info);
+                print_info(&info)?;
             }
             Ok(())
         }
@@ -144,7 +144,7 @@ pub fn run(cmd: HandCommand) -> Result<()> {
             let layer = ManoLayer::new(&model, p.layer_options()?, DType::F64, &Device::Cpu)?;
             let mesh = posed_mesh(&layer, &p.to_params(model.num_betas, DType::F64, &Device::Cpu)?)?;
             write_mesh(&out, &mesh, None)?;
-            println!("wrote {}", out.display());
+            say!("wrote {}", out.display());
             Ok(())
         }
         HandCommand::Render {
@@ -158,7 +158,7 @@ pub fn run(cmd: HandCommand) -> Result<()> {
             let model = format::load_hand(hand.as_deref())?;
             let mesh = pose_mesh(&model, pose, seed)?;
             render_hand(&model, &mesh, regions, size, &out)?;
-            println!("wrote {}", out.display());
+            say!("wrote {}", out.display());
             Ok(())
         }
     }
@@ -295,23 +295,30 @@ pub fn hand_info(model: &ManoModel) -> Result<HandInfo> {
     })
 }
 
-pub fn print_info(i: &HandInfo) {
-    println!(
+pub fn print_info(i: &HandInfo) -> anyhow::Result<()> {
+    say!(
         "{} ({} hand)\n  source:  {}\n  licence: {}",
-        i.name, i.side, i.source, i.licence
+        i.name,
+        i.side,
+        i.source,
+        i.licence
     );
-    println!(
+    say!(
         "  {} vertices, {} faces; watertight: {} ({} boundary, {} non-manifold edges)",
-        i.vertices, i.faces, i.watertight, i.boundary_edges, i.nonmanifold_edges
+        i.vertices,
+        i.faces,
+        i.watertight,
+        i.boundary_edges,
+        i.nonmanifold_edges
     );
-    println!(
+    say!(
         "  extent (m): {:.4} x {:.4} x {:.4}; wrist to middle fingertip: {:.1} cm",
         i.extent_m[0],
         i.extent_m[1],
         i.extent_m[2],
         100.0 * i.wrist_to_middle_tip_m
     );
-    println!(
+    say!(
         "  {} shape components; pose correctives: {}",
         i.num_betas,
         if i.posedirs_zero { "none (zero)" } else { "yes" }
@@ -322,7 +329,8 @@ pub fn print_info(i: &HandInfo) {
             .collect::<Vec<_>>()
             .join(", ")
     };
-    println!("  contact-prior regions: {}", list(&i.regions));
-    println!("  finger sets: {}", list(&i.fingers));
-    println!("  fingertips (thumb, index, middle, ring, pinky): {:?}", i.fingertips);
+    say!("  contact-prior regions: {}", list(&i.regions));
+    say!("  finger sets: {}", list(&i.fingers));
+    say!("  fingertips (thumb, index, middle, ring, pinky): {:?}", i.fingertips);
+    Ok(())
 }

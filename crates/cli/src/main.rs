@@ -1,5 +1,15 @@
 //! `grasptta`: the command-line tool.
 
+/// `println!` for a command's results, except that a failed write (a full disk, a closed pipe)
+/// returns an error from the enclosing function instead of panicking.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout().lock(), $($arg)*)
+            .map_err(|e| anyhow::anyhow!("cannot write to standard output: {e}"))?
+    }};
+}
+
 mod args;
 mod bench;
 mod convert;

@@ -229,7 +229,7 @@ fn run_into(args: SynthArgs) -> Result<()> {
     if !sheet.is_empty() {
         write_sheet(&args.out.join("sheet.png"), &sheet)?;
     }
-    println!(
+    say!(
         "{kept_total} grasps of {} objects in {seconds:.1} s ({:.2} grasps/s; {passed} of {candidates} candidates passed the filter) → {}",
         jobs.len(),
         kept_total as f64 / seconds.max(1e-9),

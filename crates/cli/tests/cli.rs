@@ -108,6 +108,32 @@ fn default_hand_info_reports_a_closed_778_vertex_hand() {
 }
 
 #[test]
+fn a_full_disk_is_an_error_not_a_panic() {
+    // /dev/full fails every write with ENOSPC: as standard output, and as an output file
+    // (which must stay the device: a temporary file renamed over it would replace it).
+    let full = Path::new("/dev/full");
+    if !full.exists() {
+        return;
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_grasptta"))
+        .args(["hand", "info", "--json"])
+        .stdout(std::fs::OpenOptions::new().write(true).open(full).unwrap())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("standard output") && err.contains("No space left") && !err.contains("panicked"),
+        "{err}"
+    );
+    let out = grasptta(&["hand", "render", "--size", "64", "--out", "/dev/full"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("/dev/full") && err.contains("No space left"), "{err}");
+    assert!(!std::fs::metadata(full).unwrap().is_file());
+}
+
+#[test]
 fn render_writes_a_png_with_the_hand_in_it() {
     let png = tmp("fist.png");
     let out = grasptta(&[
@@ -855,6 +881,191 @@ fn outputs_do_not_depend_on_the_thread_count() {
             assert_eq!(parse(&a, &trees[0]), parse(&b, &trees[1]), "{}", f.display());
         } else {
             assert!(a == b, "{} differs between 1 and 2 threads", f.display());
+        }
+    }
+}
+
+/// Files under `dir` by relative path: bytes, JSON without its timings, minus `skip`.
+fn tree(dir: &Path, skip: &[&str]) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut files = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(p) = stack.pop() {
+        for e in std::fs::read_dir(&p).unwrap() {
+            let e = e.unwrap().path();
+            let name = e.strip_prefix(dir).unwrap().to_string_lossy().to_string();
+            if e.is_dir() {
+                stack.push(e);
+            } else if !skip.contains(&name.as_str()) {
+                let bytes = std::fs::read(&e).unwrap();
+                let bytes = if name.ends_with(".json") {
+                    let v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+                    without_timings(&v).to_string().into_bytes()
+                } else {
+                    bytes
+                };
+                files.insert(name, bytes);
+            }
+        }
+    }
+    files
+}
+
+/// Starts the binary with `args`, kills it with SIGKILL after `delay`; whether it was still
+/// running then.
+fn killed_after(args: &[String], delay: std::time::Duration) -> bool {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_grasptta"))
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(delay);
+    let running = child.try_wait().unwrap().is_none();
+    if running {
+        child.kill().unwrap();
+    }
+    child.wait().unwrap();
+    running
+}
+
+/// A command to kill: its arguments before `--out`, the file that marks its output finished,
+/// and the files that hold timings in a form JSON comparison does not strip.
+struct Killed {
+    name: &'static str,
+    args: Vec<String>,
+    mark: Option<&'static str>,
+    timed: &'static [&'static str],
+}
+
+/// `synth`, `generate` and `train` killed with SIGKILL at random moments: what is left is never
+/// taken for finished output (a manifest or all.json from an earlier run is gone once the new
+/// run starts), and the same command again (`train` with `--resume` once a checkpoint exists)
+/// ends with the outputs of an uninterrupted run, with no temporary file left.
+#[test]
+fn runs_killed_at_random_moments_restart_or_resume_to_the_same_outputs() {
+    use rand::{Rng, SeedableRng};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let objects = tmp("killed_objects");
+    std::fs::create_dir_all(&objects).unwrap();
+    for o in ["lemon.obj", "cereal_box.obj"] {
+        std::fs::copy(root.join("data/objects").join(o), objects.join(o)).unwrap();
+    }
+    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+    let grasps = root.join("data/grasps");
+    let cases: [Killed; 3] = [
+        Killed {
+            name: "synth",
+            args: s(&[
+                "synth",
+                "--objects",
+                "3",
+                "--grasps-per-object",
+                "2",
+                "--seed",
+                "3",
+                "--per-shard",
+                "2",
+            ]),
+            mark: Some("manifest.json"),
+            timed: &[],
+        },
+        Killed {
+            name: "generate",
+            args: s(&[
+                "generate",
+                "--objects",
+                objects.to_str().unwrap(),
+                "--grasps",
+                "3",
+                "--seed",
+                "1",
+                "--tta",
+                "offline",
+                "--quiet",
+            ]),
+            mark: Some("all.json"),
+            timed: &[],
+        },
+        Killed {
+            name: "train",
+            args: s(&[
+                "train",
+                "cvae",
+                "--data",
+                grasps.to_str().unwrap(),
+                "--limit",
+                "8",
+                "--batch",
+                "4",
+                "--points",
+                "256",
+                "--epochs",
+                "8",
+                "--quiet",
+            ]),
+            mark: None,
+            // Per-epoch seconds: in the log and the checkpoint's state.
+            timed: &["log.csv", "checkpoint.safetensors"],
+        },
+    ];
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(14);
+    for Killed {
+        name,
+        args,
+        mark,
+        timed,
+    } in cases
+    {
+        let with_out = |dir: &Path| {
+            let mut a = args.clone();
+            a.extend(["--out".to_string(), dir.to_str().unwrap().to_string()]);
+            a
+        };
+        let straight = tmp(&format!("killed_{name}_straight"));
+        std::fs::remove_dir_all(&straight).ok();
+        let start = std::time::Instant::now();
+        let out = Command::new(env!("CARGO_BIN_EXE_grasptta"))
+            .args(with_out(&straight))
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{name}: {}", String::from_utf8_lossy(&out.stderr));
+        let took = start.elapsed();
+        let want = tree(&straight, timed);
+        for attempt in 0..3 {
+            let dir = tmp(&format!("killed_{name}_{attempt}"));
+            std::fs::remove_dir_all(&dir).ok();
+            if let Some(mark) = mark {
+                // An earlier run's finished output, which the killed run starts to replace.
+                std::fs::create_dir_all(&dir).unwrap();
+                std::fs::copy(straight.join(mark), dir.join(mark)).unwrap();
+            }
+            let delay = took.mul_f64(rng.random_range(0.2..0.9));
+            let killed = killed_after(&with_out(&dir), delay);
+            if let (Some(mark), true) = (mark, killed) {
+                assert!(!dir.join(mark).exists(), "{name} killed after {delay:?} left a {mark}");
+            }
+            let mut again = with_out(&dir);
+            if name == "train" && dir.join("checkpoint.safetensors").exists() {
+                again.push("--resume".into());
+            }
+            let out = Command::new(env!("CARGO_BIN_EXE_grasptta"))
+                .args(&again)
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "{name} after a kill at {delay:?}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            let got = tree(&dir, timed);
+            assert_eq!(
+                got.keys().collect::<Vec<_>>(),
+                want.keys().collect::<Vec<_>>(),
+                "{name} killed after {delay:?} (killed: {killed})"
+            );
+            for (file, bytes) in &want {
+                assert!(&got[file] == bytes, "{name} killed after {delay:?}: {file} differs");
+            }
         }
     }
 }

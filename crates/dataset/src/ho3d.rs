@@ -50,6 +50,9 @@ fn fixed<const N: usize>(meta: &Value, key: &str, path: &Path) -> Result<[f64; N
         .dict_get(key)
         .ok_or_else(|| invalid(path, format!("no '{key}': not an HO-3D meta file")))?;
     let a = to_array(&v, key).map_err(|e| invalid(path, e.to_string()))?;
+    if let Some(x) = a.data.iter().find(|x| !x.is_finite()) {
+        return Err(invalid(path, format!("'{key}' holds {x}: a broken annotation")));
+    }
     a.data
         .as_slice()
         .try_into()

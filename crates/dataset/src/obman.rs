@@ -65,6 +65,9 @@ pub fn read_meta(path: &Path) -> Result<Sample, DataError> {
                 format!("'{key}' has shape {:?}, expected {n} values", a.shape),
             ));
         }
+        if let Some(x) = a.data.iter().find(|x| !x.is_finite()) {
+            return Err(invalid(path, format!("'{key}' holds {x}: a broken annotation")));
+        }
         Ok(a.data)
     };
     let verts = array("verts_3d", 778 * 3)?;
@@ -76,6 +79,12 @@ pub fn read_meta(path: &Path) -> Result<Sample, DataError> {
             .and_then(|a| a.data.first().copied())
             .ok_or_else(|| invalid(path, "'obj_scale' is not a number"))?,
     };
+    if !(obj_scale.is_finite() && obj_scale > 0.0) {
+        return Err(invalid(
+            path,
+            format!("'obj_scale' is {obj_scale}: a broken annotation"),
+        ));
+    }
     Ok(Sample {
         vertices: verts.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
         hand_pose: array("hand_pose", 45)?.try_into().expect("45 values"),

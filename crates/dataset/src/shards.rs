@@ -22,7 +22,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use grasptta_geometry::io::{in_new_folder, write_atomic};
+use grasptta_geometry::io::{in_new_folder, remove_stale_temporaries, write_atomic};
 use grasptta_mano::model::FINGER_NAMES;
 use grasptta_metrics::{GraspMetrics, PenetrationVolume};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -180,6 +180,11 @@ pub struct SetWriter {
 
 impl SetWriter {
     /// Starts a set in `root` (created if missing) with shards of at most `per_shard` grasps.
+    ///
+    /// The manifest is written last and marks a finished set: one already in `root` (an earlier
+    /// run's) is removed first, so a run stopped half-way (killed) leaves no manifest describing
+    /// other shards, and reading the folder says it is not a finished set. Temporary files of
+    /// killed writes are removed too.
     pub fn create(
         root: &Path,
         hand: HandRef,
@@ -192,6 +197,17 @@ impl SetWriter {
             file: root.to_path_buf(),
             cause: e.to_string(),
         })?;
+        let manifest = root.join("manifest.json");
+        match std::fs::remove_file(&manifest) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                return Err(DataError::Io {
+                    file: manifest,
+                    cause: e.to_string(),
+                })
+            }
+            _ => {}
+        }
+        remove_stale_temporaries(root);
         Ok(SetWriter {
             root: root.to_path_buf(),
             manifest: Manifest {

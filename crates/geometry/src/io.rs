@@ -295,7 +295,19 @@ fn read_off(path: &Path) -> Result<Mesh, GeometryError> {
 /// Writes `bytes` to `path` atomically: a temporary file beside it, then a rename, so `path`
 /// holds either its old content or all of the new. On failure (a full disk, a missing
 /// permission) the temporary file is removed and nothing is left behind.
+///
+/// A `path` that exists and is not a regular file is written to directly: a device or a pipe
+/// (`/dev/stdout`, `/dev/null`) must not be replaced by a regular file, and a folder is refused.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), GeometryError> {
+    if let Ok(meta) = std::fs::metadata(path) {
+        if meta.is_dir() {
+            let cause = std::io::Error::new(std::io::ErrorKind::IsADirectory, "a folder: give a file name");
+            return Err(io_err(path)(cause));
+        }
+        if !meta.is_file() {
+            return std::fs::write(path, bytes).map_err(io_err(path));
+        }
+    }
     let tmp: PathBuf = {
         let mut name = path.file_name().unwrap_or_default().to_os_string();
         name.push(format!(".tmp{}", std::process::id()));
@@ -311,6 +323,45 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), GeometryError> {
         let _ = std::fs::remove_file(&tmp);
     }
     written
+}
+
+/// The process id in the name of a [`write_atomic`] temporary file (`NAME.tmpPID`).
+fn temporary_of(name: &str) -> Option<u32> {
+    let (_, pid) = name.rsplit_once(".tmp")?;
+    (!pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()))
+        .then(|| pid.parse().ok())
+        .flatten()
+}
+
+/// Removes, in `dir` and its subfolders (two levels), the temporary files that writes of
+/// processes no longer running left behind (killed during [`write_atomic`]). Only where
+/// `/proc` tells which processes run; elsewhere nothing is removed.
+pub fn remove_stale_temporaries(dir: &Path) {
+    let proc = Path::new("/proc/self");
+    if !proc.exists() {
+        return;
+    }
+    fn walk(dir: &Path, depth: usize) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            let Ok(kind) = entry.file_type() else {
+                continue;
+            };
+            if kind.is_dir() && depth > 0 {
+                walk(&path, depth - 1);
+            } else if kind.is_file() {
+                let stale = temporary_of(&entry.file_name().to_string_lossy())
+                    .is_some_and(|pid| pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists());
+                if stale {
+                    let _ = std::fs::remove_file(&path);
+                }
+            }
+        }
+    }
+    walk(dir, 2);
 }
 
 /// Runs `work`, which writes the folder `out`. If it fails and `out` did not exist before, the
@@ -509,6 +560,51 @@ pub(crate) mod tests {
     }
 
     /// A write that fails leaves neither the target nor its temporary file.
+    #[test]
+    fn stale_temporaries_of_dead_processes_are_removed() {
+        if !Path::new("/proc/self").exists() {
+            return;
+        }
+        let dir = std::env::temp_dir().join(format!("grasptta-geometry-stale-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("objects")).unwrap();
+        // 4294967 is above Linux's largest process id: no such process runs.
+        let own = format!("b.json.tmp{}", std::process::id());
+        let names = ["a.json.tmp4294967", own.as_str(), "c.tmpx", "d.tmp", "manifest.json"];
+        for n in names {
+            std::fs::write(dir.join(n), "x").unwrap();
+        }
+        std::fs::write(dir.join("objects/e.ply.tmp4294967"), "x").unwrap();
+        remove_stale_temporaries(&dir);
+        let left = |p: &str| dir.join(p).exists();
+        assert!(!left("a.json.tmp4294967") && !left("objects/e.ply.tmp4294967"));
+        assert!(left(&own) && left("c.tmpx") && left("d.tmp") && left("manifest.json"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn devices_are_written_to_not_replaced() {
+        // /dev/full fails every write with ENOSPC: the error names it, and it stays a device
+        // (a rename over it would have made it a regular file).
+        let full = Path::new("/dev/full");
+        if full.exists() {
+            let e = write_atomic(full, b"grasps").unwrap_err().to_string();
+            assert!(e.contains("/dev/full") && e.contains("No space left"), "{e}");
+            assert!(!std::fs::metadata(full).unwrap().is_file());
+            let tmp_left = std::fs::read_dir("/dev")
+                .unwrap()
+                .filter_map(|e| e.ok())
+                .any(|e| e.file_name().to_string_lossy().starts_with("full.tmp"));
+            assert!(!tmp_left);
+        }
+        write_atomic(Path::new("/dev/null"), b"grasps").unwrap();
+        assert!(!std::fs::metadata("/dev/null").unwrap().is_file());
+        let dir = std::env::temp_dir().join(format!("grasptta-geometry-dir-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let e = write_atomic(&dir, b"x").unwrap_err().to_string();
+        assert!(e.contains("folder"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     #[test]
     fn a_failed_atomic_write_leaves_nothing() {
         // The rename fails: the target is a non-empty directory.

@@ -374,6 +374,8 @@ pub fn train(
         ));
     }
     std::fs::create_dir_all(out).map_err(|e| TrainError::Invalid(format!("cannot create {}: {e}", out.display())))?;
+    // A run killed while writing its checkpoint leaves the previous one and a temporary file.
+    grasptta_geometry::io::remove_stale_temporaries(out);
     let ctx = Step {
         options,
         layer: &layer,
