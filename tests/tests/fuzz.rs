@@ -302,14 +302,18 @@ fn no_parser_panics_on_mutated_inputs() {
             std::thread::spawn(move || {
                 let _ = sender.send(catch_unwind(AssertUnwindSafe(|| run(&on_thread))));
             });
-            let Ok(outcome) = receiver.recv_timeout(limit) else {
+            // A finding: the input is kept beside the temporary folder, named in the report.
+            let mut keep = |finding: String| {
                 let kept = dir.with_extension(format!("{}-{i}", target.name.replace(' ', "_")));
                 std::fs::write(&kept, &input).unwrap();
                 failures.push(format!(
-                    "{} input {i} (kept at {}): no answer in {limit:?}",
+                    "{} input {i} (kept at {}): {finding}",
                     target.name,
                     kept.display()
                 ));
+            };
+            let Ok(outcome) = receiver.recv_timeout(limit) else {
+                keep(format!("no answer in {limit:?}"));
                 continue;
             };
             match outcome {
@@ -326,13 +330,7 @@ fn no_parser_panics_on_mutated_inputs() {
                         .cloned()
                         .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
                         .unwrap_or_default();
-                    let kept = dir.with_extension(format!("{}-{i}", target.name.replace(' ', "_")));
-                    std::fs::write(&kept, &input).unwrap();
-                    failures.push(format!(
-                        "{} input {i} (kept at {}): {message}",
-                        target.name,
-                        kept.display()
-                    ));
+                    keep(message);
                 }
             }
             slowest = slowest.max(start.elapsed().as_secs_f64());
