@@ -2,8 +2,8 @@
 //! docs/training.md): on held-out objects — the test split of the bundled set, never trained on —
 //! GraspCVAE grasps decoded from the prior touch their objects more often than those of the
 //! same network untrained and penetrate them less than the first weights did, and ContactNet's
-//! squared error on the ground-truth contact maps is below that of the best constant map
-//! (their mean).
+//! errors on the ground-truth contact maps are below half the best constant map's (squared
+//! error, against their mean) and below the paper's 0.090 (absolute error).
 
 use std::path::{Path, PathBuf};
 
@@ -128,14 +128,19 @@ fn the_default_contactnet_explains_held_out_contact_maps_better_than_a_constant(
     all.sort_by(f32::total_cmp);
     let median = Tensor::full(all[all.len() / 2], (b, n), &Device::Cpu).unwrap();
     let (mse, mse0) = (err(&pred, true), err(&mean, true));
+    let (mae, mae0) = (err(&pred, false), err(&median, false));
     eprintln!(
-        "contact maps: squared error {mse:.4} (mean map {mse0:.4}, R² {:.2}), absolute error {:.4} (median map {:.4})",
+        "contact maps: squared error {mse:.4} (mean map {mse0:.4}, R² {:.2}), absolute error {mae:.4} (median map {mae0:.4})",
         1.0 - mse / mse0,
-        err(&pred, false),
-        err(&median, false)
+    );
+    // The shipped weights reach 0.0138 / 0.0669 against 0.0415 / 0.1291 (the paper's absolute
+    // error: 0.090); the bounds leave room for rounding, not for a weaker network.
+    assert!(
+        mse < 0.5 * mse0,
+        "ContactNet's squared error {mse:.4} is not below half the mean map's {mse0:.4}"
     );
     assert!(
-        mse < mse0,
-        "ContactNet's squared error {mse:.4} is not below the mean map's {mse0:.4}"
+        mae < 0.09 && mae < 0.6 * mae0,
+        "ContactNet's absolute error {mae:.4} is not below 0.09 and 0.6 × the median map's {mae0:.4}"
     );
 }
