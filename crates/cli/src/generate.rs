@@ -11,7 +11,7 @@ use clap::Args;
 use grasptta_contactnet::ContactNet;
 use grasptta_geometry::contact::point_contact_map;
 use grasptta_geometry::frame::RigidMotion;
-use grasptta_geometry::io::{read_mesh, write_atomic, write_mesh};
+use grasptta_geometry::io::{read_mesh, remove_finished_mark, write_atomic, write_mesh};
 use grasptta_geometry::neighbours::PointCloud;
 use grasptta_geometry::render::{grasp_views, tile, Image, View};
 use grasptta_geometry::{units::check_metres, Mesh};
@@ -429,16 +429,6 @@ pub struct RunSettings {
     pub tile: u32,
     /// Whether the grasps before TTA are measured too (`table4` measures them once).
     pub measure_before: bool,
-}
-
-/// Removes `path` (a file that marks finished output) if it is there.
-fn remove_finished_mark(path: &Path) -> Result<()> {
-    match std::fs::remove_file(path) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-            Err(e).with_context(|| format!("cannot remove the earlier '{}'", path.display()))
-        }
-        _ => Ok(()),
-    }
 }
 
 /// Generates, adapts, measures and writes the grasps of one object into `dir`.

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn grasptta(args: &[&str]) -> std::process::Output {
+fn grasptta(args: &[impl AsRef<std::ffi::OsStr>]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_grasptta"))
         .args(args)
         .output()
@@ -853,18 +853,7 @@ fn outputs_do_not_depend_on_the_thread_count() {
         std::fs::write(dir.join("evaluate.json"), evaluated).unwrap();
         trees.push(dir);
     }
-    let mut files: Vec<PathBuf> = Vec::new();
-    let mut stack = vec![trees[0].clone()];
-    while let Some(p) = stack.pop() {
-        for e in std::fs::read_dir(&p).unwrap() {
-            let e = e.unwrap().path();
-            if e.is_dir() {
-                stack.push(e)
-            } else {
-                files.push(e.strip_prefix(&trees[0]).unwrap().to_path_buf())
-            }
-        }
-    }
+    let files = files_under(&trees[0]);
     assert!(files.len() > 10, "{files:?}");
     for f in &files {
         let (a, b) = (
@@ -885,29 +874,40 @@ fn outputs_do_not_depend_on_the_thread_count() {
     }
 }
 
-/// Files under `dir` by relative path: bytes, JSON without its timings, minus `skip`.
-fn tree(dir: &Path, skip: &[&str]) -> std::collections::BTreeMap<String, Vec<u8>> {
-    let mut files = std::collections::BTreeMap::new();
+/// The files under `dir` (every depth), as paths relative to it.
+fn files_under(dir: &Path) -> Vec<PathBuf> {
+    let mut files = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(p) = stack.pop() {
         for e in std::fs::read_dir(&p).unwrap() {
             let e = e.unwrap().path();
-            let name = e.strip_prefix(dir).unwrap().to_string_lossy().to_string();
             if e.is_dir() {
-                stack.push(e);
-            } else if !skip.contains(&name.as_str()) {
-                let bytes = std::fs::read(&e).unwrap();
-                let bytes = if name.ends_with(".json") {
-                    let v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
-                    without_timings(&v).to_string().into_bytes()
-                } else {
-                    bytes
-                };
-                files.insert(name, bytes);
+                stack.push(e)
+            } else {
+                files.push(e.strip_prefix(dir).unwrap().to_path_buf())
             }
         }
     }
     files
+}
+
+/// Files under `dir` by relative path: bytes, JSON without its timings, minus `skip`.
+fn tree(dir: &Path, skip: &[&str]) -> std::collections::BTreeMap<String, Vec<u8>> {
+    files_under(dir)
+        .into_iter()
+        .map(|f| f.to_string_lossy().to_string())
+        .filter(|name| !skip.contains(&name.as_str()))
+        .map(|name| {
+            let bytes = std::fs::read(dir.join(&name)).unwrap();
+            let bytes = if name.ends_with(".json") {
+                let v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+                without_timings(&v).to_string().into_bytes()
+            } else {
+                bytes
+            };
+            (name, bytes)
+        })
+        .collect()
 }
 
 /// Starts the binary with `args`, kills it with SIGKILL after `delay`; whether it was still
@@ -1024,10 +1024,7 @@ fn runs_killed_at_random_moments_restart_or_resume_to_the_same_outputs() {
         let straight = tmp(&format!("killed_{name}_straight"));
         std::fs::remove_dir_all(&straight).ok();
         let start = std::time::Instant::now();
-        let out = Command::new(env!("CARGO_BIN_EXE_grasptta"))
-            .args(with_out(&straight))
-            .output()
-            .unwrap();
+        let out = grasptta(&with_out(&straight));
         assert!(out.status.success(), "{name}: {}", String::from_utf8_lossy(&out.stderr));
         let took = start.elapsed();
         let want = tree(&straight, timed);
@@ -1048,10 +1045,7 @@ fn runs_killed_at_random_moments_restart_or_resume_to_the_same_outputs() {
             if name == "train" && dir.join("checkpoint.safetensors").exists() {
                 again.push("--resume".into());
             }
-            let out = Command::new(env!("CARGO_BIN_EXE_grasptta"))
-                .args(&again)
-                .output()
-                .unwrap();
+            let out = grasptta(&again);
             assert!(
                 out.status.success(),
                 "{name} after a kill at {delay:?}: {}",

@@ -22,7 +22,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use grasptta_geometry::io::{in_new_folder, remove_stale_temporaries, write_atomic};
+use grasptta_geometry::io::{in_new_folder, remove_finished_mark, remove_stale_temporaries, write_atomic};
 use grasptta_mano::model::FINGER_NAMES;
 use grasptta_metrics::{GraspMetrics, PenetrationVolume};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -198,15 +198,10 @@ impl SetWriter {
             cause: e.to_string(),
         })?;
         let manifest = root.join("manifest.json");
-        match std::fs::remove_file(&manifest) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-                return Err(DataError::Io {
-                    file: manifest,
-                    cause: e.to_string(),
-                })
-            }
-            _ => {}
-        }
+        remove_finished_mark(&manifest).map_err(|e| DataError::Io {
+            file: manifest,
+            cause: e.to_string(),
+        })?;
         remove_stale_temporaries(root);
         Ok(SetWriter {
             root: root.to_path_buf(),

@@ -325,6 +325,16 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), GeometryError> {
     written
 }
 
+/// Removes `path`, a file that marks an output finished (a grasp set's manifest, a report),
+/// if it is there: a run removes the earlier run's mark before writing anything else, so a
+/// run killed half-way leaves no mark beside files it did not finish.
+pub fn remove_finished_mark(path: &Path) -> Result<(), GeometryError> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(io_err(path)(e)),
+        _ => Ok(()),
+    }
+}
+
 /// The process id in the name of a [`write_atomic`] temporary file (`NAME.tmpPID`).
 fn temporary_of(name: &str) -> Option<u32> {
     let (_, pid) = name.rsplit_once(".tmp")?;
