@@ -135,6 +135,31 @@ fn the_default_contactnet_explains_held_out_contact_maps_better_than_a_constant(
     );
     // The shipped weights reach 0.0138 / 0.0669 against 0.0415 / 0.1291 (the paper's absolute
     // error: 0.090); the bounds leave room for rounding, not for a weaker network.
+    // `grasptta score` (the training crate's evaluation pass, batched differently) must report
+    // the same four numbers.
+    let score = grasptta_train::score(
+        &root().join("data/weights/contactnet.safetensors"),
+        &[root().join("data/grasps")],
+        Split::Test,
+        &format::load_hand(None).unwrap(),
+        n,
+        8,
+        &Device::Cpu,
+    )
+    .unwrap();
+    let scored = |name: &str| score.values.iter().find(|(k, _)| k == name).unwrap().1;
+    for (name, here) in [
+        ("loss", mse),
+        ("mae", mae),
+        ("mean_map_loss", mse0),
+        ("median_map_mae", mae0),
+    ] {
+        let there = scored(name);
+        assert!(
+            (there - here as f64).abs() < 1e-5,
+            "score's {name} {there:.6} against {here:.6}"
+        );
+    }
     assert!(
         mse < 0.5 * mse0,
         "ContactNet's squared error {mse:.4} is not below half the mean map's {mse0:.4}"

@@ -18,6 +18,7 @@ mod evaluate;
 mod forward;
 mod generate;
 mod hand;
+mod score;
 mod synth;
 mod train;
 mod weights;
@@ -59,6 +60,8 @@ enum Command {
     Forward(Box<forward::ForwardArgs>),
     /// Trains GraspCVAE or ContactNet on grasp sets.
     Train(Box<train::TrainArgs>),
+    /// Trained weights on one split of grasp sets: the validation numbers of training, on any split.
+    Score(Box<score::ScoreArgs>),
     /// Timings of the networks (`bench nets`), to compare with the PyTorch reference.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -78,6 +81,7 @@ fn main() {
         Command::Convert(cmd) => convert::run(cmd),
         Command::Forward(args) => forward::run(*args),
         Command::Train(args) => train::run(*args),
+        Command::Score(args) => score::run(*args),
         Command::Bench(cmd) => bench::run(cmd),
     };
     if let Err(e) = result {

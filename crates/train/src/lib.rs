@@ -135,29 +135,36 @@ pub struct Silent;
 
 impl Progress for Silent {}
 
+/// The grasp set at `dir`, refused unless it was made with `hand` and holds `points` points
+/// per object.
+fn open_checked(dir: &Path, hand: &HandRef, points: usize) -> Result<GraspSet> {
+    let set = GraspSet::open(dir)?;
+    if set.manifest.hand.sha256 != hand.sha256 {
+        return invalid(format!(
+            "{}: made with the hand '{}' ({}…), not the one given ('{}'); pass --hand with the set's hand",
+            dir.display(),
+            set.manifest.hand.name,
+            &set.manifest.hand.sha256[..12.min(set.manifest.hand.sha256.len())],
+            hand.name
+        ));
+    }
+    if set.manifest.points_per_object < points {
+        return invalid(format!(
+            "{}: holds {} points per object, fewer than --points {}",
+            dir.display(),
+            set.manifest.points_per_object,
+            points
+        ));
+    }
+    Ok(set)
+}
+
 /// The training and validation grasps of every set of `options`, checked against the hand
 /// `model` and N, in the run's object frame.
 pub fn read_grasps(options: &RunOptions, model: &ManoModel) -> Result<(Vec<Grasp>, Vec<Grasp>)> {
     let (mut train, mut val) = (Vec::new(), Vec::new());
     for dir in &options.data {
-        let set = GraspSet::open(dir)?;
-        if set.manifest.hand.sha256 != options.hand.sha256 {
-            return invalid(format!(
-                "{}: made with the hand '{}' ({}…), not the one given ('{}'); pass --hand with the set's hand",
-                dir.display(),
-                set.manifest.hand.name,
-                &set.manifest.hand.sha256[..12.min(set.manifest.hand.sha256.len())],
-                options.hand.name
-            ));
-        }
-        if set.manifest.points_per_object < options.points {
-            return invalid(format!(
-                "{}: holds {} points per object, fewer than --points {}",
-                dir.display(),
-                set.manifest.points_per_object,
-                options.points
-            ));
-        }
+        let set = open_checked(dir, &options.hand, options.points)?;
         train.extend(set.read_split(Split::Train)?);
         val.extend(set.read_split(Split::Val)?);
     }
@@ -184,7 +191,10 @@ fn batch_seed(seed: u64, epoch: usize, batch: usize) -> u64 {
 }
 
 struct Step<'a> {
-    options: &'a RunOptions,
+    /// The GraspCVAE objective (a ContactNet step has none).
+    objective: Option<&'a CvaeObjective>,
+    /// ContactNet input pose noise in training mode (PCA units).
+    pose_noise: f64,
     layer: &'a ManoLayer,
     /// The hand model's contact-prior vertex ids.
     prior: Vec<u32>,
@@ -202,7 +212,7 @@ impl Step<'_> {
     ) -> Result<(Tensor, Vec<(&'static str, f64)>)> {
         match net {
             Trainee::Cvae(cvae) => {
-                let Some(objective) = self.options.objective.as_ref() else {
+                let Some(objective) = self.objective else {
                     return invalid("a GraspCVAE run needs its objective in the options".into());
                 };
                 let trainer = CvaeTrainer {
@@ -229,7 +239,7 @@ impl Step<'_> {
                 Ok((l.total, terms))
             }
             Trainee::Contact(cn) => {
-                let hand = if train && self.options.pose_noise > 0.0 {
+                let hand = if train && self.pose_noise > 0.0 {
                     self.noisy_hand(batch, seed)?
                 } else {
                     batch.hand.clone()
@@ -245,7 +255,7 @@ impl Step<'_> {
 
     /// The ground-truth hands with Gaussian noise (σ = pose_noise) on the 45 PCA coefficients.
     fn noisy_hand(&self, batch: &GraspBatch, seed: u64) -> Result<Tensor> {
-        let params = noisy_pose(&batch.params, self.options.pose_noise, seed ^ 0x5eed)?;
+        let params = noisy_pose(&batch.params, self.pose_noise, seed ^ 0x5eed)?;
         let params = ManoParams::from_reference_vector(&params).map_err(candle_core::Error::wrap)?;
         Ok(self.layer.forward(&params).map_err(candle_core::Error::wrap)?.vertices)
     }
@@ -377,7 +387,8 @@ pub fn train(
     // A run killed while writing its checkpoint leaves the previous one and a temporary file.
     grasptta_geometry::io::remove_stale_temporaries(out);
     let ctx = Step {
-        options,
+        objective: options.objective.as_ref(),
+        pose_noise: options.pose_noise,
         layer: &layer,
         prior: model.contact_prior_vertices(),
     };
@@ -476,6 +487,89 @@ pub fn train(
         epochs_done: state.epochs_done,
         log: state.log,
         seconds: run_start.elapsed().as_secs_f64(),
+    })
+}
+
+/// What [`score`] measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct Score {
+    /// `cvae` or `contactnet`, read from the weights.
+    pub net: String,
+    /// Grasps scored.
+    pub grasps: usize,
+    /// The evaluation-mode terms a training run logs as `val_*`, means over the grasps; for
+    /// ContactNet also the best constant maps' errors to set beside its own: `mean_map_loss`
+    /// (the mean map under the squared error it is trained on) and `median_map_mae` (the median
+    /// map under the absolute error of the paper's Table 3).
+    pub values: Vec<(String, f64)>,
+}
+
+/// Scores trained weights on one split of grasp sets, in evaluation mode (BatchNorm's running
+/// statistics; GraspCVAE decodes the posterior mean): the numbers a training run logs for its
+/// validation split, on any split — the test split for the paper's Table 3. The network and
+/// its object frame are read from the weights; N = `points`.
+pub fn score(
+    weights: &Path,
+    data: &[PathBuf],
+    split: Split,
+    model: &ManoModel,
+    points: usize,
+    batch: usize,
+    device: &Device,
+) -> Result<Score> {
+    let ckpt = Checkpoint::read(weights)?;
+    let frame = ObjectFrame::of_checkpoint(&ckpt)?;
+    let net = if CvaeConfig::infer(&ckpt.tensors).is_some() {
+        Trainee::Cvae(GraspCvae::from_checkpoint(&ckpt, device)?.0)
+    } else {
+        Trainee::Contact(ContactNet::from_checkpoint(&ckpt, device)?.0)
+    };
+    let hand = HandRef::of(model)?;
+    let mut grasps = Vec::new();
+    for dir in data {
+        grasps.extend(open_checked(dir, &hand, points)?.read_split(split)?);
+    }
+    if grasps.is_empty() {
+        return invalid(format!("no {split:?} grasps in {data:?}"));
+    }
+    place_grasps(&mut grasps, model, frame, points);
+    let layer =
+        ManoLayer::new(model, LayerOptions::reference(), DType::F32, device).map_err(candle_core::Error::wrap)?;
+    let objective = CvaeObjective::default();
+    let step = Step {
+        objective: Some(&objective),
+        pose_noise: 0.0,
+        layer: &layer,
+        prior: model.contact_prior_vertices(),
+    };
+    let mut means = Means::default();
+    for (i, ids) in (0..grasps.len()).collect::<Vec<_>>().chunks(batch.max(1)).enumerate() {
+        let b = to_batch(&grasps, ids, points, device)?;
+        let (_, terms) = step.losses(&net, &b, batch_seed(0xa11, 0, i), false)?;
+        means.add(&terms, ids.len() as f64);
+    }
+    let mut values = means.get("");
+    if let Trainee::Contact(_) = net {
+        let mut maps: Vec<f32> = grasps
+            .iter()
+            .flat_map(|g| g.contact_map[..points].iter().copied())
+            .collect();
+        let mean = maps.iter().map(|&x| x as f64).sum::<f64>() / maps.len() as f64;
+        let mean_loss = maps.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / maps.len() as f64;
+        maps.sort_by(f32::total_cmp);
+        let median = maps[maps.len() / 2] as f64;
+        let median_mae = maps.iter().map(|&x| (x as f64 - median).abs()).sum::<f64>() / maps.len() as f64;
+        values.push(("mean_map_loss".into(), mean_loss));
+        values.push(("median_map_mae".into(), median_mae));
+    }
+    Ok(Score {
+        net: match net {
+            Trainee::Cvae(_) => "cvae",
+            Trainee::Contact(_) => "contactnet",
+        }
+        .into(),
+        grasps: grasps.len(),
+        values,
     })
 }
 
