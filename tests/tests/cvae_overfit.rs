@@ -28,7 +28,7 @@ fn small(channels: usize) -> PointNetConfig {
 
 /// Per-vertex RMS (cm) and rotation error (°) of the posterior-mean reconstruction of `k`
 /// training grasps (one each of the first `k` objects of data/grasps) after `steps` Adam steps
-/// (lr 1e-3) on them with `objective`, in `frame`.
+/// (lr 1e-3, the last third 2.5e-4) on them with `objective`, in `frame`.
 fn overfit(objective: &CvaeObjective, frame: ObjectFrame, k: usize, steps: usize) -> (f64, f64) {
     let dev = Device::Cpu;
     let model = grasptta_mano::format::load_hand(None).unwrap();
@@ -63,6 +63,11 @@ fn overfit(objective: &CvaeObjective, frame: ObjectFrame, k: usize, steps: usize
         objective,
     };
     for step in 0..steps {
+        // The last third at a quarter of the rate: Adam at 1e-3 alone ends wherever its
+        // oscillation happens to be (1e-3 throughout: 0.89 cm after 400 steps, 1.94 after 600).
+        if step == 2 * steps / 3 {
+            adam.lr = 2.5e-4;
+        }
         let eps = prior_latents(k, config.latent, step as u64, &dev).unwrap();
         adam.backward_step(&trainer.losses(&batch, &eps, true).unwrap().total)
             .unwrap();
@@ -84,18 +89,18 @@ fn overfit(objective: &CvaeObjective, frame: ObjectFrame, k: usize, steps: usize
 fn the_cvae_overfits_a_handful_of_training_grasps() {
     // The reconstruction objective: L_base (the contact terms move the hand off its ground
     // truth by design) with a tenth of the default λ_KLD (which trades reconstruction for a
-    // latent close to the prior: 0.05 ends at 1.3 cm). With the first weights' λ_θ = 0.1
-    // instead of 200 this ends at 1.5 cm and 26° (and at 4.2 cm and 93° with λ_KLD = 0.05).
+    // latent close to the prior). On the bundled set of 2026-12-15 (curled fingers) it ends at
+    // 0.23 cm and 0.3°; with the first weights' λ_θ = 0.1 instead of 200, at 1.88 cm and 25°.
     let d = CvaeObjective::default();
     let objective = CvaeObjective {
         losses: LossSet::Base,
         lambda_kld: d.lambda_kld / 10.0,
         ..d
     };
-    let (cm, deg) = overfit(&objective, ObjectFrame::Canonical, 8, 400);
-    eprintln!("8 grasps, 400 steps: {cm:.2} cm per vertex, rotation {deg:.1}°");
+    let (cm, deg) = overfit(&objective, ObjectFrame::Canonical, 8, 600);
+    eprintln!("8 grasps, 600 steps: {cm:.2} cm per vertex, rotation {deg:.1}°");
     assert!(
-        cm < 0.7 && deg < 2.0,
+        cm < 0.5 && deg < 2.0,
         "reconstruction {cm:.2} cm per vertex, rotation {deg:.1}°"
     );
 }

@@ -191,6 +191,46 @@ fn synthesised_grasps_pass_the_filter_and_their_parameters_give_their_hands() {
     assert!(e.contains("region.palm"), "{e}");
 }
 
+/// Mean over the 15 finger joints of each joint's rotation angle (degrees) of reference 61-D
+/// parameters: the PCA coefficients (flat hand mean) through the model's basis.
+fn mean_joint_angle_deg(model: &grasptta_mano::ManoModel, params: &[f32; 61]) -> f64 {
+    let c = &params[13..58];
+    let pose: Vec<f64> = (0..45)
+        .map(|j| (0..45).map(|i| c[i] as f64 * model.hands_components[45 * i + j]).sum())
+        .collect();
+    pose.chunks(3)
+        .map(|r| (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt().to_degrees())
+        .sum::<f64>()
+        / 15.0
+}
+
+/// The synthesiser's kept grasps curl their fingers round the object (docs/data.md: fingers
+/// laid straight along it were the bundled set's commonest fault, mean joint angle 28–30°
+/// against 40–65° in the wrap posture). Started a third of the way into the posture, as it
+/// was, the same objects give 26° and fail.
+#[test]
+fn synthesised_fingers_curl_round_the_object() {
+    use grasptta_dataset::objects::{generate, Family};
+    use grasptta_dataset::synth::{synthesize, SynthConfig};
+    use grasptta_metrics::{MetricsConfig, ObjectContext};
+    let model = hand();
+    let config = SynthConfig::default();
+    let mut angles = Vec::new();
+    for (family, seed) in [(Family::Cylinder, 3), (Family::Bottle, 4), (Family::Box, 5)] {
+        let object = generate(family, seed);
+        let ctx = ObjectContext::new(&object, MetricsConfig::default()).unwrap();
+        let r = synthesize(&object, &ctx, &model, &config, seed).unwrap();
+        angles.extend(r.grasps.iter().map(|g| mean_joint_angle_deg(&model, &g.mano_params)));
+    }
+    let mean = angles.iter().sum::<f64>() / angles.len() as f64;
+    eprintln!("{} grasps, mean finger-joint angle {mean:.1}°", angles.len());
+    assert!(angles.len() >= 6, "only {} grasps kept", angles.len());
+    assert!(
+        mean > 36.0,
+        "kept grasps' fingers are nearly straight: mean joint angle {mean:.1}°"
+    );
+}
+
 #[test]
 fn the_bundled_grasp_set_is_what_its_manifest_says() {
     use grasptta_dataset::objects::Split;

@@ -133,8 +133,10 @@ fn the_default_contactnet_explains_held_out_contact_maps_better_than_a_constant(
         "contact maps: squared error {mse:.4} (mean map {mse0:.4}, R² {:.2}), absolute error {mae:.4} (median map {mae0:.4})",
         1.0 - mse / mse0,
     );
-    // The shipped weights reach 0.0138 / 0.0669 against 0.0415 / 0.1291 (the paper's absolute
-    // error: 0.090); the bounds leave room for rounding, not for a weaker network.
+    // The shipped weights reach 0.0184 / 0.0787 against 0.0436 / 0.1324 on the bundled set of
+    // 2026-12-15 (curled fingers; 0.0138 / 0.0669 on the earlier straight-fingered one they were
+    // trained beside; the paper's absolute error: 0.090); the bounds leave room for rounding,
+    // not for a weaker network.
     // `grasptta score` (the training crate's evaluation pass, batched differently) must report
     // the same four numbers.
     let score = grasptta_train::score(

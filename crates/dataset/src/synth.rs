@@ -4,17 +4,20 @@
 //! For one object: approach directions spread evenly over the sphere (a Fibonacci lattice
 //! turned by the seed), each with a grasp type of the hand's taxonomy and a random roll about the
 //! approach. The hand starts with its palm facing the object a little off the surface and its
-//! fingers a third of the way into the posture; then all candidates are refined together (one
-//! batch) by Adam on the energy
+//! fingers in the grasp type's full posture (`posture_start`), so that the refinement opens
+//! them where they would pass through the object rather than having to close them; then all
+//! candidates are refined together (one batch) by Adam on the energy
 //!
 //! E = w_c · Σ_f d_f² + w_p · Σ_v max(0, −s_v)² + w_o · (1 + cos ∠(t − o, i − o))² + w_θ · ‖c‖²
 //!
-//! in centimetres: d_f the distance to the object of the closest contact-prior vertex of each
-//! digit the grasp type uses (and the palm for power grasps), s_v the signed distance of hand
-//! vertex v along the normal of its nearest object point (negative inside), the opposition of
-//! the thumb's and the index finger's closest prior vertices t, i about the object's centre o
-//! (zero when they face each other across it), and c the (whitened) PCA coefficients, which
-//! keep the pose in the hand's pose space. Nearest points are found outside
+//! in centimetres: d_f the distance to the object of the closest vertex of each pad the grasp
+//! type must touch with — the contact-prior region of a digit split by the phalanx its vertices
+//! follow; a power grasp (which also needs the palm) touches with every phalanx's pad, so that it
+//! wraps, a precision grasp with the fingertips' —, s_v the signed distance of hand vertex v
+//! along the normal of its nearest object point (negative inside), the opposition of the
+//! thumb's and the index finger's fingertip pads' closest vertices t, i about the object's
+//! centre o (zero when they face each other across it), and c the (whitened) PCA coefficients,
+//! which keep the pose in the hand's pose space. Nearest points are found outside
 //! the autograd graph. A candidate is kept when the metrics pass (`Acceptance`) and it is not
 //! within `distinct_cm` (joint RMS) of one kept before.
 
@@ -23,11 +26,13 @@ use candle_nn::optim::{AdamW, Optimizer, ParamsAdamW};
 use grasptta_geometry::contact::gather_points;
 use grasptta_geometry::neighbours::PointCloud;
 use grasptta_geometry::{normals, sampling, Mesh};
+use grasptta_mano::model::{NUM_JOINTS, REGION_NAMES};
 use grasptta_mano::procedural::{poses, posture_to_hand_pose};
 use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams, PoseSpace};
 use grasptta_metrics::{GraspMetrics, ObjectContext};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use std::collections::BTreeMap;
 
 /// What a kept grasp must satisfy (the filter).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -84,6 +89,9 @@ pub struct SynthConfig {
     pub w_opposition: f64,
     /// Weight of the pose prior.
     pub w_prior: f64,
+    /// How far into its grasp type's posture each candidate's fingers start (0 flat, 1 the
+    /// full posture).
+    pub posture_start: f64,
     /// Two kept grasps of one object differ by at least this joint RMS distance, cm.
     pub distinct_cm: f64,
     /// The filter.
@@ -100,6 +108,7 @@ impl Default for SynthConfig {
             w_penetration: 30.0,
             w_opposition: 2.0,
             w_prior: 0.05,
+            posture_start: 1.0,
             distinct_cm: 1.5,
             acceptance: Acceptance::default(),
         }
@@ -112,7 +121,7 @@ impl SynthConfig {
     /// its term.
     pub fn check(&self) -> Result<(), String> {
         let a = &self.acceptance;
-        let ranges: [(&str, f64, f64, f64); 12] = [
+        let ranges: [(&str, f64, f64, f64); 13] = [
             ("candidates", self.candidates as f64, 1.0, 1024.0),
             ("iterations", self.iterations as f64, 0.0, 100_000.0),
             ("energy_points", self.energy_points as f64, 16.0, 100_000.0),
@@ -120,6 +129,7 @@ impl SynthConfig {
             ("w_penetration", self.w_penetration, 0.0, 1e6),
             ("w_opposition", self.w_opposition, 0.0, 1e6),
             ("w_prior", self.w_prior, 0.0, 1e6),
+            ("posture_start", self.posture_start, 0.0, 1.0),
             ("distinct_cm", self.distinct_cm, 0.0, 100.0),
             ("acceptance.min_fingers", a.min_fingers as f64, 0.0, 5.0),
             ("acceptance.max_depth_cm", a.max_depth_cm, 0.0, 100.0),
@@ -183,6 +193,53 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 fn normalise(a: [f64; 3]) -> [f64; 3] {
     let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt().max(1e-12);
     a.map(|x| x / n)
+}
+
+/// A contact pad: the vertices of a contact-prior region that one joint moves most (a
+/// phalanx's pad, or the palm's).
+struct Pad {
+    /// Its region, an index into [`REGION_NAMES`].
+    region: usize,
+    /// Whether it is the region's outermost pad (the fingertip's; the palm has one).
+    distal: bool,
+    vertices: Vec<u32>,
+}
+
+/// The pads of `model`'s contact-prior regions, split by the joint each vertex follows most.
+fn pads(model: &ManoModel) -> Vec<Pad> {
+    let depth = |j: usize| {
+        let mut d = 0;
+        let mut k = j;
+        while model.parents[k] >= 0 {
+            k = model.parents[k] as usize;
+            d += 1;
+        }
+        d
+    };
+    let follows = |v: u32| {
+        let w = &model.weights[v as usize * NUM_JOINTS..(v as usize + 1) * NUM_JOINTS];
+        // On a tie (a vertex on a joint's crease) the parent, the lower index.
+        (0..NUM_JOINTS)
+            .rev()
+            .max_by(|&a, &b| w[a].total_cmp(&w[b]))
+            .expect("joints")
+    };
+    let mut pads = Vec::new();
+    for (region, name) in REGION_NAMES.iter().enumerate() {
+        let mut groups: BTreeMap<usize, Vec<u32>> = BTreeMap::new();
+        for &v in &model.regions[*name] {
+            groups.entry(follows(v)).or_default().push(v);
+        }
+        let outermost = groups.keys().copied().max_by_key(|&j| depth(j));
+        for (joint, vertices) in groups {
+            pads.push(Pad {
+                region,
+                distal: Some(joint) == outermost,
+                vertices,
+            });
+        }
+    }
+    pads
 }
 
 /// Synthesises grasps of `object` (metres, closed or open) with `model`; `seed` fixes every
@@ -284,7 +341,7 @@ pub fn synthesize(
         init_transl.extend([0, 1, 2].map(|k| (target[k] - wrist[k] - rp[k]) as f32));
         let (name, _, _) = TYPES[(i + rng.random_range(0..TYPES.len())) % TYPES.len()];
         let posture = &types.iter().find(|(n, _)| *n == name).expect("a grasp type").1;
-        let pose = posture_to_hand_pose(posture).map(|x| x / 3.0);
+        let pose = posture_to_hand_pose(posture).map(|x| x * config.posture_start);
         init_pca.extend(model.pca_coefficients(&pose).iter().map(|&x| x as f32));
         kinds.push(name);
     }
@@ -304,18 +361,31 @@ pub fn synthesize(
     };
     let (mut opt_g, mut opt_t, mut opt_p) = (adam(&global, 0.02)?, adam(&transl, 0.002)?, adam(&pca, 0.05)?);
 
-    // Vertex sets of each candidate's required digits (and palm), and of the opposing groups.
-    let required: Vec<Vec<Vec<u32>>> = kinds
-        .iter()
-        .map(|k| {
-            let (_, digits, palm_contact) = TYPES.iter().find(|(n, _, _)| n == k).expect("a type");
-            let mut sets: Vec<Vec<u32>> = digits.iter().map(|d| model.regions[*d].clone()).collect();
-            if *palm_contact {
-                sets.push(model.regions["palm"].clone());
-            }
-            sets
-        })
-        .collect();
+    // The pads each candidate must touch with: every pad of its digits (and the palm) for a
+    // power grasp, which wraps the object; the outermost pad of each digit for a precision one.
+    let pads = pads(model);
+    let np = pads.len();
+    let pad_of = |region: &str| {
+        let r = REGION_NAMES.iter().position(|n| *n == region).expect("a region name");
+        pads.iter()
+            .position(|p| p.region == r && p.distal)
+            .expect("every region has a pad")
+    };
+    let (thumb_pad, index_pad) = (pad_of("thumb"), pad_of("index"));
+    let mut contact_mask = vec![0f32; b * np];
+    for (c, k) in kinds.iter().enumerate() {
+        let (_, digits, power) = TYPES.iter().find(|(n, _, _)| n == k).expect("a type");
+        for (i, pad) in pads.iter().enumerate() {
+            let name = REGION_NAMES[pad.region];
+            let wanted = if name == "palm" {
+                *power
+            } else {
+                digits.contains(&name) && (*power || pad.distal)
+            };
+            contact_mask[c * np + i] = f32::from(u8::from(wanted));
+        }
+    }
+    let contact_mask = Tensor::from_vec(contact_mask, (b, np), &dev)?;
     let params = |g: &Tensor, t: &Tensor, p: &Tensor| {
         ManoParams::new(betas.clone(), g.clone(), p.clone(), t.clone(), PoseSpace::Pca(45))
     };
@@ -341,34 +411,32 @@ pub fn synthesize(
         let signed = (&diff * &n_nn)?.sum(D::Minus1)?; // [B, V] cm
         let penetration = signed.neg()?.relu()?.sqr()?.sum(D::Minus1)?; // [B]
         let dist2 = diff.sqr()?.sum(D::Minus1)?; // [B, V] cm²
-                                                 // Per candidate and required set, the closest vertex of the set (chosen here), as an
+                                                 // Per candidate and pad, the pad's vertex closest to the object (chosen here), as an
                                                  // index into the flattened [B·V].
         let d2: Vec<Vec<f32>> = dist2.to_vec2()?;
-        let closest: Vec<Vec<u32>> = required
-            .iter()
-            .enumerate()
-            .map(|(c, sets)| {
-                sets.iter()
-                    .map(|set| {
-                        let best = set
-                            .iter()
-                            .copied()
-                            .min_by(|&x, &y| d2[c][x as usize].total_cmp(&d2[c][y as usize]))
-                            .expect("a non-empty region");
-                        (c * nv) as u32 + best
-                    })
-                    .collect()
+        let closest: Vec<u32> = (0..b)
+            .flat_map(|c| {
+                let d2 = &d2[c];
+                pads.iter().map(move |pad| {
+                    let best = pad
+                        .vertices
+                        .iter()
+                        .copied()
+                        .min_by(|&x, &y| d2[x as usize].total_cmp(&d2[y as usize]))
+                        .expect("a non-empty pad");
+                    (c * nv) as u32 + best
+                })
             })
             .collect();
-        let pick: Vec<u32> = closest.iter().flatten().copied().collect();
         let picked = dist2
             .flatten_all()?
-            .index_select(&Tensor::new(pick.as_slice(), &dev)?, 0)?;
-        let contact_total = picked.sum_all()?;
-        // Opposition of the thumb's and the index finger's closest prior vertices (the first
-        // two required sets) about the object's centre.
-        let thumb: Vec<u32> = closest.iter().map(|c| c[0]).collect();
-        let index: Vec<u32> = closest.iter().map(|c| c[1]).collect();
+            .index_select(&Tensor::new(closest.as_slice(), &dev)?, 0)?
+            .reshape((b, np))?;
+        let contact_total = (picked * &contact_mask)?.sum_all()?;
+        // Opposition of the thumb's and the index finger's outermost pads' closest vertices
+        // about the object's centre.
+        let thumb: Vec<u32> = (0..b).map(|c| closest[c * np + thumb_pad]).collect();
+        let index: Vec<u32> = (0..b).map(|c| closest[c * np + index_pad]).collect();
         let flat_v = v.reshape((b * nv, 3))?;
         let towards = |ids: &[u32]| -> candle_core::Result<Tensor> {
             let x = flat_v.index_select(&Tensor::new(ids, &dev)?, 0)?.broadcast_sub(&o)?;
@@ -434,4 +502,48 @@ pub fn synthesize(
         candidates: b,
         passed,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every finger's region of the bundled hand splits into a fingertip pad and the pad of the
+    /// phalanx before it (the palm stays one pad), and the one marked outermost is the one
+    /// nearer the fingertip.
+    #[test]
+    fn each_fingers_region_splits_into_its_fingertip_pad_and_the_next() {
+        let model = grasptta_mano::format::load_hand(None).unwrap();
+        let pads = pads(&model);
+        let v = &model.v_template;
+        let to_tip = |pad: &Pad, tip: u32| {
+            pad.vertices
+                .iter()
+                .map(|&i| {
+                    (0..3)
+                        .map(|k| (v[3 * i as usize + k] - v[3 * tip as usize + k]).powi(2))
+                        .sum::<f64>()
+                        .sqrt()
+                })
+                .sum::<f64>()
+                / pad.vertices.len() as f64
+        };
+        for (region, name) in REGION_NAMES.iter().enumerate() {
+            let of_region: Vec<&Pad> = pads.iter().filter(|p| p.region == region).collect();
+            let count = of_region.len();
+            assert_eq!(count, if *name == "palm" { 1 } else { 2 }, "{name} has {count} pads");
+            assert_eq!(of_region.iter().filter(|p| p.distal).count(), 1, "{name}");
+            let total: usize = of_region.iter().map(|p| p.vertices.len()).sum();
+            assert_eq!(
+                total,
+                model.regions[*name].len(),
+                "{name}: pads do not partition the region"
+            );
+            if *name != "palm" {
+                let tip = model.fingertips[region];
+                let (outer, inner) = if of_region[0].distal { (0, 1) } else { (1, 0) };
+                assert!(to_tip(of_region[outer], tip) < to_tip(of_region[inner], tip), "{name}");
+            }
+        }
+    }
 }
