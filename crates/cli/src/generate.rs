@@ -77,6 +77,11 @@ pub struct GenerateArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Also measure the GraspCVAE's grasps before adaptation (every metric, as `tta.before` and
+    /// the "w/o TTA" column; a simulation more per grasp). `--tta none` measures them anyway:
+    /// they are its results.
+    #[arg(long)]
+    pub measure_before: bool,
 }
 
 /// The TTA settings as flags (missing ones keep the mode's defaults: the paper's, or the
@@ -671,7 +676,7 @@ pub fn run(args: GenerateArgs) -> Result<()> {
         grasps: args.grasps,
         seed: args.seed,
         tile: 200,
-        measure_before: true,
+        measure_before: args.measure_before,
     };
     let (mut reports, mut failed) = (Vec::new(), Vec::new());
     let current = std::rc::Rc::new(std::cell::RefCell::new(String::new()));

@@ -614,8 +614,9 @@ fn bundled_layer() -> grasptta_mano::ManoLayer {
 }
 
 /// Checks one object's `generate` output: every written hand is what its parameters give, and
-/// its metrics are what the metrics crate gives on the written meshes.
-fn check_generated(dir: &Path, grasps: usize, iterations: usize) -> serde_json::Value {
+/// its metrics are what the metrics crate gives on the written meshes; `before` grasps were
+/// measured before adaptation.
+fn check_generated(dir: &Path, grasps: usize, iterations: usize, before: usize) -> serde_json::Value {
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("grasps.json")).unwrap()).unwrap();
     let object = grasptta_geometry::io::read_mesh(&dir.join("object.ply")).unwrap();
@@ -651,7 +652,7 @@ fn check_generated(dir: &Path, grasps: usize, iterations: usize) -> serde_json::
     let tta = &report["tta"];
     // The loss at the start and after each step.
     assert_eq!(tta["losses"].as_array().unwrap().len(), iterations + 1);
-    assert_eq!(tta["before"].as_array().unwrap().len(), grasps);
+    assert_eq!(tta["before"].as_array().unwrap().len(), before);
     assert!(dir.join("sheet.png").is_file());
     report
 }
@@ -667,7 +668,7 @@ fn the_demo_adapts_and_measures_grasps_of_two_real_objects() {
         "{stdout}"
     );
     for name in ["pybullet_mug", "soda_can"] {
-        let r = check_generated(&dir.join(name), 3, 10);
+        let r = check_generated(&dir.join(name), 3, 10, 3);
         assert_eq!(r["tta"]["config"]["mode"], "offline");
     }
     let all: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("all.json")).unwrap()).unwrap();
@@ -698,13 +699,13 @@ fn generate_skips_bad_objects_says_why_and_its_shards_merge() {
         grasptta(&a)
     };
     let whole = tmp("gen_whole");
-    assert!(run(&[], &whole).status.success());
-    check_generated(&whole.join("lemon"), 2, 2);
+    assert!(run(&["--measure-before"], &whole).status.success());
+    check_generated(&whole.join("lemon"), 2, 2, 2);
     let parts: Vec<PathBuf> = (0..2)
         .map(|i| {
             let out = tmp(&format!("gen_part{i}"));
             let shard = format!("{i}/2");
-            assert!(run(&["--shard", &shard], &out).status.success());
+            assert!(run(&["--shard", &shard, "--measure-before"], &out).status.success());
             out.join("all.json")
         })
         .collect();
@@ -732,12 +733,15 @@ fn generate_skips_bad_objects_says_why_and_its_shards_merge() {
             _ => a == b,
         }
     }
-    assert!(
-        close(&merged["summary"], &whole_all["summary"]),
-        "{} vs {}",
-        merged["summary"],
-        whole_all["summary"]
-    );
+    for key in ["summary", "summary_before"] {
+        assert!(whole_all[key].is_object(), "{key} missing");
+        assert!(
+            close(&merged[key], &whole_all[key]),
+            "{} vs {}",
+            merged[key],
+            whole_all[key]
+        );
+    }
     assert_eq!(merged["objects"].as_array().unwrap().len(), 2);
     // A merged part given twice is refused.
     let twice = grasptta(&[
@@ -766,7 +770,7 @@ fn generate_skips_bad_objects_says_why_and_its_shards_merge() {
         "{stderr}"
     );
     assert!(stderr.contains("2 of 4 objects failed"), "{stderr}");
-    check_generated(&out_dir.join("soda_can"), 2, 2);
+    check_generated(&out_dir.join("soda_can"), 2, 2, 0);
     let one = grasptta(&[
         "generate",
         "--object",
