@@ -67,7 +67,31 @@ enum Command {
     Bench(bench::BenchCommand),
 }
 
+/// Panics inside parry on degenerate geometry are caught where they can happen (the convex
+/// decomposition falls back to the object's hull); the default hook would still print each one
+/// with a backtrace, which reads as a crash. Those get one line; every other panic the default.
+fn quiet_parry_panics() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| match info.location() {
+        Some(at) if at.file().contains("parry3d") => {
+            let what = info
+                .payload()
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| info.payload().downcast_ref::<&str>().copied())
+                .unwrap_or("");
+            eprintln!(
+                "note: parry3d gave up on degenerate geometry ({what}, {}:{}); the object's convex hull stands in for its decomposition",
+                at.file().rsplit('/').next().unwrap_or(""),
+                at.line()
+            );
+        }
+        _ => default(info),
+    }));
+}
+
 fn main() {
+    quiet_parry_panics();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Hand(cmd) => hand::run(cmd),

@@ -173,6 +173,42 @@ fn render_writes_a_png_with_the_hand_in_it() {
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("procedural"));
 }
 
+/// A procedural mug on which parry's exact hulls fail inside the convex decomposition (the 257th
+/// object of `synth --objects 1600 --seed 2`): the failure is caught and the hull stands in; the
+/// user sees one line, not a panic with a backtrace.
+#[test]
+fn a_decomposition_that_parry_gives_up_on_is_one_line_not_a_panic() {
+    use grasptta_geometry::{io::write_mesh, shapes};
+    let dir = tmp("parry");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mug = dir.join("mug.ply");
+    let mesh = grasptta_dataset::objects::generate(grasptta_dataset::objects::Family::Mug, 2 * 1_000_003 + 256);
+    write_mesh(&mug, &mesh, None).unwrap();
+    let hand = dir.join("ball.obj");
+    write_mesh(&hand, &shapes::uv_sphere([0.3, 0.0, 0.0], 0.02, 12, 24), None).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_grasptta"))
+        .args([
+            "evaluate",
+            "--object",
+            mug.to_str().unwrap(),
+            "--hand-mesh",
+            hand.to_str().unwrap(),
+        ])
+        .env("RUST_BACKTRACE", "1")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("note: parry3d gave up on degenerate geometry"),
+        "{stderr}"
+    );
+    assert!(
+        !stderr.contains("panicked") && !stderr.contains("backtrace"),
+        "{stderr}"
+    );
+}
+
 #[test]
 fn evaluate_reports_closed_form_depth_and_refuses_millimetres() {
     use grasptta_geometry::{io::write_mesh, shapes};
