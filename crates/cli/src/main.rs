@@ -81,7 +81,7 @@ fn quiet_parry_panics() {
                 .or_else(|| info.payload().downcast_ref::<&str>().copied())
                 .unwrap_or("");
             eprintln!(
-                "note: parry3d gave up on degenerate geometry ({what}, {}:{}); the object's convex hull stands in for its decomposition",
+                "note: parry3d gave up on degenerate geometry ({what}, {}:{}); in the convex decomposition, where this is caught, the object's hull stands in",
                 at.file().rsplit('/').next().unwrap_or(""),
                 at.line()
             );
