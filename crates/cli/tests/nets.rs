@@ -6,6 +6,8 @@ use std::process::Command;
 
 use candle_core::{DType, Tensor};
 
+mod common;
+
 fn grasptta(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_grasptta"))
         .args(args)
@@ -26,9 +28,7 @@ fn grasps() -> String {
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("grasptta-nets-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    let p = d.join(name);
+    let p = common::scratch("nets").join(name);
     std::fs::remove_dir_all(&p).ok();
     p
 }
