@@ -411,8 +411,9 @@ pub fn synthesize(
         let signed = (&diff * &n_nn)?.sum(D::Minus1)?; // [B, V] cm
         let penetration = signed.neg()?.relu()?.sqr()?.sum(D::Minus1)?; // [B]
         let dist2 = diff.sqr()?.sum(D::Minus1)?; // [B, V] cm²
-                                                 // Per candidate and pad, the pad's vertex closest to the object (chosen here), as an
-                                                 // index into the flattened [B·V].
+
+        // Per candidate and pad, the pad's vertex closest to the object (chosen here), as an
+        // index into the flattened [B·V].
         let d2: Vec<Vec<f32>> = dist2.to_vec2()?;
         let closest: Vec<u32> = (0..b)
             .flat_map(|c| {

@@ -253,6 +253,26 @@ impl Step<'_> {
         }
     }
 
+    /// Evaluation-mode terms over `grasps` in batches of `batch` (the validation pass), means
+    /// over the grasps; `seed` is the run's (it seeds the prior samples of GraspCVAE's terms).
+    fn evaluate(
+        &self,
+        net: &Trainee,
+        grasps: &[Grasp],
+        points: usize,
+        batch: usize,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Means> {
+        let mut means = Means::default();
+        for (i, ids) in (0..grasps.len()).collect::<Vec<_>>().chunks(batch).enumerate() {
+            let b = to_batch(grasps, ids, points, device)?;
+            let (_, terms) = self.losses(net, &b, batch_seed(seed ^ 0xa11, 0, i), false)?;
+            means.add(&terms, ids.len() as f64);
+        }
+        Ok(means)
+    }
+
     /// The ground-truth hands with Gaussian noise (σ = pose_noise) on the 45 PCA coefficients.
     fn noisy_hand(&self, batch: &GraspBatch, seed: u64) -> Result<Tensor> {
         let params = noisy_pose(&batch.params, self.pose_noise, seed ^ 0x5eed)?;
@@ -453,12 +473,7 @@ pub fn train(
         }
         let mut values = means.get("train_");
         if val.len() >= 2 {
-            let mut vmeans = Means::default();
-            for (i, ids) in (0..val.len()).collect::<Vec<_>>().chunks(options.batch).enumerate() {
-                let batch = to_batch(&val, ids, options.points, device)?;
-                let (_, terms) = ctx.losses(&net, &batch, batch_seed(options.seed ^ 0xa11, 0, i), false)?;
-                vmeans.add(&terms, ids.len() as f64);
-            }
+            let vmeans = ctx.evaluate(&net, &val, options.points, options.batch, options.seed, device)?;
             values.extend(vmeans.get("val_"));
         }
         let row = LogRow {
@@ -542,13 +557,7 @@ pub fn score(
         layer: &layer,
         prior: model.contact_prior_vertices(),
     };
-    let mut means = Means::default();
-    for (i, ids) in (0..grasps.len()).collect::<Vec<_>>().chunks(batch.max(1)).enumerate() {
-        let b = to_batch(&grasps, ids, points, device)?;
-        let (_, terms) = step.losses(&net, &b, batch_seed(0xa11, 0, i), false)?;
-        means.add(&terms, ids.len() as f64);
-    }
-    let mut values = means.get("");
+    let mut values = step.evaluate(&net, &grasps, points, batch.max(1), 0, device)?.get("");
     if let Trainee::Contact(_) = net {
         let mut maps: Vec<f32> = grasps
             .iter()
