@@ -96,6 +96,10 @@ pub struct TrainArgs {
     /// GraspCVAE: λ_O (paper 100).
     #[arg(long)]
     lambda_o: Option<f64>,
+    /// GraspCVAE: λ_prior, the weight of the penetration and contact terms on grasps decoded
+    /// from the prior (ours; default 0, the paper's objective).
+    #[arg(long)]
+    lambda_prior: Option<f64>,
     /// ContactNet: paper, reference, object-only or global-only (preset: default paper, reference reference).
     #[arg(long)]
     variant: Option<String>,
@@ -134,6 +138,7 @@ fn run_options(args: &TrainArgs, model: &ManoModel) -> Result<RunOptions> {
             lambda_p: args.lambda_p.unwrap_or(d.lambda_p),
             lambda_h: args.lambda_h.unwrap_or(d.lambda_h),
             lambda_o: args.lambda_o.unwrap_or(d.lambda_o),
+            lambda_prior: args.lambda_prior.unwrap_or(d.lambda_prior),
             losses,
             lh_gt: args.lh == "gt",
             lo_dist: args.lo == "dist",

@@ -89,6 +89,9 @@ pub struct CvaeOutput {
     pub mu: Tensor,
     /// Posterior log-variance, [B, latent].
     pub log_var: Tensor,
+    /// F_o, [B, global]: the object feature the decoder was given (reused to decode other
+    /// latents of the same objects).
+    pub object_feature: Tensor,
 }
 
 /// The GraspCVAE.
@@ -208,6 +211,7 @@ impl GraspCvae {
             params: self.decode(&z, &f_o)?,
             mu,
             log_var,
+            object_feature: f_o,
         })
     }
 

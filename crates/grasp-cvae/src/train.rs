@@ -1,6 +1,6 @@
 //! The GraspCVAE training objective (SPEC "Training"): L_grasp = L_R + λ_KLD·L_KLD +
 //! λ_p·L_penetr + λ_H·L_H + λ_O·L_O, L_R = λ_V·L_V + λ_θ·L_θ + λ_β·L_β, with the paper's
-//! Table 2 ablations as options.
+//! Table 2 ablations as options, and an optional prior term (λ_prior) of our own.
 
 use candle_core::{Result, Tensor, D};
 use grasptta_mano::{ManoLayer, ManoParams};
@@ -71,6 +71,12 @@ pub struct CvaeObjective {
     pub lo_dist: bool,
     /// Normalisation of L_penetr.
     pub penetration: Penetration,
+    /// λ_prior (ours; 0 in the paper): the grasps decoded from z ~ N(0, I), which are what
+    /// generation draws, pay λ_prior·(λ_p·L_penetr + λ_H·L_H) too. The objective above only
+    /// sees posterior reconstructions, so nothing in it stops a prior grasp from passing
+    /// through the object. The prior's z is the batch's posterior noise ε itself (a draw from
+    /// N(0, I) independent of the grasps).
+    pub lambda_prior: f64,
 }
 
 impl Default for CvaeObjective {
@@ -88,6 +94,7 @@ impl Default for CvaeObjective {
             lh_threshold_m: 0.01,
             lo_dist: false,
             penetration: Penetration::Sum,
+            lambda_prior: 0.0,
         }
     }
 }
@@ -198,6 +205,17 @@ impl CvaeTrainer<'_> {
             };
             terms.push(("l_o", value(&l_o)?));
             total = (total + (l_o * o.lambda_o)?)?;
+        }
+        if o.lambda_prior > 0.0 {
+            let prior_hand = self.hand_of(&self.net.decode(eps, &out.object_feature)?)?;
+            let dp = HandObjectDistances::new(&batch.object, &prior_hand, faces, self.prior)?;
+            let lp_p = penetration_loss(&dp, o.penetration)?;
+            let threshold_m = o.lh_threshold_m;
+            let lp_h = hand_centric_loss(&dp, HandCentric::Paper { threshold_m })?;
+            terms.push(("prior_penetr", value(&lp_p)?));
+            terms.push(("prior_h", value(&lp_h)?));
+            let prior = ((lp_p * o.lambda_p)? + (lp_h * o.lambda_h)?)?;
+            total = (total + (prior * o.lambda_prior)?)?;
         }
         if !train {
             // What a reader can picture: per-vertex RMS distance and the hand's placement.
