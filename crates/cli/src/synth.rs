@@ -200,6 +200,16 @@ fn run_into(args: SynthArgs) -> Result<()> {
                 kept_total as f64 / start.elapsed().as_secs_f64()
             ));
         }
+        // Without a terminal the bar draws nothing: a line per chunk for the logs of
+        // background and cluster runs.
+        if bar.is_hidden() {
+            eprintln!(
+                "{}/{} objects, {kept_total} grasps, {:.0} s",
+                bar.position(),
+                jobs.len(),
+                start.elapsed().as_secs_f64()
+            );
+        }
     }
     bar.finish_and_clear();
     let manifest = writer.finish()?;

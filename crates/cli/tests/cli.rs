@@ -507,7 +507,10 @@ fn synth_writes_a_grasp_set_whose_contact_maps_and_scales_check_out() {
         "--config",
         r#"{"candidates": 6, "iterations": 60}"#,
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    // stderr is not a terminal here: progress comes as plain lines, one per chunk of objects.
+    assert!(stderr.contains("3/3 objects, "), "no progress line in: {stderr}");
     let set = GraspSet::open(&dir).unwrap();
     assert_eq!(set.manifest.objects.len(), 3);
     assert_eq!(set.manifest.points_per_object, 400);
@@ -620,7 +623,10 @@ fn synth_plans_on_a_folder_of_real_open_and_split_meshes() {
         "--config",
         r#"{"candidates": 6, "iterations": 60}"#,
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    // stderr is not a terminal here: progress comes as plain lines, one per chunk of objects.
+    assert!(stderr.contains("3/3 objects, "), "no progress line in: {stderr}");
     let set = GraspSet::open(&dir).unwrap();
     // The mug (open), the can (separate parts) and the lemon, copied into the set.
     let mut names: Vec<&str> = set.manifest.objects.iter().map(|o| o.path.as_str()).collect();
