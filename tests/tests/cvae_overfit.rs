@@ -151,15 +151,12 @@ fn the_prior_term_is_the_penetration_and_contact_of_the_grasps_the_prior_decodes
         lambda_prior,
         ..off.clone()
     };
-    let total = |o: &CvaeObjective| {
-        let l = h.trainer(o).losses(&h.batch, &eps, false).unwrap();
-        l.total.to_dtype(DType::F64).unwrap().to_scalar::<f64>().unwrap()
-    };
+    let scalar = |t: Tensor| t.to_dtype(DType::F64).unwrap().to_scalar::<f64>().unwrap();
+    let total = |o: &CvaeObjective| scalar(h.trainer(o).losses(&h.batch, &eps, false).unwrap().total);
     let added = total(&on) - total(&off);
     let params = h.net.sample(&h.batch.object_points().unwrap(), &eps).unwrap();
     let hand = h.layer.forward(&params).unwrap().vertices;
     let d = HandObjectDistances::new(&h.batch.object, &hand, h.layer.faces(), &h.prior).unwrap();
-    let scalar = |t: Tensor| t.to_dtype(DType::F64).unwrap().to_scalar::<f64>().unwrap();
     let l_p = scalar(penetration_loss(&d, off.penetration).unwrap());
     let threshold_m = off.lh_threshold_m;
     let l_h = scalar(hand_centric_loss(&d, HandCentric::Paper { threshold_m }).unwrap());
