@@ -42,6 +42,7 @@ fn a_moved_grasp_keeps_parameters_that_give_its_hand() {
         let mut grasp = Grasp {
             object_id: 0,
             object_points: vec![[0.01, 0.02, 0.03]; 4],
+            object_normals: Vec::new(),
             object_scale: 0.1,
             mano_params: params,
             hand_vertices,

@@ -1,9 +1,10 @@
 //! The shipped default weights (`data/weights/`, made by `grasptta train … --preset default`,
 //! docs/training.md): on held-out objects — the test split of the bundled set, never trained on —
 //! GraspCVAE grasps decoded from the prior touch their objects more often than those of the
-//! same network untrained and penetrate them less than the first weights did, and ContactNet's
-//! errors on the ground-truth contact maps are below half the best constant map's (squared
-//! error, against their mean) and below the paper's 0.090 (absolute error).
+//! same network untrained and penetrate them less deep than the weights before the prior depth
+//! term did, and ContactNet's errors on the ground-truth contact maps are below half the best
+//! constant map's (squared error, against their mean) and below the paper's 0.090 (absolute
+//! error).
 
 use std::path::{Path, PathBuf};
 
@@ -90,9 +91,9 @@ fn prior_grasps_of_the_default_cvae_touch_held_out_objects() {
         contact >= contact0 + 0.15,
         "trained {contact:.2} vs untrained {contact0:.2}"
     );
-    // The shipped weights reach 1.29 cm; the first weights, whose prior was a fist through the
-    // object, 2.63 cm.
-    assert!(depth < 1.6, "prior grasps penetrate {depth:.2} cm deep on average");
+    // The shipped weights reach 0.31 cm (trained with the prior depth term); the weights before
+    // them 1.29 cm; the first weights, whose prior was a fist through the object, 2.63 cm.
+    assert!(depth < 0.8, "prior grasps penetrate {depth:.2} cm deep on average");
 }
 
 #[test]

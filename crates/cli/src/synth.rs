@@ -188,6 +188,7 @@ fn run_into(args: SynthArgs) -> Result<()> {
                     object_id: id,
                     contact_map: point_contact_map(&points, &g.hand.vertices),
                     object_points: points.clone(),
+                    object_normals: Vec::new(),
                     object_scale: scale,
                     mano_params: g.mano_params,
                     hand_vertices: g.hand.vertices,

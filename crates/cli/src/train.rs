@@ -100,6 +100,15 @@ pub struct TrainArgs {
     /// from the prior (ours; default 0, the paper's objective).
     #[arg(long)]
     lambda_prior: Option<f64>,
+    /// GraspCVAE: λ_prior_depth, the weight of the squared depths of prior grasps' hand
+    /// vertices inside the object, m² (ours; default 0). Reads each set's object meshes for
+    /// their normals.
+    #[arg(long)]
+    lambda_prior_depth: Option<f64>,
+    /// GraspCVAE: λ_prior_touch, the weight of the pull on prior grasps whose gap to the
+    /// object exceeds 2 mm (ours; default 0): it keeps the depth term from lifting them off.
+    #[arg(long)]
+    lambda_prior_touch: Option<f64>,
     /// ContactNet: paper, reference, object-only or global-only (preset: default paper, reference reference).
     #[arg(long)]
     variant: Option<String>,
@@ -139,6 +148,8 @@ fn run_options(args: &TrainArgs, model: &ManoModel) -> Result<RunOptions> {
             lambda_h: args.lambda_h.unwrap_or(d.lambda_h),
             lambda_o: args.lambda_o.unwrap_or(d.lambda_o),
             lambda_prior: args.lambda_prior.unwrap_or(d.lambda_prior),
+            lambda_prior_depth: args.lambda_prior_depth.unwrap_or(d.lambda_prior_depth),
+            lambda_prior_touch: args.lambda_prior_touch.unwrap_or(d.lambda_prior_touch),
             losses,
             lh_gt: args.lh == "gt",
             lo_dist: args.lo == "dist",

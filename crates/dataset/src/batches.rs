@@ -16,7 +16,8 @@ use rand_chacha::ChaCha8Rng;
 use crate::shards::Grasp;
 
 /// Stacks grasps `ids` of `grasps` into a [`GraspBatch`] on `device`, keeping the first `n`
-/// object points of each (the stored clouds are random surface samples, so any prefix is one).
+/// object points of each (the stored clouds are random surface samples, so any prefix is one),
+/// with their normals when every grasp has them ([`crate::shards::GraspSet::attach_normals`]).
 pub fn to_batch(grasps: &[Grasp], ids: &[usize], n: usize, device: &Device) -> candle_core::Result<GraspBatch> {
     let b = ids.len();
     let Some(&first) = ids.first() else {
@@ -31,6 +32,8 @@ pub fn to_batch(grasps: &[Grasp], ids: &[usize], n: usize, device: &Device) -> c
     let mut params = Vec::with_capacity(b * crate::shards::PARAMS);
     let mut contact = Vec::with_capacity(b * n);
     let mut scale = Vec::with_capacity(b);
+    let with_normals = ids.iter().all(|&i| grasps[i].object_normals.len() >= n);
+    let mut normals: Vec<f32> = Vec::with_capacity(if with_normals { b * n * 3 } else { 0 });
     for &i in ids {
         let g = &grasps[i];
         if g.object_points.len() < n || g.contact_map.len() < n || g.hand_vertices.len() != v {
@@ -41,6 +44,9 @@ pub fn to_batch(grasps: &[Grasp], ids: &[usize], n: usize, device: &Device) -> c
             );
         }
         object.extend(g.object_points[..n].iter().flatten());
+        if with_normals {
+            normals.extend(g.object_normals[..n].iter().flatten());
+        }
         hand.extend(g.hand_vertices.iter().flatten());
         params.extend_from_slice(&g.mano_params);
         contact.extend_from_slice(&g.contact_map[..n]);
@@ -52,6 +58,11 @@ pub fn to_batch(grasps: &[Grasp], ids: &[usize], n: usize, device: &Device) -> c
         hand: Tensor::from_vec(hand, (b, v, 3), device)?,
         params: Tensor::from_vec(params, (b, crate::shards::PARAMS), device)?,
         contact: Tensor::from_vec(contact, (b, n), device)?,
+        normals: if with_normals {
+            Some(Tensor::from_vec(normals, (b, n, 3), device)?)
+        } else {
+            None
+        },
     })
 }
 
@@ -64,13 +75,21 @@ pub fn epoch_batches(len: usize, batch: usize, seed: u64, epoch: u64) -> Vec<Vec
     order.chunks(batch.max(1)).map(<[usize]>::to_vec).collect()
 }
 
-/// Moves a grasp rigidly by `motion` (x ↦ R·x + d): the object points, the hand vertices, and
+/// Moves a grasp rigidly by `motion` (x ↦ R·x + d): the object points (and turns their
+/// normals), the hand vertices, and
 /// the MANO parameters so that they give the moved hand
 /// ([`grasptta_mano::reference_layout::moved`]). Contact maps do not change. The metrics are
 /// left as they were, though the simulation's result depends on the direction of gravity.
 pub fn transform(grasp: &mut Grasp, model: &ManoModel, motion: &RigidMotion) {
     for p in grasp.object_points.iter_mut().chain(grasp.hand_vertices.iter_mut()) {
         *p = motion.apply_f32(*p);
+    }
+    let rotation = RigidMotion {
+        translation: [0.0; 3],
+        ..*motion
+    };
+    for n in &mut grasp.object_normals {
+        *n = rotation.apply_f32(*n);
     }
     grasp.mano_params = moved(&grasp.mano_params, model, motion);
 }

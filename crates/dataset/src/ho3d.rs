@@ -229,6 +229,7 @@ fn camera_grasp(
     Ok(Grasp {
         object_id,
         object_points: Vec::new(),
+        object_normals: Vec::new(),
         object_scale: scale,
         mano_params,
         hand_vertices: vertices,

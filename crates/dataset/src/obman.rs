@@ -349,6 +349,7 @@ pub fn convert(
         writer.add_grasp(Grasp {
             object_id: *id,
             object_points: points.clone(),
+            object_normals: Vec::new(),
             object_scale: *scale,
             mano_params,
             contact_map: point_contact_map(points, &hand_vertices),

@@ -73,6 +73,9 @@ pub struct Grasp {
     pub object_id: u32,
     /// Object surface points, [N], metres.
     pub object_points: Vec<[f32; 3]>,
+    /// Outward unit normals of the object at those points, [N] — or empty: shards do not
+    /// store them; [`GraspSet::attach_normals`] takes them from the object's mesh.
+    pub object_normals: Vec<[f32; 3]>,
     /// Bounding-box diagonal of the object, metres.
     pub object_scale: f32,
     /// MANO parameters in the reference's 61-D layout.
@@ -543,6 +546,35 @@ impl GraspSet {
         Ok(out)
     }
 
+    /// Fills [`Grasp::object_normals`] of `grasps` (read from this set) for their first `n`
+    /// object points, from each object's mesh: the outward normal of the triangle each point
+    /// lies on ([`grasptta_geometry::normals::outward_normals`]). Grasps of one object that
+    /// share its cloud, as generated sets do, share the work.
+    pub fn attach_normals(&self, grasps: &mut [Grasp], n: usize) -> Result<(), DataError> {
+        use grasptta_geometry::normals::outward_normals;
+        use grasptta_geometry::query::closest_triangles;
+        type Cloud = Vec<[f32; 3]>;
+        // Each object's last cloud and its normals.
+        let mut done: std::collections::HashMap<u32, (Cloud, Cloud)> = Default::default();
+        for g in grasps {
+            let points = &g.object_points[..n.min(g.object_points.len())];
+            if let Some((p, normals)) = done.get(&g.object_id) {
+                if p.as_slice() == points {
+                    g.object_normals = normals.clone();
+                    continue;
+                }
+            }
+            let path = self
+                .object_path(g.object_id)
+                .ok_or_else(|| invalid(&self.root, format!("no object {} in the manifest", g.object_id)))?;
+            let mesh = grasptta_geometry::io::read_mesh(&path).map_err(|e| invalid(&path, e.to_string()))?;
+            let triangles = closest_triangles(&mesh, points).map_err(|e| invalid(&path, e.to_string()))?;
+            g.object_normals = outward_normals(&mesh, points, &triangles);
+            done.insert(g.object_id, (points.to_vec(), g.object_normals.clone()));
+        }
+        Ok(())
+    }
+
     /// The mesh path of object `id`, resolved against the root.
     pub fn object_path(&self, id: u32) -> Option<PathBuf> {
         self.manifest.objects.get(id as usize).map(|o| self.root.join(&o.path))
@@ -705,6 +737,7 @@ pub fn read_shard(path: &Path) -> Result<Vec<Grasp>, DataError> {
                 object_id: u32::try_from(ids[i])
                     .map_err(|_| invalid(path, format!("object_id {} out of range", ids[i])))?,
                 object_points: triples(&points[i * n * 3..(i + 1) * n * 3]),
+                object_normals: Vec::new(),
                 object_scale: scale[i],
                 mano_params: params[i * PARAMS..(i + 1) * PARAMS].try_into().expect("61 values"),
                 hand_vertices: triples(&verts[i * v * 3..(i + 1) * v * 3]),
@@ -746,6 +779,7 @@ mod tests {
         Grasp {
             object_id,
             object_points,
+            object_normals: Vec::new(),
             object_scale: 0.1 + seed as f32 * 1e-3,
             mano_params: std::array::from_fn(|i| i as f32 * 0.01 - seed as f32),
             hand_vertices,
@@ -837,6 +871,73 @@ mod tests {
             .to_string();
         assert!(err.contains("no tensor 'object_points'"), "{err}");
         std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    /// Normals attached from a box mesh (its triangles turned inward, to test the turning)
+    /// are each point's face axis; moved into another frame by [`crate::batches::transform`]
+    /// they turn with it, and [`crate::batches::to_batch`] carries them.
+    #[test]
+    fn attached_normals_are_the_meshs_outward_face_normals() {
+        let root = std::env::temp_dir().join(format!("grasptta-normals-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let mut mesh = grasptta_geometry::shapes::cuboid([-0.03, -0.02, -0.05], [0.03, 0.02, 0.05]);
+        mesh.triangles.iter_mut().for_each(|t| t.swap(1, 2));
+        std::fs::create_dir_all(root.join("objects")).unwrap();
+        grasptta_geometry::io::write_mesh(&root.join("objects/box.ply"), &mesh, None).unwrap();
+        let n = 60;
+        let mut w = SetWriter::create(&root, hand(), n, serde_json::json!({}), 1, 8).unwrap();
+        let id = w.add_object("objects/box.ply".into(), Some("box".into()), Split::Train);
+        // Points on the six faces in turn, with the axis each should get.
+        let half = [0.03f32, 0.02, 0.05];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let (mut points, mut axes) = (Vec::new(), Vec::new());
+        for i in 0..n {
+            let (axis, sign) = (i % 3, if i % 2 == 0 { 1.0f32 } else { -1.0 });
+            let mut p: [f32; 3] = [0, 1, 2].map(|k| rng.random_range(-0.9..0.9) * half[k]);
+            p[axis] = sign * half[axis];
+            points.push(p);
+            let mut a = [0.0f32; 3];
+            a[axis] = sign;
+            axes.push(a);
+        }
+        for s in 0..2 {
+            let mut g = grasp(id, n, s);
+            g.object_points = points.clone();
+            w.add_grasp(g).unwrap();
+        }
+        w.finish().unwrap();
+        let set = GraspSet::open(&root).unwrap();
+        let mut grasps = set.read_split(Split::Train).unwrap();
+        assert!(
+            grasps.iter().all(|g| g.object_normals.is_empty()),
+            "shards hold no normals"
+        );
+        set.attach_normals(&mut grasps, n).unwrap();
+        for g in &grasps {
+            for (got, want) in g.object_normals.iter().zip(&axes) {
+                assert!((0..3).all(|k| (got[k] - want[k]).abs() < 1e-5), "{got:?} vs {want:?}");
+            }
+        }
+        // A quarter turn about z: x ↦ y, y ↦ −x; the translation leaves normals alone.
+        let motion = grasptta_geometry::frame::RigidMotion {
+            rotation: [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+            translation: [0.1, 0.2, 0.3],
+        };
+        let model = grasptta_mano::format::load_hand(None).unwrap();
+        crate::batches::transform(&mut grasps[0], &model, &motion);
+        let batch = crate::batches::to_batch(&grasps, &[0, 1], n, &candle_core::Device::Cpu).unwrap();
+        let normals: Vec<Vec<Vec<f32>>> = batch.normals.unwrap().to_vec3().unwrap();
+        for (got, a) in normals[0].iter().zip(&axes) {
+            let want = [-a[1], a[0], a[2]];
+            assert!((0..3).all(|k| (got[k] - want[k]).abs() < 1e-5), "{got:?} vs {want:?}");
+        }
+        // A batch with a grasp that has no normals has none.
+        grasps[1].object_normals.clear();
+        assert!(crate::batches::to_batch(&grasps, &[0, 1], n, &candle_core::Device::Cpu)
+            .unwrap()
+            .normals
+            .is_none());
+        let _ = std::fs::remove_dir_all(&root);
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! Face and vertex normals.
 
+use crate::winding::WindingTree;
 use crate::Mesh;
 
 fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
@@ -52,6 +53,32 @@ pub fn vertex_normals(mesh: &Mesh) -> Vec<[f32; 3]> {
         }
     }
     acc.into_iter().map(normalize).collect()
+}
+
+/// Outward unit normals at surface points `points` of `mesh`, each lying on triangle
+/// `triangles[i]` (as [`crate::sampling::sample_surface`] or
+/// [`crate::query::closest_triangles`] give them): the triangle's normal, turned towards where
+/// the mesh's winding number is smaller in magnitude (the inside of a mesh whose triangles all
+/// face inward winds −1). That is outward for closed meshes whichever way round their
+/// triangles are, and for open or multi-part ones as far as they have an outside.
+pub fn outward_normals(mesh: &Mesh, points: &[[f32; 3]], triangles: &[u32]) -> Vec<[f32; 3]> {
+    let faces = face_normals(mesh);
+    let tree = WindingTree::new(mesh);
+    // Far enough from the surface for the winding number to have changed, 0.1 mm.
+    let step = 1e-4f32;
+    points
+        .iter()
+        .zip(triangles)
+        .map(|(p, &t)| {
+            let n = faces[t as usize];
+            let at = |sign: f32| tree.winding_number([0, 1, 2].map(|k| p[k] + sign * step * n[k])).abs();
+            if at(1.0) > at(-1.0) {
+                n.map(|c| -c)
+            } else {
+                n
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -9,7 +9,7 @@
 //! nearest face's pseudo-normal points the wrong way).
 
 use parry3d::math::Vector;
-use parry3d::query::PointQuery;
+use parry3d::query::{PointQuery, PointQueryWithLocation};
 use parry3d::shape::{TriMesh, TriMeshFlags};
 
 use crate::winding::{cross, dot, norm, sub};
@@ -291,6 +291,25 @@ impl MeshQuery {
     }
 }
 
+/// The index of the triangle of `mesh` closest to each of `points` (metres): which face a
+/// stored surface point lies on, for its normal.
+pub fn closest_triangles(mesh: &Mesh, points: &[[f32; 3]]) -> Result<Vec<u32>, GeometryError> {
+    let verts: Vec<Vector> = mesh.vertices.iter().map(|v| Vector::new(v[0], v[1], v[2])).collect();
+    let trimesh = TriMesh::new(verts, mesh.triangles.clone()).map_err(|e| GeometryError::Invalid {
+        file: None,
+        reason: format!("cannot build a triangle BVH: {e:?}"),
+    })?;
+    Ok(points
+        .iter()
+        .map(|p| {
+            trimesh
+                .project_local_point_and_get_location(Vector::new(p[0], p[1], p[2]), false)
+                .1
+                 .0
+        })
+        .collect())
+}
+
 /// Edges of `mesh` whose uses in the two directions do not cancel, with that difference.
 fn open_edges(mesh: &Mesh) -> Vec<([f64; 3], [f64; 3], f64)> {
     let mut net: std::collections::HashMap<(u32, u32), i64> = std::collections::HashMap::new();
@@ -341,6 +360,47 @@ mod tests {
             let expected = p.iter().all(|&c| (0.0..=1.0).contains(&c));
             assert_eq!(q.is_inside(p), expected, "{p:?}");
             assert_eq!(winding::is_inside(&cube, p), expected, "{p:?}");
+        }
+    }
+
+    /// Points on each face of the unit cube, as given and with every triangle turned inward:
+    /// the closest triangle lies in that face's plane, and its outward normal is the face's
+    /// axis either way.
+    #[test]
+    fn closest_triangles_and_outward_normals_on_a_cube_either_way_round() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut points = Vec::new();
+        let mut faces = Vec::new();
+        for axis in 0..3 {
+            for side in [0.0f32, 1.0] {
+                for _ in 0..20 {
+                    let mut p: [f32; 3] = [0; 3].map(|_| rng.random_range(0.05..0.95));
+                    p[axis] = side;
+                    points.push(p);
+                    let mut n = [0.0f32; 3];
+                    n[axis] = 2.0 * side - 1.0;
+                    faces.push((axis, side, n));
+                }
+            }
+        }
+        for inward in [false, true] {
+            let mut cube = crate::io::tests::cube_mesh();
+            if inward {
+                cube.triangles.iter_mut().for_each(|t| t.swap(1, 2));
+            }
+            let tris = closest_triangles(&cube, &points).unwrap();
+            let normals = crate::normals::outward_normals(&cube, &points, &tris);
+            for ((t, n), (axis, side, expected)) in tris.iter().zip(&normals).zip(&faces) {
+                let corners = cube.triangles[*t as usize].map(|i| cube.vertices[i as usize][*axis]);
+                assert!(
+                    corners.iter().all(|c| (c - side).abs() < 1e-6),
+                    "triangle {t} off the face"
+                );
+                assert!(
+                    (0..3).all(|k| (n[k] - expected[k]).abs() < 1e-5),
+                    "{n:?} vs {expected:?}"
+                );
+            }
         }
     }
 

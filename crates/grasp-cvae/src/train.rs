@@ -1,6 +1,7 @@
 //! The GraspCVAE training objective (SPEC "Training"): L_grasp = L_R + λ_KLD·L_KLD +
 //! λ_p·L_penetr + λ_H·L_H + λ_O·L_O, L_R = λ_V·L_V + λ_θ·L_θ + λ_β·L_β, with the paper's
-//! Table 2 ablations as options, and an optional prior term (λ_prior) of our own.
+//! Table 2 ablations as options, and optional prior terms (λ_prior, λ_prior_depth,
+//! λ_prior_touch) of our own.
 
 use candle_core::{Result, Tensor, D};
 use grasptta_mano::{ManoLayer, ManoParams};
@@ -8,8 +9,8 @@ use grasptta_pointnet::training::GraspBatch;
 use serde::{Deserialize, Serialize};
 
 use crate::losses::{
-    hand_centric_gt_loss, hand_centric_loss, kld, object_centric_loss, object_distance_loss, param_loss,
-    penetration_loss, vertex_loss, HandCentric, HandObjectDistances, Penetration,
+    depth_per_sample, hand_centric_gt_loss, hand_centric_loss, kld, object_centric_loss, object_distance_loss,
+    param_loss, penetration_loss, touch_per_sample, vertex_loss, HandCentric, HandObjectDistances, Penetration,
 };
 use crate::model::{prior_latents, GraspCvae};
 
@@ -77,7 +78,22 @@ pub struct CvaeObjective {
     /// through the object. The prior's z is the batch's posterior noise ε itself (a draw from
     /// N(0, I) independent of the grasps).
     pub lambda_prior: f64,
+    /// λ_prior_depth (ours; 0 in the paper): the same prior grasps pay λ_prior_depth·L_depth,
+    /// the squared depths of their hand vertices inside the object (TTA's L_depth,
+    /// [`crate::losses::depth_per_sample`]), m². L_penetr counts object points inside the
+    /// hand, which charges little for a hand that closes shallowly around the object or a
+    /// thin finger through a box wall; this counts the hand's side. Needs the objects' normals
+    /// in the batches.
+    pub lambda_prior_depth: f64,
+    /// λ_prior_touch (ours; 0 in the paper): the same prior grasps pay λ_prior_touch·L_touch,
+    /// TTA's pull on a hand whose gap to the object exceeds [`PRIOR_TOUCH_M`]
+    /// ([`crate::losses::touch_per_sample`]), m². L_H stops pulling beyond its 1 cm threshold,
+    /// so without this the depth term can buy zero by moving the prior's hands off the object.
+    pub lambda_prior_touch: f64,
 }
+
+/// The gap the prior touch term allows, metres (as TTA's `measured` preset).
+pub const PRIOR_TOUCH_M: f64 = 0.002;
 
 impl Default for CvaeObjective {
     fn default() -> Self {
@@ -95,6 +111,8 @@ impl Default for CvaeObjective {
             lo_dist: false,
             penetration: Penetration::Sum,
             lambda_prior: 0.0,
+            lambda_prior_depth: 0.0,
+            lambda_prior_touch: 0.0,
         }
     }
 }
@@ -206,16 +224,39 @@ impl CvaeTrainer<'_> {
             terms.push(("l_o", value(&l_o)?));
             total = (total + (l_o * o.lambda_o)?)?;
         }
-        if o.lambda_prior > 0.0 {
+        // Validation reports the prior's depth whenever the normals allow, so that runs compare.
+        let depth_wanted = o.lambda_prior_depth > 0.0 || (!train && batch.normals.is_some());
+        if o.lambda_prior > 0.0 || o.lambda_prior_touch > 0.0 || depth_wanted {
             let prior_hand = self.hand_of(&self.net.decode(eps, &out.object_feature)?)?;
-            let dp = HandObjectDistances::new(&batch.object, &prior_hand, faces, self.prior)?;
-            let lp_p = penetration_loss(&dp, o.penetration)?;
-            let threshold_m = o.lh_threshold_m;
-            let lp_h = hand_centric_loss(&dp, HandCentric::Paper { threshold_m })?;
-            terms.push(("prior_penetr", value(&lp_p)?));
-            terms.push(("prior_h", value(&lp_h)?));
-            let prior = ((lp_p * o.lambda_p)? + (lp_h * o.lambda_h)?)?;
-            total = (total + (prior * o.lambda_prior)?)?;
+            let b = batch.len() as f64;
+            let distances = o.lambda_prior > 0.0 || o.lambda_prior_touch > 0.0;
+            let dp = distances
+                .then(|| HandObjectDistances::new(&batch.object, &prior_hand, faces, self.prior))
+                .transpose()?;
+            if let (Some(dp), true) = (&dp, o.lambda_prior_touch > 0.0) {
+                let touch = (touch_per_sample(&dp.sq, PRIOR_TOUCH_M)?.sum_all()? / b)?;
+                terms.push(("prior_touch_loss", value(&touch)?));
+                total = (total + (touch * o.lambda_prior_touch)?)?;
+            }
+            if let (Some(dp), true) = (&dp, o.lambda_prior > 0.0) {
+                let lp_p = penetration_loss(dp, o.penetration)?;
+                let threshold_m = o.lh_threshold_m;
+                let lp_h = hand_centric_loss(dp, HandCentric::Paper { threshold_m })?;
+                terms.push(("prior_penetr", value(&lp_p)?));
+                terms.push(("prior_h", value(&lp_h)?));
+                let prior = ((lp_p * o.lambda_p)? + (lp_h * o.lambda_h)?)?;
+                total = (total + (prior * o.lambda_prior)?)?;
+            }
+            if depth_wanted {
+                let Some(normals) = &batch.normals else {
+                    candle_core::bail!(
+                        "λ_prior_depth > 0 needs the objects' normals in the batches (GraspSet::attach_normals)"
+                    );
+                };
+                let depth = (depth_per_sample(&batch.object, normals, &prior_hand)?.sum_all()? / b)?;
+                terms.push(("prior_depth", value(&depth)?));
+                total = (total + (depth * o.lambda_prior_depth)?)?;
+            }
         }
         if !train {
             // What a reader can picture: per-vertex RMS distance and the hand's placement.
@@ -269,5 +310,191 @@ mod tests {
         let (cm, deg) = placement_errors(&t(pred), &t(gt)).unwrap();
         assert!((cm - 2.5).abs() < 1e-9, "{cm}");
         assert!((deg - 45.0).abs() < 1e-9, "{deg}");
+    }
+
+    /// λ_prior_depth adds λ·L_depth of the prior grasps (z = ε) to the objective, and that
+    /// L_depth is the one a brute-force loop finds: for each hand vertex decoded from ε, its
+    /// nearest object point p, counted when the vertex lies below p's tangent plane. The
+    /// object is a sphere of radius 6 cm at the origin with radial normals, so an untrained
+    /// decoder's hand (near the origin) lies partly inside it. Without normals it is an error.
+    #[test]
+    fn the_prior_depth_term_is_the_prior_hands_squared_depth() {
+        use candle_nn::{VarBuilder, VarMap};
+        use grasptta_mano::{LayerOptions, ManoLayer};
+        let dev = Device::Cpu;
+        let model = grasptta_mano::format::load_hand(None).unwrap();
+        let layer = ManoLayer::new(&model, LayerOptions::reference(), candle_core::DType::F32, &dev).unwrap();
+        let config = crate::model::CvaeConfig::default_preset();
+        let vars = VarMap::new();
+        let net = GraspCvae::new(VarBuilder::from_varmap(&vars, candle_core::DType::F32, &dev), &config).unwrap();
+        let (b, n, r) = (2usize, 200usize, 0.06f32);
+        // Points spread over the sphere by a golden-angle spiral; the normal is the direction.
+        let dirs: Vec<[f32; 3]> = (0..n)
+            .map(|i| {
+                let z = 1.0 - 2.0 * (i as f32 + 0.5) / n as f32;
+                let (s, a) = ((1.0 - z * z).sqrt(), i as f32 * 2.399_963);
+                [s * a.cos(), s * a.sin(), z]
+            })
+            .collect();
+        let flat = |v: &[[f32; 3]]| -> Vec<f32> { (0..b).flat_map(|_| v.iter().flatten().copied()).collect() };
+        let points: Vec<[f32; 3]> = dirs.iter().map(|d| d.map(|c| c * r)).collect();
+        let object = Tensor::from_vec(flat(&points), (b, n, 3), &dev).unwrap();
+        let params = Tensor::zeros((b, grasptta_mano::reference_layout::LEN), candle_core::DType::F32, &dev).unwrap();
+        let hand = layer
+            .forward(&ManoParams::from_reference_vector(&params).unwrap())
+            .unwrap()
+            .vertices;
+        let mut batch = GraspBatch {
+            object: object.clone(),
+            scale: Tensor::new(&[2.0 * r, 2.0 * r], &dev).unwrap(),
+            hand,
+            params,
+            contact: Tensor::ones((b, n), candle_core::DType::F32, &dev).unwrap(),
+            normals: Some(Tensor::from_vec(flat(&dirs), (b, n, 3), &dev).unwrap()),
+        };
+        let eps = prior_latents(b, config.latent, 3, &dev).unwrap();
+        let prior = model.contact_prior_vertices();
+        let total = |lambda: f64, batch: &GraspBatch, train: bool| {
+            let objective = CvaeObjective {
+                lambda_prior_depth: lambda,
+                ..CvaeObjective::default()
+            };
+            let trainer = CvaeTrainer {
+                net: &net,
+                layer: &layer,
+                prior: &prior,
+                objective: &objective,
+            };
+            trainer.losses(batch, &eps, train)
+        };
+        let (off, on) = (total(0.0, &batch, false).unwrap(), total(1e4, &batch, false).unwrap());
+        let term = |l: &Losses, name: &str| l.terms.iter().find(|(n, _)| *n == name).map(|(_, v)| *v);
+        let depth = term(&on, "prior_depth").unwrap();
+        assert_eq!(
+            term(&off, "prior_depth"),
+            Some(depth),
+            "validation reports it at any weight"
+        );
+        let (t_off, t_on) = (term(&off, "loss").unwrap(), term(&on, "loss").unwrap());
+        assert!(
+            ((t_on - t_off) - 1e4 * depth).abs() < 1e-3 * t_on.abs(),
+            "{t_on} − {t_off} vs {depth}"
+        );
+
+        let f_o = net.object_feature(&batch.object_points().unwrap(), false).unwrap();
+        let prior_hand: Vec<Vec<Vec<f32>>> = layer
+            .forward(&ManoParams::from_reference_vector(&net.decode(&eps, &f_o).unwrap()).unwrap())
+            .unwrap()
+            .vertices
+            .to_vec3()
+            .unwrap();
+        let mut expected = 0.0f64;
+        for hand in &prior_hand {
+            for v in hand {
+                let sq = |p: &[f32; 3]| (0..3).map(|k| (v[k] - p[k]) as f64 * (v[k] - p[k]) as f64).sum::<f64>();
+                let i = (0..n)
+                    .min_by(|&a, &c| sq(&points[a]).total_cmp(&sq(&points[c])))
+                    .unwrap();
+                let below = (0..3).map(|k| (v[k] - points[i][k]) * dirs[i][k]).sum::<f32>() < 0.0;
+                if below {
+                    expected += sq(&points[i]);
+                }
+            }
+        }
+        expected /= b as f64;
+        assert!(
+            expected > 1e-5,
+            "the decoded hand should reach into the sphere: {expected}"
+        );
+        assert!((depth - expected).abs() < 1e-4 * expected, "{depth} vs {expected}");
+
+        batch.normals = None;
+        assert!(total(1e4, &batch, true).is_err(), "no normals, no depth term");
+        assert!(total(0.0, &batch, true).is_ok());
+    }
+
+    /// λ_prior_touch adds λ·L_touch of the prior grasps, the Huber pull on the gap beyond
+    /// [`PRIOR_TOUCH_M`] that a brute-force loop finds: the sphere of radius 6 cm moved 50 cm
+    /// away along x from the untrained decoder's hand, so that the pull is in its linear part.
+    #[test]
+    fn the_prior_touch_term_pulls_on_the_prior_hands_gap() {
+        use candle_nn::{VarBuilder, VarMap};
+        use grasptta_mano::{LayerOptions, ManoLayer};
+        let dev = Device::Cpu;
+        let model = grasptta_mano::format::load_hand(None).unwrap();
+        let layer = ManoLayer::new(&model, LayerOptions::reference(), candle_core::DType::F32, &dev).unwrap();
+        let config = crate::model::CvaeConfig::default_preset();
+        let vars = VarMap::new();
+        let net = GraspCvae::new(VarBuilder::from_varmap(&vars, candle_core::DType::F32, &dev), &config).unwrap();
+        let (b, n, r) = (2usize, 150usize, 0.06f32);
+        let points: Vec<[f32; 3]> = (0..n)
+            .map(|i| {
+                let z = 1.0 - 2.0 * (i as f32 + 0.5) / n as f32;
+                let (s, a) = ((1.0 - z * z).sqrt(), i as f32 * 2.399_963);
+                [0.5 + r * s * a.cos(), r * s * a.sin(), r * z]
+            })
+            .collect();
+        let flat: Vec<f32> = (0..b).flat_map(|_| points.iter().flatten().copied()).collect();
+        let params = Tensor::zeros((b, grasptta_mano::reference_layout::LEN), candle_core::DType::F32, &dev).unwrap();
+        let batch = GraspBatch {
+            object: Tensor::from_vec(flat, (b, n, 3), &dev).unwrap(),
+            scale: Tensor::new(&[2.0 * r, 2.0 * r], &dev).unwrap(),
+            hand: layer
+                .forward(&ManoParams::from_reference_vector(&params).unwrap())
+                .unwrap()
+                .vertices,
+            params,
+            contact: Tensor::ones((b, n), candle_core::DType::F32, &dev).unwrap(),
+            normals: None,
+        };
+        let eps = prior_latents(b, config.latent, 5, &dev).unwrap();
+        let prior = model.contact_prior_vertices();
+        let run = |lambda: f64| {
+            let objective = CvaeObjective {
+                lambda_prior_touch: lambda,
+                ..CvaeObjective::default()
+            };
+            let trainer = CvaeTrainer {
+                net: &net,
+                layer: &layer,
+                prior: &prior,
+                objective: &objective,
+            };
+            trainer.losses(&batch, &eps, false).unwrap()
+        };
+        let term = |l: &Losses, name: &str| l.terms.iter().find(|(n, _)| *n == name).map(|(_, v)| *v);
+        let (off, on) = (run(0.0), run(1e3));
+        assert_eq!(term(&off, "prior_touch_loss"), None, "off at weight 0");
+        let touch = term(&on, "prior_touch_loss").unwrap();
+        let (t_off, t_on) = (term(&off, "loss").unwrap(), term(&on, "loss").unwrap());
+        assert!(
+            ((t_on - t_off) - 1e3 * touch).abs() < 1e-3 * t_on.abs(),
+            "{t_on} − {t_off} vs {touch}"
+        );
+
+        let f_o = net.object_feature(&batch.object_points().unwrap(), false).unwrap();
+        let hands: Vec<Vec<Vec<f32>>> = layer
+            .forward(&ManoParams::from_reference_vector(&net.decode(&eps, &f_o).unwrap()).unwrap())
+            .unwrap()
+            .vertices
+            .to_vec3()
+            .unwrap();
+        let delta = crate::losses::TOUCH_QUADRATIC_M;
+        let mut expected = 0.0;
+        for hand in &hands {
+            let gap = points
+                .iter()
+                .flat_map(|p| {
+                    hand.iter()
+                        .map(move |v| (0..3).map(|k| ((v[k] - p[k]) as f64).powi(2)).sum::<f64>())
+                })
+                .fold(f64::INFINITY, f64::min)
+                .sqrt();
+            let e = (gap - PRIOR_TOUCH_M).max(0.0);
+            assert!(e > delta, "the hand should be far from the sphere: gap {gap}");
+            expected += delta * (2.0 * e - delta);
+        }
+        expected /= b as f64;
+        assert!((touch - expected).abs() < 1e-4 * expected, "{touch} vs {expected}");
     }
 }

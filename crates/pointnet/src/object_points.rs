@@ -7,9 +7,8 @@ use std::collections::HashMap;
 
 use candle_core::{DType, Device, Result, Tensor};
 use grasptta_geometry::frame::{canonical_frame, RigidMotion};
-use grasptta_geometry::normals::face_normals;
-use grasptta_geometry::sampling::{sample_surface, SurfaceSample};
-use grasptta_geometry::winding::WindingTree;
+use grasptta_geometry::normals::outward_normals;
+use grasptta_geometry::sampling::sample_surface;
 use grasptta_geometry::Mesh;
 use serde::{Deserialize, Serialize};
 
@@ -119,30 +118,6 @@ pub struct ObjectPoints {
     normals: Option<Tensor>,
 }
 
-/// Outward unit normals at a sample's points: each point's face normal, turned towards where
-/// the mesh's winding number is lower. That is outward for closed meshes whatever their
-/// triangles' order, and for open or multi-part ones as far as they have an outside.
-fn outward_normals(mesh: &Mesh, sample: &SurfaceSample) -> Vec<[f32; 3]> {
-    let faces = face_normals(mesh);
-    let tree = WindingTree::new(mesh);
-    // Far enough from the surface for the winding number to have changed, 0.1 mm.
-    let step = 1e-4f32;
-    sample
-        .points
-        .iter()
-        .zip(&sample.triangles)
-        .map(|(p, &t)| {
-            let n = faces[t as usize];
-            let at = |sign: f32| tree.winding_number([0, 1, 2].map(|k| p[k] + sign * step * n[k]));
-            if at(1.0) > at(-1.0) {
-                n.map(|c| -c)
-            } else {
-                n
-            }
-        })
-        .collect()
-}
-
 impl ObjectPoints {
     /// Checks `xyz` [B, N, 3] and `scale` [B] (same dtype and device, N ≥ 1).
     pub fn new(xyz: Tensor, scale: Tensor) -> Result<Self> {
@@ -193,7 +168,10 @@ impl ObjectPoints {
     /// `dtype`.
     pub fn sample(mesh: &Mesh, n: usize, seed: u64, dtype: DType, device: &Device) -> Result<Self> {
         let sample = sample_surface(mesh, n, seed);
-        let normals: Vec<f32> = outward_normals(mesh, &sample).into_iter().flatten().collect();
+        let normals: Vec<f32> = outward_normals(mesh, &sample.points, &sample.triangles)
+            .into_iter()
+            .flatten()
+            .collect();
         let points: Vec<f32> = sample.points.into_iter().flatten().collect();
         let xyz = Tensor::from_vec(points, (1, n, 3), device)?.to_dtype(dtype)?;
         let scale = Tensor::new(&[mesh.bounding_box_diagonal()], device)?.to_dtype(dtype)?;

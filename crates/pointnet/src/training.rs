@@ -22,6 +22,9 @@ pub struct GraspBatch {
     pub params: Tensor,
     /// Ground-truth pseudo contact map of the object points, [B, N].
     pub contact: Tensor,
+    /// Outward unit normals of the object at its points, [B, N, 3], when the set's meshes gave
+    /// them (the networks never read them; the prior depth term does).
+    pub normals: Option<Tensor>,
 }
 
 impl GraspBatch {

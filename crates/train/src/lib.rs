@@ -160,13 +160,19 @@ fn open_checked(dir: &Path, hand: &HandRef, points: usize) -> Result<GraspSet> {
 }
 
 /// The training and validation grasps of every set of `options`, checked against the hand
-/// `model` and N, in the run's object frame.
+/// `model` and N, in the run's object frame; a GraspCVAE run's carry their objects' normals
+/// (its validation reports the prior's depth).
 pub fn read_grasps(options: &RunOptions, model: &ManoModel) -> Result<(Vec<Grasp>, Vec<Grasp>)> {
     let (mut train, mut val) = (Vec::new(), Vec::new());
     for dir in &options.data {
         let set = open_checked(dir, &options.hand, options.points)?;
-        train.extend(set.read_split(Split::Train)?);
-        val.extend(set.read_split(Split::Val)?);
+        let (mut t, mut v) = (set.read_split(Split::Train)?, set.read_split(Split::Val)?);
+        if options.objective.is_some() {
+            set.attach_normals(&mut t, options.points)?;
+            set.attach_normals(&mut v, options.points)?;
+        }
+        train.extend(t);
+        val.extend(v);
     }
     if let Some(k) = options.limit {
         train.truncate(k);
@@ -521,7 +527,8 @@ pub struct Score {
 
 /// Scores trained weights on one split of grasp sets, in evaluation mode (BatchNorm's running
 /// statistics; GraspCVAE decodes the posterior mean): the numbers a training run logs for its
-/// validation split, on any split — the test split for the paper's Table 3. The network and
+/// validation split, on any split — the test split for the paper's Table 3 (GraspCVAE's
+/// include `prior_depth`, the prior mode's L_depth). The network and
 /// its object frame are read from the weights; N = `points`.
 pub fn score(
     weights: &Path,
@@ -542,7 +549,12 @@ pub fn score(
     let hand = HandRef::of(model)?;
     let mut grasps = Vec::new();
     for dir in data {
-        grasps.extend(open_checked(dir, &hand, points)?.read_split(split)?);
+        let set = open_checked(dir, &hand, points)?;
+        let mut g = set.read_split(split)?;
+        if let Trainee::Cvae(_) = net {
+            set.attach_normals(&mut g, points)?;
+        }
+        grasps.extend(g);
     }
     if grasps.is_empty() {
         return invalid(format!("no {split:?} grasps in {data:?}"));

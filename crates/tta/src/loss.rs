@@ -2,10 +2,11 @@
 //! plus this project's λ_touch·L_touch, which holds each hand within touching distance.
 //! Lengths in metres (the distances are m²), maps in [0, 1], each term averaged over the batch.
 
-use candle_core::{Result, Tensor, D};
-use grasptta_geometry::contact::{contact_map, gather_points, nearest_indices, nearest_sq_distances};
+use candle_core::{Result, Tensor};
+use grasptta_geometry::contact::contact_map;
 use grasptta_grasp_cvae::losses::{
-    hand_centric_per_sample, penetration_per_sample, HandCentric, HandObjectDistances, Penetration,
+    depth_per_sample, hand_centric_per_sample, penetration_per_sample, touch_per_sample, HandCentric,
+    HandObjectDistances, Penetration,
 };
 use grasptta_pointnet::ContactMap;
 use serde::{Deserialize, Serialize};
@@ -128,148 +129,4 @@ pub fn tta_loss(
         depth: mean(&depth)?,
         per_sample: per_sample.detach(),
     })
-}
-
-/// L_depth of each sample: Σ over hand vertices v inside the object of |v − p|², p the nearest
-/// object point of v, from `object` [B, N, 3], its outward unit `normals` [B, N, 3] and `hand`
-/// [B, V, 3] (metres) → [B], m². v is inside when (v − p)·n_p < 0: L_penetr's interior test
-/// with hand and object exchanged. The mask has no gradient; the distance has, in the hand.
-pub fn depth_per_sample(object: &Tensor, normals: &Tensor, hand: &Tensor) -> Result<Tensor> {
-    let object = object.detach();
-    let idx = nearest_indices(hand, &object)?;
-    let sq = nearest_sq_distances(hand, &object, &idx)?;
-    let offset = (hand.detach() - gather_points(&object, &idx)?)?;
-    let inside = (offset * gather_points(normals, &idx)?)?
-        .sum(D::Minus1)?
-        .lt(0.0)?
-        .to_dtype(sq.dtype())?;
-    (sq * inside)?.sum(1)
-}
-
-/// Beyond this excess gap L_touch grows linearly, not quadratically, metres. A bounded pull:
-/// a hand thrown far away (online TTA carries a drifted decoder from object to object) would
-/// otherwise get a pull that grows with the distance, and the SGD steps diverge.
-pub const TOUCH_QUADRATIC_M: f64 = 0.01;
-
-/// L_touch of each sample from `sq` [B, N] (m², object points to their nearest hand vertex) →
-/// [B], m²: with e = max(0, g_b − `allowed_m`), g_b = √(min_p D_b(p)), it is e² up to
-/// e = δ = [`TOUCH_QUADRATIC_M`] and δ·(2e − δ) beyond (the Huber form: value and slope
-/// continuous). Zero for a hand that touches or penetrates, a pull along the closest pair for
-/// one that is away.
-pub fn touch_per_sample(sq: &Tensor, allowed_m: f64) -> Result<Tensor> {
-    // The tiny offset keeps √'s gradient finite where a hand vertex lies on an object point.
-    let gap = (sq.min(1)? + 1e-12)?.sqrt()?;
-    let excess = (gap - allowed_m)?.relu()?;
-    let near = excess.clamp(0.0, TOUCH_QUADRATIC_M)?;
-    let far = (excess - &near)?;
-    // e² = n² + 2n·f + f² for e = n + f; Huber keeps n² + 2δ·f (n = δ wherever f > 0).
-    near.sqr()? + (far * (2.0 * TOUCH_QUADRATIC_M))?
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use candle_core::{Device, Var};
-
-    /// L_touch and its gradient against the closed form: only each row's smallest distance
-    /// counts, and d/ds (√s − T)² = (√s − T)/√s there.
-    #[test]
-    fn touch_matches_its_closed_form() {
-        let allowed = 0.002;
-        // Smallest gaps: 3 mm (pulled), 1 mm (within T), 0 (touching), 4 cm (the linear part).
-        let rows = [
-            [4e-4f64, 9e-6, 1e-3],
-            [1e-6, 2e-5, 5e-4],
-            [0.0, 1e-4, 3e-4],
-            [2.5e-3, 1.6e-3, 1e-2],
-        ];
-        let sq = Var::from_tensor(&Tensor::new(&rows, &Device::Cpu).unwrap()).unwrap();
-        let touch = touch_per_sample(sq.as_tensor(), allowed).unwrap();
-        let values: Vec<f64> = touch.to_vec1().unwrap();
-        let grads: Vec<Vec<f64>> = touch
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap()
-            .get(sq.as_tensor())
-            .unwrap()
-            .to_vec2()
-            .unwrap();
-        for (b, row) in rows.iter().enumerate() {
-            let (arg, s) = row
-                .iter()
-                .copied()
-                .enumerate()
-                .min_by(|x, y| x.1.total_cmp(&y.1))
-                .unwrap();
-            let gap = (s + 1e-12).sqrt();
-            let (e, delta) = ((gap - allowed).max(0.0), TOUCH_QUADRATIC_M);
-            let expected = if e <= delta { e * e } else { delta * (2.0 * e - delta) };
-            assert!(
-                (values[b] - expected).abs() < 1e-15,
-                "row {b}: {} vs {expected}",
-                values[b]
-            );
-            // d/ds: dL/de · de/dg · dg/ds, dg/ds = 1/(2g); dL/de = 2e or 2δ.
-            let slope = 2.0 * e.min(delta) / (2.0 * gap);
-            for (p, &g) in grads[b].iter().enumerate() {
-                let expected = if p == arg && gap > allowed { slope } else { 0.0 };
-                assert!((g - expected).abs() < 1e-9, "row {b}, point {p}: {g} vs {expected}");
-            }
-        }
-        assert!(values[0] > 0.0 && values[1] == 0.0 && values[2] == 0.0 && values[3] > 0.0);
-    }
-
-    /// L_depth against the closed form on a plane of object points z = 0 with normals +z:
-    /// only vertices below it count, each with its squared distance to its nearest point, and
-    /// the gradient is 2(v − p) there, 0 elsewhere.
-    #[test]
-    fn depth_matches_its_closed_form() {
-        let dev = Device::Cpu;
-        let grid = [[0.0f64, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.1, 0.1, 0.0]];
-        let object = Tensor::new(&[grid], &dev).unwrap();
-        let normals = Tensor::new(&[[[0.0f64, 0.0, 1.0]; 4]], &dev).unwrap();
-        let verts = [
-            [0.0f64, 0.0, -0.01],
-            [0.1, 0.0, 0.02],
-            [0.02, 0.01, -0.003],
-            [0.09, 0.1, 0.001],
-        ];
-        let hand = Var::from_tensor(&Tensor::new(&[verts], &dev).unwrap()).unwrap();
-        let depth = depth_per_sample(&object, &normals, hand.as_tensor()).unwrap();
-        let value: Vec<f64> = depth.to_vec1().unwrap();
-        let grads: Vec<Vec<f64>> = depth
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap()
-            .get(hand.as_tensor())
-            .unwrap()
-            .squeeze(0)
-            .unwrap()
-            .to_vec2()
-            .unwrap();
-        let mut expected = 0.0;
-        for (v, g) in verts.iter().zip(&grads) {
-            let p = grid
-                .iter()
-                .min_by(|a, b| {
-                    let d = |q: &&[f64; 3]| (0..3).map(|k| (v[k] - q[k]).powi(2)).sum::<f64>();
-                    d(a).total_cmp(&d(b))
-                })
-                .unwrap();
-            let below = v[2] < 0.0;
-            if below {
-                expected += (0..3).map(|k| (v[k] - p[k]).powi(2)).sum::<f64>();
-            }
-            for k in 0..3 {
-                let want = if below { 2.0 * (v[k] - p[k]) } else { 0.0 };
-                assert!((g[k] - want).abs() < 1e-12, "{v:?}: {g:?}");
-            }
-        }
-        assert!(
-            (value[0] - expected).abs() < 1e-12 && expected > 0.0,
-            "{value:?} vs {expected}"
-        );
-    }
 }
