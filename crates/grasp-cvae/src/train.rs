@@ -312,13 +312,15 @@ mod tests {
         assert!((deg - 45.0).abs() < 1e-9, "{deg}");
     }
 
-    /// λ_prior_depth adds λ·L_depth of the prior grasps (z = ε) to the objective, and that
-    /// L_depth is the one a brute-force loop finds: for each hand vertex decoded from ε, its
-    /// nearest object point p, counted when the vertex lies below p's tangent plane. The
-    /// object is a sphere of radius 6 cm at the origin with radial normals, so an untrained
-    /// decoder's hand (near the origin) lies partly inside it. Without normals it is an error.
-    #[test]
-    fn the_prior_depth_term_is_the_prior_hands_squared_depth() {
+    /// The bundled hand, its reference-layout layer, and an untrained default-preset GraspCVAE
+    /// (with the variables that hold its weights).
+    fn untrained() -> (
+        grasptta_mano::ManoModel,
+        grasptta_mano::ManoLayer,
+        crate::model::CvaeConfig,
+        candle_nn::VarMap,
+        GraspCvae,
+    ) {
         use candle_nn::{VarBuilder, VarMap};
         use grasptta_mano::{LayerOptions, ManoLayer};
         let dev = Device::Cpu;
@@ -327,15 +329,31 @@ mod tests {
         let config = crate::model::CvaeConfig::default_preset();
         let vars = VarMap::new();
         let net = GraspCvae::new(VarBuilder::from_varmap(&vars, candle_core::DType::F32, &dev), &config).unwrap();
-        let (b, n, r) = (2usize, 200usize, 0.06f32);
-        // Points spread over the sphere by a golden-angle spiral; the normal is the direction.
-        let dirs: Vec<[f32; 3]> = (0..n)
+        (model, layer, config, vars, net)
+    }
+
+    /// `n` unit directions spread over the sphere by a golden-angle spiral.
+    fn sphere_directions(n: usize) -> Vec<[f32; 3]> {
+        (0..n)
             .map(|i| {
                 let z = 1.0 - 2.0 * (i as f32 + 0.5) / n as f32;
                 let (s, a) = ((1.0 - z * z).sqrt(), i as f32 * 2.399_963);
                 [s * a.cos(), s * a.sin(), z]
             })
-            .collect();
+            .collect()
+    }
+
+    /// λ_prior_depth adds λ·L_depth of the prior grasps (z = ε) to the objective, and that
+    /// L_depth is the one a brute-force loop finds: for each hand vertex decoded from ε, its
+    /// nearest object point p, counted when the vertex lies below p's tangent plane. The
+    /// object is a sphere of radius 6 cm at the origin with radial normals, so an untrained
+    /// decoder's hand (near the origin) lies partly inside it. Without normals it is an error.
+    #[test]
+    fn the_prior_depth_term_is_the_prior_hands_squared_depth() {
+        let dev = Device::Cpu;
+        let (model, layer, config, _vars, net) = untrained();
+        let (b, n, r) = (2usize, 200usize, 0.06f32);
+        let dirs = sphere_directions(n);
         let flat = |v: &[[f32; 3]]| -> Vec<f32> { (0..b).flat_map(|_| v.iter().flatten().copied()).collect() };
         let points: Vec<[f32; 3]> = dirs.iter().map(|d| d.map(|c| c * r)).collect();
         let object = Tensor::from_vec(flat(&points), (b, n, 3), &dev).unwrap();
@@ -418,21 +436,12 @@ mod tests {
     /// away along x from the untrained decoder's hand, so that the pull is in its linear part.
     #[test]
     fn the_prior_touch_term_pulls_on_the_prior_hands_gap() {
-        use candle_nn::{VarBuilder, VarMap};
-        use grasptta_mano::{LayerOptions, ManoLayer};
         let dev = Device::Cpu;
-        let model = grasptta_mano::format::load_hand(None).unwrap();
-        let layer = ManoLayer::new(&model, LayerOptions::reference(), candle_core::DType::F32, &dev).unwrap();
-        let config = crate::model::CvaeConfig::default_preset();
-        let vars = VarMap::new();
-        let net = GraspCvae::new(VarBuilder::from_varmap(&vars, candle_core::DType::F32, &dev), &config).unwrap();
+        let (model, layer, config, _vars, net) = untrained();
         let (b, n, r) = (2usize, 150usize, 0.06f32);
-        let points: Vec<[f32; 3]> = (0..n)
-            .map(|i| {
-                let z = 1.0 - 2.0 * (i as f32 + 0.5) / n as f32;
-                let (s, a) = ((1.0 - z * z).sqrt(), i as f32 * 2.399_963);
-                [0.5 + r * s * a.cos(), r * s * a.sin(), r * z]
-            })
+        let points: Vec<[f32; 3]> = sphere_directions(n)
+            .iter()
+            .map(|d| [0.5 + r * d[0], r * d[1], r * d[2]])
             .collect();
         let flat: Vec<f32> = (0..b).flat_map(|_| points.iter().flatten().copied()).collect();
         let params = Tensor::zeros((b, grasptta_mano::reference_layout::LEN), candle_core::DType::F32, &dev).unwrap();
