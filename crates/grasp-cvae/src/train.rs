@@ -313,7 +313,8 @@ mod tests {
     }
 
     /// The bundled hand, its reference-layout layer, and an untrained default-preset GraspCVAE
-    /// (with the variables that hold its weights).
+    /// (with the variables that hold its weights), initialised from a fixed seed so that its
+    /// hands sit in the same place every run (candle's own CPU initialisation is not seedable).
     fn untrained() -> (
         grasptta_mano::ManoModel,
         grasptta_mano::ManoLayer,
@@ -329,6 +330,7 @@ mod tests {
         let config = crate::model::CvaeConfig::default_preset();
         let vars = VarMap::new();
         let net = GraspCvae::new(VarBuilder::from_varmap(&vars, candle_core::DType::F32, &dev), &config).unwrap();
+        grasptta_pointnet::training::seeded_init(&vars, 0).unwrap();
         (model, layer, config, vars, net)
     }
 
