@@ -6,11 +6,12 @@ use std::path::PathBuf;
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 use grasptta_contactnet::{ContactNet, ContactNetConfig};
+use grasptta_geometry::query::MeshQuery;
 use grasptta_grasp_cvae::{CvaeConfig, GraspCvae};
 use grasptta_mano::{format, LayerOptions, ManoLayer, ManoModel, ManoParams, PoseSpace};
 use grasptta_pointnet::training::seeded_init;
-use grasptta_pointnet::{Checkpoint, ObjectFrame, ObjectPoints, PointNetConfig};
-use grasptta_tta::{tta_loss, Adapter, Mode, Networks, SgdMomentum, TtaConfig};
+use grasptta_pointnet::{Checkpoint, ObjectFrame, ObjectPoints, PlacedObject, PointNetConfig};
+use grasptta_tta::{tta_loss, Adapter, DepthTargets, Mode, Networks, SgdMomentum, TtaConfig};
 
 fn fixture(path: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(path)
@@ -79,12 +80,14 @@ fn hand() -> ManoModel {
     format::load_hand(None).unwrap()
 }
 
-fn object(name: &str, n: usize, seed: u64, dtype: DType) -> ObjectPoints {
+/// A fixture mesh placed in the networks' frame, `n` points drawn with `seed`.
+fn placed(name: &str, n: usize, seed: u64, dtype: DType) -> PlacedObject {
     let mesh = grasptta_geometry::io::read_mesh(&fixture(&format!("objects/{name}"))).unwrap();
-    ObjectFrame::Centred
-        .place(&mesh, n, seed, dtype, &Device::Cpu)
-        .unwrap()
-        .points
+    ObjectFrame::Centred.place(&mesh, n, seed, dtype, &Device::Cpu).unwrap()
+}
+
+fn object(name: &str, n: usize, seed: u64, dtype: DType) -> ObjectPoints {
+    placed(name, n, seed, dtype).points
 }
 
 /// Every variable's values, by name, as f64.
@@ -162,7 +165,9 @@ fn tta_loss_gradients_match_central_differences() {
     let model = hand();
     let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F64, &Device::Cpu).unwrap();
     let prior = model.contact_prior_vertices();
-    let obj = object("lemon.obj", 128, 3, DType::F64).repeat(2).unwrap();
+    let lemon = placed("lemon.obj", 128, 3, DType::F64);
+    let surface = MeshQuery::new(&lemon.mesh).unwrap();
+    let obj = lemon.points.repeat(2).unwrap();
     let z = Tensor::new(
         &[
             [0.3f64, -1.0, 0.5, 0.2, -0.4, 1.1, 0.0, -0.7],
@@ -192,8 +197,13 @@ fn tta_loss_gradients_match_central_differences() {
         .unwrap()
         .normalised()
         .unwrap();
+    // L_depth's closest points are held fixed too, found once at the start: their gradient is
+    // zero by construction (the squared distance's is 2(v − c) either way), and they come from
+    // f32 queries, whose rounding would swamp a central difference if found again each time.
+    let hand0 = hands_of(&params0);
+    let depth = DepthTargets::new(&surface, &hand0, layer.faces(), None).unwrap();
     let loss_of = |hand: &Tensor| -> f64 {
-        tta_loss(obj.xyz(), obj.normals(), hand, layer.faces(), &prior, &target, &weights)
+        tta_loss(obj.xyz(), Some(&depth), hand, layer.faces(), &prior, &target, &weights)
             .unwrap()
             .total
             .to_scalar::<f64>()
@@ -201,8 +211,8 @@ fn tta_loss_gradients_match_central_differences() {
     };
     let terms = tta_loss(
         obj.xyz(),
-        obj.normals(),
-        &hands_of(&params0),
+        Some(&depth),
+        &hand0,
         layer.faces(),
         &prior,
         &target,
@@ -268,10 +278,11 @@ fn tta_loss_gradients_match_central_differences() {
         )
         .unwrap()
     };
+    let posed = hands_of(&with_pose(pose.as_tensor()));
     let loss = tta_loss(
         obj.xyz(),
-        obj.normals(),
-        &hands_of(&with_pose(pose.as_tensor())),
+        Some(&depth),
+        &posed,
         layer.faces(),
         &prior,
         &target,
@@ -321,7 +332,9 @@ fn optm_leaves_every_network_weight_bit_identical() {
         small_config(Mode::Optm),
     )
     .unwrap();
-    let out = adapter.adapt(&object("lemon.obj", 128, 0, DType::F32), 3, 5).unwrap();
+    let out = adapter
+        .adapt(&object("lemon.obj", 128, 0, DType::F32), None, 3, 5)
+        .unwrap();
     assert_eq!(snapshot(&nets.cvae_vars), cvae_before);
     assert_eq!(snapshot(&nets.contactnet_vars), cn_before);
     // The pose moved, nothing else did.
@@ -350,8 +363,8 @@ fn offline_is_order_free_online_is_not_and_seeds_repeat() {
     );
     let run = |mode: Mode, first: &ObjectPoints, second: &ObjectPoints| {
         let mut adapter = Adapter::new(networks(), small_config(mode)).unwrap();
-        let a = adapter.adapt(first, 2, 11).unwrap();
-        let b = adapter.adapt(second, 2, 11).unwrap();
+        let a = adapter.adapt(first, None, 2, 11).unwrap();
+        let b = adapter.adapt(second, None, 2, 11).unwrap();
         adapter.reset().unwrap();
         (a, b)
     };
@@ -388,7 +401,7 @@ fn offline_is_order_free_online_is_not_and_seeds_repeat() {
     assert_eq!(params_bytes(&again.after), params_bytes(&lemon_first.after));
     let mut adapter = Adapter::new(networks(), small_config(Mode::Offline)).unwrap();
     assert_ne!(
-        params_bytes(&adapter.adapt(&lemon, 2, 12).unwrap().after),
+        params_bytes(&adapter.adapt(&lemon, None, 2, 12).unwrap().after),
         params_bytes(&lemon_first.after)
     );
 }
@@ -422,8 +435,13 @@ fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
         config,
     )
     .unwrap();
-    let lemon = object("lemon.obj", 1024, 0, DType::F32);
-    let out = adapter.adapt(&lemon, 4, 0).unwrap();
+    let placed = placed("lemon.obj", 1024, 0, DType::F32);
+    let (lemon, surface) = (&placed.points, MeshQuery::new(&placed.mesh).unwrap());
+    assert!(
+        adapter.adapt(lemon, None, 4, 0).is_err(),
+        "λ_depth > 0 without the mesh must be refused"
+    );
+    let out = adapter.adapt(lemon, Some(&surface), 4, 0).unwrap();
     let (first, last) = (out.losses[0], out.losses[out.losses.len() - 1]);
     assert_eq!(out.losses.len(), config.iterations + 1);
     assert!(last.total < first.total, "L_TTA {first:?} → {last:?}");
@@ -435,9 +453,10 @@ fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
         let hands = layer.forward(params).unwrap();
         let objects = lemon.repeat(params.batch()).unwrap();
         let target = contactnet.contact_map(&objects, &hands).unwrap().normalised().unwrap();
+        let depth = DepthTargets::new(&surface, &hands.vertices, layer.faces(), None).unwrap();
         tta_loss(
             objects.xyz(),
-            objects.normals(),
+            Some(&depth),
             &hands.vertices,
             layer.faces(),
             &prior,

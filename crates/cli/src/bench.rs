@@ -269,7 +269,7 @@ fn tta(args: NetsArgs) -> Result<()> {
         // Released: the batch is the grasps themselves.
         let k = if mode == Mode::Released { args.batch } else { 1 };
         time_ms(args.repeats, || {
-            adapter.adapt(&object, k, 0)?;
+            adapter.adapt(&object, None, k, 0)?;
             Ok(())
         })
     };

@@ -13,6 +13,7 @@ use grasptta_geometry::contact::point_contact_map;
 use grasptta_geometry::frame::RigidMotion;
 use grasptta_geometry::io::{read_mesh, remove_finished_mark, write_atomic, write_mesh};
 use grasptta_geometry::neighbours::PointCloud;
+use grasptta_geometry::query::MeshQuery;
 use grasptta_geometry::render::{grasp_views, tile, Image, View};
 use grasptta_geometry::{units::check_metres, Mesh};
 use grasptta_grasp_cvae::losses::HandCentric;
@@ -108,7 +109,8 @@ pub struct TtaArgs {
     /// The gap L_touch allows between hand and object, metres.
     #[arg(long)]
     pub touch: Option<f64>,
-    /// λ_depth, weight of L_depth, the hand vertices inside the object (not in the paper: 0 there).
+    /// λ_depth, weight of L_depth, the squared depths of the hand vertices inside the object's mesh
+    /// (not in the paper: 0 there).
     #[arg(long)]
     pub lambda_depth: Option<f64>,
     /// L_H's form: `paper` (T = 1 cm to the prior vertices) or `reference` (T = 2 cm to any vertex).
@@ -460,6 +462,11 @@ pub fn run_object(
     let model = pipeline.model();
     let on_object = || format!("object '{}'", path.display());
     let prior = adapter.prior(points, k, seed).with_context(on_object)?;
+    // L_depth's inside test and closest points, on the mesh where the networks see it.
+    let tta = adapter.config();
+    let surface = (tta.mode != Mode::None && tta.weights.lambda_depth > 0.0)
+        .then(|| MeshQuery::new(&placed.mesh))
+        .transpose()?;
     let prior_seconds = start.elapsed().as_secs_f64();
     let before = hand_meshes(layer, &prior.before, &back)?;
     let before_rows = parameter_rows(&prior.before, model, &back)?;
@@ -479,7 +486,7 @@ pub fn run_object(
         });
         let refine_start = Instant::now();
         let adapted = adapter
-            .refine(points, prior)
+            .refine(points, surface.as_ref(), prior)
             .with_context(on_object)
             .map(|a| (a, refine_start.elapsed().as_secs_f64()));
         let prepared = side

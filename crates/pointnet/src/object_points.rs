@@ -7,7 +7,6 @@ use std::collections::HashMap;
 
 use candle_core::{DType, Device, Result, Tensor};
 use grasptta_geometry::frame::{canonical_frame, RigidMotion};
-use grasptta_geometry::normals::outward_normals;
 use grasptta_geometry::sampling::sample_surface;
 use grasptta_geometry::Mesh;
 use serde::{Deserialize, Serialize};
@@ -109,13 +108,10 @@ pub struct PlacedObject {
 
 /// Object point clouds: xyz [B, N, 3] in metres in the frame the networks see, and each
 /// object's scale [B] (its bounding-box diagonal, metres), the object encoder's 4th channel.
-/// Clouds sampled from a mesh also carry outward unit normals [B, N, 3] (TTA's L_depth tests
-/// hand vertices against them); the networks never read them.
 #[derive(Debug, Clone)]
 pub struct ObjectPoints {
     xyz: Tensor,
     scale: Tensor,
-    normals: Option<Tensor>,
 }
 
 impl ObjectPoints {
@@ -132,29 +128,7 @@ impl ObjectPoints {
         if !scale.device().same_device(xyz.device()) {
             candle_core::bail!("object points and scale are on different devices");
         }
-        Ok(ObjectPoints {
-            xyz,
-            scale,
-            normals: None,
-        })
-    }
-
-    /// The same clouds with outward unit normals `normals` [B, N, 3] (same dtype and device).
-    pub fn with_normals(mut self, normals: Tensor) -> Result<Self> {
-        if normals.dims() != self.xyz.dims() {
-            candle_core::bail!(
-                "object normals must be {:?} like the points, got {:?}",
-                self.xyz.dims(),
-                normals.dims()
-            );
-        }
-        self.normals = Some(normals.to_dtype(self.xyz.dtype())?);
-        Ok(self)
-    }
-
-    /// Outward unit normals at the points, [B, N, 3], when the clouds were sampled from meshes.
-    pub fn normals(&self) -> Option<&Tensor> {
-        self.normals.as_ref()
+        Ok(ObjectPoints { xyz, scale })
     }
 
     /// Clouds whose scale is their own bounding-box diagonal (when no mesh is at hand).
@@ -163,19 +137,13 @@ impl ObjectPoints {
         Self::new(xyz, scale)
     }
 
-    /// `n` surface points of `mesh` drawn with `seed` and their outward normals, the scale from
-    /// the mesh's own bounding box (as the grasp sets store it), as a batch of one: [1, n, 3] in
-    /// `dtype`.
+    /// `n` surface points of `mesh` drawn with `seed`, the scale from the mesh's own bounding
+    /// box (as the grasp sets store it), as a batch of one: [1, n, 3] in `dtype`.
     pub fn sample(mesh: &Mesh, n: usize, seed: u64, dtype: DType, device: &Device) -> Result<Self> {
-        let sample = sample_surface(mesh, n, seed);
-        let normals: Vec<f32> = outward_normals(mesh, &sample.points, &sample.triangles)
-            .into_iter()
-            .flatten()
-            .collect();
-        let points: Vec<f32> = sample.points.into_iter().flatten().collect();
+        let points: Vec<f32> = sample_surface(mesh, n, seed).points.into_iter().flatten().collect();
         let xyz = Tensor::from_vec(points, (1, n, 3), device)?.to_dtype(dtype)?;
         let scale = Tensor::new(&[mesh.bounding_box_diagonal()], device)?.to_dtype(dtype)?;
-        Self::new(xyz, scale)?.with_normals(Tensor::from_vec(normals, (1, n, 3), device)?)
+        Self::new(xyz, scale)
     }
 
     /// Object points, [B, N, 3], metres.
@@ -226,14 +194,7 @@ impl ObjectPoints {
             .broadcast_as((b, k, n, 3))?
             .reshape((b * k, n, 3))?;
         let scale = self.scale.unsqueeze(1)?.broadcast_as((b, k))?.reshape(b * k)?;
-        let normals = match &self.normals {
-            Some(nr) => Some(nr.unsqueeze(1)?.broadcast_as((b, k, n, 3))?.reshape((b * k, n, 3))?),
-            None => None,
-        };
-        Ok(ObjectPoints {
-            normals,
-            ..Self::new(xyz, scale)?
-        })
+        Self::new(xyz, scale)
     }
 
     /// Every cloud moved by its own offset `t` [B, 3] (metres); the scale is unchanged.
@@ -243,10 +204,7 @@ impl ObjectPoints {
             candle_core::bail!("translations must be [{b}, 3], got {:?}", t.dims());
         }
         let xyz = self.xyz.broadcast_add(&t.to_dtype(self.xyz.dtype())?.unsqueeze(1)?)?;
-        Ok(ObjectPoints {
-            normals: self.normals.clone(),
-            ..Self::new(xyz, self.scale.clone())?
-        })
+        Self::new(xyz, self.scale.clone())
     }
 }
 

@@ -7,6 +7,7 @@
 use candle_core::{DType, Device, Result, Tensor, Var};
 use candle_nn::VarMap;
 use grasptta_contactnet::{ContactNet, ObjectBranch};
+use grasptta_geometry::query::MeshQuery;
 use grasptta_grasp_cvae::GraspCvae;
 use grasptta_mano::{reference_layout as layout, ManoLayer, ManoParams, PoseSpace};
 use grasptta_pointnet::ObjectPoints;
@@ -14,7 +15,7 @@ use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::loss::{tta_loss, TtaLoss, TtaWeights};
+use crate::loss::{tta_loss, DepthTargets, TtaLoss, TtaWeights};
 use crate::sgd::SgdMomentum;
 
 /// How grasps are adapted (paper § 4.5.3 and the released script).
@@ -351,9 +352,15 @@ impl<'a> Adapter<'a> {
 
     /// K = `k` grasps of `object` (a batch of one, in the networks' frame), before and after adaptation, all
     /// randomness (latents, translations) drawn from `seed`: [`Adapter::prior`] then [`Adapter::refine`].
-    pub fn adapt(&mut self, object: &ObjectPoints, k: usize, seed: u64) -> Result<Adapted> {
+    pub fn adapt(
+        &mut self,
+        object: &ObjectPoints,
+        surface: Option<&MeshQuery>,
+        k: usize,
+        seed: u64,
+    ) -> Result<Adapted> {
         let prior = self.prior(object, k, seed)?;
-        self.refine(object, prior)
+        self.refine(object, surface, prior)
     }
 
     /// The K = `k` prior grasps of `object` (the "before" of [`Adapter::adapt`]), with the
@@ -399,14 +406,19 @@ impl<'a> Adapter<'a> {
         Ok(Prior { before, z, rng })
     }
 
-    /// Adapts the prior grasps of `object` that [`Adapter::prior`] drew.
-    pub fn refine(&mut self, object: &ObjectPoints, prior: Prior) -> Result<Adapted> {
+    /// Adapts the prior grasps of `object` that [`Adapter::prior`] drew. `surface` is the
+    /// object's mesh in the networks' frame, where the points were sampled: L_depth's inside
+    /// test and closest points, needed when λ_depth > 0.
+    pub fn refine(&mut self, object: &ObjectPoints, surface: Option<&MeshQuery>, prior: Prior) -> Result<Adapted> {
         let Prior { before, z, mut rng } = prior;
         let k = before.batch();
+        if self.config.mode != Mode::None && self.config.weights.lambda_depth > 0.0 && surface.is_none() {
+            candle_core::bail!("λ_depth > 0 needs the object's mesh: pass its surface, or set λ_depth to 0");
+        }
         let (after, losses, chosen) = match self.config.mode {
             Mode::None => (before.clone(), Vec::new(), vec![0; k]),
-            Mode::Offline | Mode::Noise | Mode::Online => self.learn(object, &z, &mut rng)?,
-            Mode::Optm | Mode::Released => self.optimise(&object.repeat(k)?, &before)?,
+            Mode::Offline | Mode::Noise | Mode::Online => self.learn(object, surface, &z, &mut rng)?,
+            Mode::Optm | Mode::Released => self.optimise(&object.repeat(k)?, surface, &before)?,
         };
         Ok(Adapted {
             before,
@@ -421,7 +433,13 @@ impl<'a> Adapter<'a> {
     /// and, up to `batch` copies, grasps of fresh latents: the grasps returned are among those
     /// adapted. Object features and ContactNet's object branch do not change across iterations
     /// (the encoders are frozen), so they are computed once.
-    fn learn(&mut self, object: &ObjectPoints, z: &Tensor, rng: &mut rand_chacha::ChaCha8Rng) -> Result<Outcome> {
+    fn learn(
+        &mut self,
+        object: &ObjectPoints,
+        surface: Option<&MeshQuery>,
+        z: &Tensor,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Result<Outcome> {
         let c = self.config;
         let (dtype, dev) = (object.xyz().dtype(), object.xyz().device().clone());
         let (k, latent) = z.dims2()?;
@@ -437,6 +455,7 @@ impl<'a> Adapter<'a> {
                 }
             })
             .collect();
+        let shifts: Vec<[f32; 3]> = t.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
         let t = Tensor::from_vec(t, (size, 3), &dev)?.to_dtype(dtype)?;
         let z = match size - k {
             0 => z.clone(),
@@ -454,7 +473,7 @@ impl<'a> Adapter<'a> {
         for i in 0..=c.iterations {
             let vector = self.nets.cvae.decode(&z, &f_o)?;
             let params = ManoParams::from_reference_vector(&vector).map_err(candle_core::Error::wrap)?;
-            let loss = self.loss(&batch, &branch, &self.hands(&params)?, i)?;
+            let loss = self.loss(&batch, surface, Some(&shifts), &branch, &self.hands(&params)?, i)?;
             best.offer(i, &loss.per_sample, &vector)?;
             losses.push(Terms::of(&loss)?);
             if i < c.iterations {
@@ -479,7 +498,7 @@ impl<'a> Adapter<'a> {
 
     /// The direct modes: optm optimises each grasp's 45 pose coefficients, released its whole
     /// 61-D vector, on the object itself (no augmentation: each grasp is its own variable).
-    fn optimise(&self, objects: &ObjectPoints, start: &ManoParams) -> Result<Outcome> {
+    fn optimise(&self, objects: &ObjectPoints, surface: Option<&MeshQuery>, start: &ManoParams) -> Result<Outcome> {
         let c = self.config;
         let branch = self.nets.contactnet.object_branch(objects)?;
         let var = match c.mode {
@@ -506,7 +525,7 @@ impl<'a> Adapter<'a> {
         let mut losses = Vec::with_capacity(c.iterations + 1);
         for i in 0..=c.iterations {
             let params = params_of(var.as_tensor())?;
-            let loss = self.loss(objects, &branch, &self.hands(&params)?, i)?;
+            let loss = self.loss(objects, surface, None, &branch, &self.hands(&params)?, i)?;
             let vector = params.to_reference_vector().map_err(candle_core::Error::wrap)?;
             best.offer(i, &loss.per_sample, &vector)?;
             losses.push(Terms::of(&loss)?);
@@ -527,18 +546,32 @@ impl<'a> Adapter<'a> {
         Ok((after, losses, chosen))
     }
 
-    /// L_TTA of `hand` [B, V, 3] against `objects` (same batch): the target is ContactNet's map
-    /// of the current hands, normalised per sample, without gradient. A loss that is not finite
-    /// stops the run.
-    fn loss(&self, objects: &ObjectPoints, branch: &ObjectBranch, hand: &Tensor, iteration: usize) -> Result<TtaLoss> {
+    /// L_TTA of `hand` [B, V, 3] against `objects` (same batch, row b moved by `shifts[b]` from
+    /// where `surface` lies): the target is ContactNet's map of the current hands, normalised
+    /// per sample, without gradient. A loss that is not finite stops the run.
+    fn loss(
+        &self,
+        objects: &ObjectPoints,
+        surface: Option<&MeshQuery>,
+        shifts: Option<&[[f32; 3]]>,
+        branch: &ObjectBranch,
+        hand: &Tensor,
+        iteration: usize,
+    ) -> Result<TtaLoss> {
         let target = self
             .nets
             .contactnet
             .contact_map_with(branch, &hand.detach())?
             .normalised()?;
+        let depth = match surface {
+            Some(s) if self.config.weights.lambda_depth > 0.0 => {
+                Some(DepthTargets::new(s, hand, self.nets.layer.faces(), shifts)?)
+            }
+            _ => None,
+        };
         let loss = tta_loss(
             objects.xyz(),
-            objects.normals(),
+            depth.as_ref(),
             hand,
             self.nets.layer.faces(),
             self.nets.prior,

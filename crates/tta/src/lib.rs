@@ -12,5 +12,5 @@ pub mod sgd;
 pub use cascade::{
     Adapted, Adapter, KeepFilter, Mode, Networks, Prior, Selection, Terms, TtaConfig, DEPTH_WEIGHT, TOUCH_WEIGHT,
 };
-pub use loss::{tta_loss, TtaLoss, TtaWeights};
+pub use loss::{tta_loss, DepthTargets, TtaLoss, TtaWeights};
 pub use sgd::SgdMomentum;

@@ -2,13 +2,14 @@
 //! plus this project's λ_touch·L_touch, which holds each hand within touching distance.
 //! Lengths in metres (the distances are m²), maps in [0, 1], each term averaged over the batch.
 
-use candle_core::{Result, Tensor};
+use candle_core::{DType, Result, Tensor, D};
 use grasptta_geometry::contact::contact_map;
+use grasptta_geometry::query::MeshQuery;
 use grasptta_grasp_cvae::losses::{
-    depth_per_sample, hand_centric_per_sample, penetration_per_sample, touch_per_sample, HandCentric,
-    HandObjectDistances, Penetration,
+    hand_centric_per_sample, penetration_per_sample, touch_per_sample, HandCentric, HandObjectDistances, Penetration,
 };
 use grasptta_pointnet::ContactMap;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// The weights and forms of L_TTA. Every field is a command-line flag of `generate`.
@@ -33,11 +34,11 @@ pub struct TtaWeights {
     /// T_touch, the gap L_touch allows, metres.
     #[serde(default)]
     pub touch_m: f64,
-    /// λ_depth, the weight of L_depth = Σ_v D_O(v) over the hand vertices inside the object
-    /// (D_O: squared distance to the nearest object point), summed per sample, averaged over
-    /// the batch. Not in the paper (0 there): L_penetr counts object points inside the hand,
-    /// and a fingertip can sink into the object between them; the depth metric counts hand
-    /// vertices. Needs the object's normals ([`grasptta_pointnet::ObjectPoints::normals`]).
+    /// λ_depth, the weight of L_depth = Σ_v d(v)² over the hand vertices inside the object's
+    /// mesh (d: the distance to its surface, the depth metric's), summed per sample, averaged
+    /// over the batch. Not in the paper (0 there): L_penetr counts object points inside the
+    /// hand, and a fingertip can sink into the object between them; the depth metric counts
+    /// hand vertices. Needs the mesh ([`depth_targets`]).
     #[serde(default)]
     pub lambda_depth: f64,
 }
@@ -91,12 +92,74 @@ pub struct TtaLoss {
     pub per_sample: Tensor,
 }
 
+/// Where L_depth pushes each hand vertex: for the vertices inside the object, the closest
+/// point of its surface. Found on the mesh, not on the sampled points: a thin wall (a pot's,
+/// 1.2 mm) between samples 7 mm apart makes the nearest sample's tangent plane call points
+/// outside the wall inside it (docs/tta.md).
+#[derive(Debug, Clone)]
+pub struct DepthTargets {
+    /// The closest surface point of each hand vertex, [B, V, 3], metres (no gradient).
+    closest: Tensor,
+    /// 1 where the vertex is inside the object, else 0, [B, V].
+    inside: Tensor,
+}
+
+impl DepthTargets {
+    /// The targets of hand vertices `hand` [B, V, 3] (metres) against `surface`, the object's
+    /// mesh in the same frame, with row b's object moved by `shifts[b]` (metres; none: not
+    /// moved). `faces` are the hand's triangles: the winding-number inside test is carried
+    /// along their edges.
+    pub fn new(surface: &MeshQuery, hand: &Tensor, faces: &[[u32; 3]], shifts: Option<&[[f32; 3]]>) -> Result<Self> {
+        let (b, v, _) = hand.dims3()?;
+        if shifts.is_some_and(|s| s.len() != b) {
+            candle_core::bail!(
+                "one shift per hand: {b} hands, {} shifts",
+                shifts.map_or(0, |s| s.len())
+            );
+        }
+        let edges: Vec<(usize, usize)> = faces
+            .iter()
+            .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+            .filter(|&(a, c)| a < c)
+            .map(|(a, c)| (a as usize, c as usize))
+            .collect();
+        let rows: Vec<Vec<Vec<f32>>> = hand.detach().to_dtype(DType::F32)?.to_vec3()?;
+        let found: Vec<Vec<([f32; 3], bool)>> = rows
+            .par_iter()
+            .enumerate()
+            .map(|(i, row)| {
+                let s = shifts.map_or([0.0; 3], |s| s[i]);
+                let local: Vec<[f32; 3]> = row.iter().map(|p| [0, 1, 2].map(|k| p[k] - s[k])).collect();
+                let mut found = surface.closest_points_and_insides(&local, &edges);
+                for (c, _) in &mut found {
+                    *c = [0, 1, 2].map(|k| c[k] + s[k]);
+                }
+                found
+            })
+            .collect();
+        let closest: Vec<f32> = found.iter().flatten().flat_map(|(c, _)| *c).collect();
+        let inside: Vec<f32> = found.iter().flatten().map(|&(_, i)| f32::from(u8::from(i))).collect();
+        let dev = hand.device();
+        Ok(DepthTargets {
+            closest: Tensor::from_vec(closest, (b, v, 3), dev)?.to_dtype(hand.dtype())?,
+            inside: Tensor::from_vec(inside, (b, v), dev)?.to_dtype(hand.dtype())?,
+        })
+    }
+
+    /// L_depth of each sample, [B], m²: Σ_v inside(v)·|v − c(v)|² with c held fixed, so its
+    /// gradient is 2(v − c(v)), that of the squared distance to the surface.
+    fn per_sample(&self, hand: &Tensor) -> Result<Tensor> {
+        ((hand - &self.closest)?.sqr()?.sum(D::Minus1)? * &self.inside)?.sum(1)
+    }
+}
+
 /// L_TTA of hand vertices `hand` [B, V, 3] against `object` [B, N, 3] (metres, one frame), with
 /// the hand's `faces`, its contact-prior vertex ids `prior`, and the target `target` (ContactNet's
-/// map divided by its per-sample maximum, no gradient; see [`ContactMap::normalised`]).
+/// map divided by its per-sample maximum, no gradient; see [`ContactMap::normalised`]). `depth`
+/// holds L_depth's targets for these hands (needed when λ_depth > 0).
 pub fn tta_loss(
     object: &Tensor,
-    object_normals: Option<&Tensor>,
+    depth: Option<&DepthTargets>,
     hand: &Tensor,
     faces: &[[u32; 3]],
     prior: &[u32],
@@ -110,10 +173,10 @@ pub fn tta_loss(
     let hand_centric = hand_centric_per_sample(&d, weights.hand_centric)?;
     let penetration = penetration_per_sample(&d, Penetration::Sum)?;
     let touch = touch_per_sample(&d.sq, weights.touch_m)?;
-    let depth = match (weights.lambda_depth > 0.0, object_normals) {
+    let depth = match (weights.lambda_depth > 0.0, depth) {
         (false, _) => touch.zeros_like()?,
-        (true, Some(normals)) => depth_per_sample(object, normals, hand)?,
-        (true, None) => candle_core::bail!("λ_depth > 0 needs the object's normals (objects sampled from a mesh)"),
+        (true, Some(targets)) => targets.per_sample(hand)?,
+        (true, None) => candle_core::bail!("λ_depth > 0 needs the object's mesh (L_depth's targets)"),
     };
     let per_sample = (((&refine * weights.lambda_refine)? + (&hand_centric * weights.lambda_h)?)?
         + (&penetration * weights.lambda_p)?
@@ -129,4 +192,109 @@ pub fn tta_loss(
         depth: mean(&depth)?,
         per_sample: per_sample.detach(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+    use grasptta_geometry::query::InsideTest;
+    use grasptta_geometry::shapes::uv_sphere;
+    use grasptta_geometry::Mesh;
+
+    /// A closed spherical shell: outer radius `outer`, wall `wall` (the inner sphere faces in).
+    fn shell(outer: f32, wall: f32) -> Mesh {
+        let (o, i) = (
+            uv_sphere([0.0; 3], outer, 48, 96),
+            uv_sphere([0.0; 3], outer - wall, 48, 96),
+        );
+        let n = o.vertices.len() as u32;
+        let mut triangles = o.triangles.clone();
+        triangles.extend(i.triangles.iter().map(|t| [t[0] + n, t[2] + n, t[1] + n]));
+        Mesh::new([o.vertices, i.vertices].concat(), triangles).unwrap()
+    }
+
+    #[test]
+    fn depth_targets_on_a_thin_wall_are_the_closed_form_with_either_inside_test() {
+        // A pot-like wall, 1.2 mm thick: from the cavity out, points 8, 0.3 mm in the cavity,
+        // 0.6 mm into the wall from the inside, 0.3 mm in from the outside, 1, 10 mm outside.
+        let (outer, wall) = (0.05f32, 0.0012f32);
+        let radii = [0.0412f32, 0.0485, 0.0494, 0.0497, 0.051, 0.06];
+        let inner = outer - wall;
+        let dirs: [[f32; 3]; 2] = [[0.6, 0.0, 0.8], [-0.48, 0.6, -0.64]];
+        let hand: Vec<f32> = dirs
+            .iter()
+            .flat_map(|d| radii.iter().flat_map(move |&r| d.map(|x| x * r)))
+            .collect();
+        let hand = Tensor::from_vec(hand, (2, radii.len(), 3), &Device::Cpu).unwrap();
+        // Hand "faces" joining the points along each ray: the winding number is carried.
+        let faces: Vec<[u32; 3]> = (0..radii.len() as u32 - 2).map(|i| [i, i + 1, i + 2]).collect();
+        // Shifted rows: the object of row 1 is moved by s, so its hand is too.
+        let s = [0.01f32, -0.02, 0.005];
+        let shifted = hand
+            .narrow(0, 1, 1)
+            .unwrap()
+            .broadcast_add(&Tensor::new(&s, &Device::Cpu).unwrap())
+            .unwrap();
+        let hand = Tensor::cat(&[&hand.narrow(0, 0, 1).unwrap(), &shifted], 0).unwrap();
+        let mesh = shell(outer, wall);
+        for test in [InsideTest::PseudoNormal, InsideTest::WindingNumber] {
+            let surface = MeshQuery::with_inside_test(&mesh, test).unwrap();
+            let t = DepthTargets::new(&surface, &hand, &faces, Some(&[[0.0; 3], s])).unwrap();
+            let inside: Vec<Vec<f32>> = t.inside.to_vec2().unwrap();
+            let closest: Vec<Vec<Vec<f32>>> = t.closest.to_vec3().unwrap();
+            for (b, d) in dirs.iter().enumerate() {
+                let shift = if b == 0 { [0.0; 3] } else { s };
+                for (v, &r) in radii.iter().enumerate() {
+                    let in_wall = r > inner && r < outer;
+                    assert_eq!(inside[b][v] == 1.0, in_wall, "{test:?}: radius {r}, row {b}");
+                    // The nearest sphere's point on the ray. The facets lie within 0.03 mm of
+                    // the sphere and their normals within π/48 of the ray, which moves the foot
+                    // sideways by up to tan(π/48) ≈ 0.07 of the distance.
+                    let target = if (r - inner).abs() < (outer - r).abs() {
+                        inner
+                    } else {
+                        outer
+                    };
+                    let tolerance = 3e-5 + 0.07 * (r - target).abs();
+                    for k in 0..3 {
+                        let want = d[k] * target + shift[k];
+                        assert!(
+                            (closest[b][v][k] - want).abs() < tolerance,
+                            "{test:?}: {:?} vs {want}",
+                            closest[b][v]
+                        );
+                    }
+                }
+            }
+            // L_depth: the inside vertices' squared distances to those points; gradient 2(v − c).
+            let var = Var::from_tensor(&hand.to_dtype(DType::F64).unwrap()).unwrap();
+            let t = DepthTargets::new(&surface, var.as_tensor(), &faces, Some(&[[0.0; 3], s])).unwrap();
+            let loss = t.per_sample(var.as_tensor()).unwrap().sum_all().unwrap();
+            let g: Vec<Vec<Vec<f64>>> = loss
+                .backward()
+                .unwrap()
+                .get(var.as_tensor())
+                .unwrap()
+                .to_vec3()
+                .unwrap();
+            let h: Vec<Vec<Vec<f64>>> = var.as_tensor().to_vec3().unwrap();
+            let mut expected = 0.0f64;
+            for b in 0..2 {
+                for v in 0..radii.len() {
+                    let m = inside[b][v] as f64;
+                    for k in 0..3 {
+                        let e = h[b][v][k] - closest[b][v][k] as f64;
+                        expected += m * e * e;
+                        assert!((g[b][v][k] - 2.0 * e * m).abs() < 1e-12, "{test:?}: gradient");
+                    }
+                }
+            }
+            let got = loss.to_scalar::<f64>().unwrap();
+            assert!(
+                expected > 0.0 && (got - expected).abs() < 1e-15,
+                "{test:?}: {got} vs {expected}"
+            );
+        }
+    }
 }
