@@ -72,6 +72,19 @@ pub fn is_watertight(mesh: &Mesh) -> bool {
     edge_report(mesh).is_watertight()
 }
 
+/// The triangles' edges as vertex index pairs (a, b) with a < b: each edge shared by two
+/// consistently oriented triangles once. The neighbours along which
+/// [`crate::query::MeshQuery::distances_and_insides`] carries its inside test over a mesh's
+/// vertices.
+pub fn edge_pairs(triangles: &[[u32; 3]]) -> Vec<(usize, usize)> {
+    triangles
+        .iter()
+        .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+        .filter(|&(a, b)| a < b)
+        .map(|(a, b)| (a as usize, b as usize))
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

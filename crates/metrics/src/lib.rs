@@ -506,13 +506,7 @@ impl ObjectContext {
         // Penetration depth: hand vertices inside the object, their distance to its surface.
         let mut depth: f32 = 0.0;
         let mut vertex_dist = Vec::with_capacity(hand.vertices.len());
-        let edges: Vec<(usize, usize)> = hand
-            .triangles
-            .iter()
-            .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
-            .filter(|&(a, b)| a < b)
-            .map(|(a, b)| (a as usize, b as usize))
-            .collect();
+        let edges = grasptta_geometry::topology::edge_pairs(&hand.triangles);
         for (d, inside) in self.query.distances_and_insides(&hand.vertices, &edges) {
             if inside {
                 depth = depth.max(d);

@@ -117,12 +117,7 @@ impl DepthTargets {
                 shifts.map_or(0, |s| s.len())
             );
         }
-        let edges: Vec<(usize, usize)> = faces
-            .iter()
-            .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
-            .filter(|&(a, c)| a < c)
-            .map(|(a, c)| (a as usize, c as usize))
-            .collect();
+        let edges = grasptta_geometry::topology::edge_pairs(faces);
         let rows: Vec<Vec<Vec<f32>>> = hand.detach().to_dtype(DType::F32)?.to_vec3()?;
         let found: Vec<Vec<([f32; 3], bool)>> = rows
             .par_iter()
