@@ -1,0 +1,115 @@
+"""How often the prior depth term's sampled inside test misfires next to a set's training objects.
+
+Training's prior depth term (docs/training.md) calls a hand vertex v inside when
+(v - p) . n_p < 0, with p the nearest of the object's N sampled surface points and n_p the
+normal of the face it lies on. TTA's L_depth used the same test until it was found to misfire
+next to thin walls and edges (docs/tta.md). This measures the same misfire on the objects of a
+grasp set: per object it draws probe points 0.5 mm - 2 cm off the surface along the outward
+face normal, keeps those outside the mesh by its exact winding number, and reports the share
+the sampled test takes for inside, per family.
+
+    python3 crates/grasp-cvae/benches/prior_depth_sampling.py data/grasps [--split train] [--points 1024]
+
+Needs numpy only; reads the set's manifest.json and its binary little-endian PLY objects.
+Seeded; metres throughout.
+"""
+import argparse
+import json
+import os
+from collections import defaultdict
+
+import numpy as np
+
+
+def read_ply(path):
+    with open(path, "rb") as fh:
+        header, counts = [], {}
+        while True:
+            line = fh.readline().decode("ascii").strip()
+            header.append(line)
+            t = line.split()
+            if t[0] == "element":
+                counts[t[1]] = int(t[2])
+            if line == "end_header":
+                break
+        if "format binary_little_endian 1.0" not in header:
+            raise SystemExit(f"{path}: only binary little-endian PLY is read here")
+        if "property list uchar uint vertex_indices" not in header:
+            raise SystemExit(f"{path}: faces must be 'list uchar uint vertex_indices'")
+        v = np.frombuffer(fh.read(12 * counts["vertex"]), dtype="<f4").reshape(-1, 3).astype(np.float64)
+        rows = np.frombuffer(fh.read(13 * counts["face"]), dtype=np.uint8).reshape(-1, 13)
+        if not (rows[:, 0] == 3).all():
+            raise SystemExit(f"{path}: only triangles are read here")
+        f = rows[:, 1:].copy().view("<u4").reshape(-1, 3).astype(np.int64)
+    return v, f
+
+
+def winding(q, a, b, c, chunk=512):
+    """Generalised winding number of each query point (Van Oosterom-Strackee solid angles)."""
+    out = np.empty(len(q))
+    for s in range(0, len(q), chunk):
+        x = q[s : s + chunk, None, :]
+        ra, rb, rc = a[None] - x, b[None] - x, c[None] - x
+        la, lb, lc = (np.linalg.norm(r, axis=-1) for r in (ra, rb, rc))
+        det = np.einsum("pti,pti->pt", ra, np.cross(rb, rc))
+        den = (la * lb * lc + np.einsum("pti,pti->pt", ra, rb) * lc
+               + np.einsum("pti,pti->pt", rb, rc) * la + np.einsum("pti,pti->pt", rc, ra) * lb)
+        out[s : s + chunk] = np.arctan2(det, den).sum(1) / (2 * np.pi)
+    return out
+
+
+def surface_samples(rng, a, b, c, area, count):
+    face = rng.choice(len(a), count, p=area / area.sum())
+    r1, r2 = np.sqrt(rng.random(count)), rng.random(count)
+    p = (1 - r1)[:, None] * a[face] + (r1 * (1 - r2))[:, None] * b[face] + (r1 * r2)[:, None] * c[face]
+    return p, face
+
+
+def misfire(path, rng, points, probes):
+    v, f = read_ply(path)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    n = np.cross(b - a, c - a)
+    area = np.linalg.norm(n, axis=1) / 2
+    keep = area > 0
+    a, b, c, n, area = a[keep], b[keep], c[keep], n[keep], area[keep]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    # Outward: a closed mesh whose triangles face inward has a negative signed volume.
+    if np.einsum("ij,ij->i", a, np.cross(b, c)).sum() < 0:
+        n = -n
+    start, face = surface_samples(rng, a, b, c, area, probes)
+    q = start + n[face] * (0.0005 + rng.random(probes) * 0.0195)[:, None]
+    q = q[winding(q, a, b, c) < 0.5]
+    p, face = surface_samples(rng, a, b, c, area, points)
+    nearest = np.empty(len(q), dtype=np.int64)
+    for s in range(0, len(q), 2048):
+        nearest[s : s + 2048] = ((q[s : s + 2048, None, :] - p[None]) ** 2).sum(-1).argmin(1)
+    inside = np.einsum("ij,ij->i", q - p[nearest], n[face][nearest]) < 0
+    return inside.mean(), len(q)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("set")
+    ap.add_argument("--split", default="train")
+    ap.add_argument("--points", type=int, default=1024)
+    ap.add_argument("--probes", type=int, default=4000)
+    args = ap.parse_args()
+    manifest = json.load(open(os.path.join(args.set, "manifest.json")))
+    rng = np.random.default_rng(0)
+    by_family = defaultdict(list)
+    for o in manifest["objects"]:
+        if o.get("split") != args.split:
+            continue
+        share, kept = misfire(os.path.join(args.set, o["path"]), rng, args.points, args.probes)
+        by_family[o["family"]].append(share)
+        print(f"{o['path']}: {100 * share:.1f} % of {kept} points outside judged inside")
+    print(f"\n{args.points} samples, split {args.split}: share of points 0.5 mm - 2 cm outside judged inside")
+    everything = []
+    for family, shares in sorted(by_family.items()):
+        everything += shares
+        print(f"{family:10s} {len(shares):3d} objects  mean {100 * np.mean(shares):5.1f} %  max {100 * np.max(shares):5.1f} %")
+    print(f"{'all':10s} {len(everything):3d} objects  mean {100 * np.mean(everything):5.1f} %")
+
+
+if __name__ == "__main__":
+    main()
