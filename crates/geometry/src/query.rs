@@ -267,34 +267,40 @@ impl MeshQuery {
     /// lattice or a mesh): with the winding-number test, the inside tests are carried along the
     /// pairs ([`MeshQuery::windings_along`]) instead of made one by one.
     pub fn distances_and_insides(&self, points: &[[f32; 3]], pairs: &[(usize, usize)]) -> Vec<(f32, bool)> {
-        self.closest_points_and_insides(points, pairs)
-            .into_iter()
-            .zip(points)
-            .map(|((c, inside), p)| {
-                let d = [0, 1, 2].map(|k| c[k] - p[k]);
-                ((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt(), inside)
-            })
-            .collect()
-    }
-
-    /// The closest surface point of each of `points` (metres) and whether the point is inside,
-    /// with the inside tests carried along `pairs` as in [`MeshQuery::distances_and_insides`].
-    pub fn closest_points_and_insides(&self, points: &[[f32; 3]], pairs: &[(usize, usize)]) -> Vec<([f32; 3], bool)> {
-        let project = |p: [f32; 3]| self.trimesh.project_local_point(Vector::new(p[0], p[1], p[2]), false);
-        let point = |proj: &parry3d::query::PointProjection| [proj.point.x, proj.point.y, proj.point.z];
         match self.windings_along(points, pairs) {
             Some(w) => points
                 .iter()
                 .zip(w)
-                .map(|(&p, (w, _))| (point(&project(p)), w >= 0.5))
+                .map(|(&p, (w, _))| (self.closest_point(p).1, w >= 0.5))
                 .collect(),
-            None => points
+            None => points.iter().map(|&p| self.distance_and_inside(p)).collect(),
+        }
+    }
+
+    /// For each of `points` (metres) inside the mesh its closest surface point, `None` for the
+    /// points outside; the inside tests carried along `pairs` as in
+    /// [`MeshQuery::distances_and_insides`]. Only the points inside are projected, and on a
+    /// closed mesh none outside its bounding box (nothing there is inside).
+    pub fn closest_points_inside(&self, points: &[[f32; 3]], pairs: &[(usize, usize)]) -> Vec<Option<[f32; 3]>> {
+        match self.windings_along(points, pairs) {
+            Some(w) => points
                 .iter()
-                .map(|&p| {
-                    let proj = project(p);
-                    (point(&proj), proj.is_inside)
-                })
+                .zip(w)
+                .map(|(&p, (w, _))| (w >= 0.5).then(|| self.closest_point(p).0))
                 .collect(),
+            None => {
+                let (lo, hi) = self.mesh.bounds();
+                points
+                    .iter()
+                    .map(|&p| {
+                        if (0..3).any(|k| p[k] < lo[k] || p[k] > hi[k]) {
+                            return None;
+                        }
+                        let proj = self.trimesh.project_local_point(Vector::new(p[0], p[1], p[2]), false);
+                        proj.is_inside.then_some([proj.point.x, proj.point.y, proj.point.z])
+                    })
+                    .collect()
+            }
         }
     }
 

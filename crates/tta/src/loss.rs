@@ -119,21 +119,27 @@ impl DepthTargets {
         }
         let edges = grasptta_geometry::topology::edge_pairs(faces);
         let rows: Vec<Vec<Vec<f32>>> = hand.detach().to_dtype(DType::F32)?.to_vec3()?;
-        let found: Vec<Vec<([f32; 3], bool)>> = rows
+        // Per vertex its closest surface point and 1 inside; a vertex outside is its own
+        // target with 0.
+        let found: Vec<Vec<([f32; 3], f32)>> = rows
             .par_iter()
             .enumerate()
             .map(|(i, row)| {
                 let s = shifts.map_or([0.0; 3], |s| s[i]);
                 let local: Vec<[f32; 3]> = row.iter().map(|p| [0, 1, 2].map(|k| p[k] - s[k])).collect();
-                let mut found = surface.closest_points_and_insides(&local, &edges);
-                for (c, _) in &mut found {
-                    *c = [0, 1, 2].map(|k| c[k] + s[k]);
-                }
-                found
+                surface
+                    .closest_points_inside(&local, &edges)
+                    .into_iter()
+                    .zip(row)
+                    .map(|(c, v)| match c {
+                        Some(c) => ([0, 1, 2].map(|k| c[k] + s[k]), 1.0),
+                        None => ([v[0], v[1], v[2]], 0.0),
+                    })
+                    .collect()
             })
             .collect();
         let closest: Vec<f32> = found.iter().flatten().flat_map(|(c, _)| *c).collect();
-        let inside: Vec<f32> = found.iter().flatten().map(|&(_, i)| f32::from(u8::from(i))).collect();
+        let inside: Vec<f32> = found.iter().flatten().map(|&(_, i)| i).collect();
         let dev = hand.device();
         Ok(DepthTargets {
             closest: Tensor::from_vec(closest, (b, v, 3), dev)?.to_dtype(hand.dtype())?,
@@ -243,13 +249,14 @@ mod tests {
                 for (v, &r) in radii.iter().enumerate() {
                     let in_wall = r > inner && r < outer;
                     assert_eq!(inside[b][v] == 1.0, in_wall, "{test:?}: radius {r}, row {b}");
-                    // The nearest sphere's point on the ray. The facets lie within 0.03 mm of
-                    // the sphere and their normals within π/48 of the ray, which moves the foot
-                    // sideways by up to tan(π/48) ≈ 0.07 of the distance.
-                    let target = if (r - inner).abs() < (outer - r).abs() {
-                        inner
-                    } else {
-                        outer
+                    // Inside, the nearest sphere's point on the ray: the facets lie within
+                    // 0.03 mm of the sphere and their normals within π/48 of the ray, which
+                    // moves the foot sideways by up to tan(π/48) ≈ 0.07 of the distance.
+                    // Outside, the vertex itself.
+                    let target = match in_wall {
+                        false => r,
+                        true if r - inner < outer - r => inner,
+                        true => outer,
                     };
                     let tolerance = 3e-5 + 0.07 * (r - target).abs();
                     for k in 0..3 {
