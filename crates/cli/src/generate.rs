@@ -463,8 +463,9 @@ pub fn run_object(
     let on_object = || format!("object '{}'", path.display());
     let prior = adapter.prior(points, k, seed).with_context(on_object)?;
     // L_depth's inside test and closest points, on the mesh where the networks see it.
-    let tta = adapter.config();
-    let surface = (tta.mode != Mode::None && tta.weights.lambda_depth > 0.0)
+    let surface = adapter
+        .config()
+        .needs_surface()
         .then(|| MeshQuery::new(&placed.mesh))
         .transpose()?;
     let prior_seconds = start.elapsed().as_secs_f64();

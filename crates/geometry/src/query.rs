@@ -289,14 +289,15 @@ impl MeshQuery {
                 .map(|(&p, (w, _))| (w >= 0.5).then(|| self.closest_point(p).0))
                 .collect(),
             None => {
-                let (lo, hi) = self.mesh.bounds();
+                let bounds = self.trimesh.local_aabb();
                 points
                     .iter()
                     .map(|&p| {
-                        if (0..3).any(|k| p[k] < lo[k] || p[k] > hi[k]) {
+                        let q = Vector::new(p[0], p[1], p[2]);
+                        if !bounds.contains_local_point(q) {
                             return None;
                         }
-                        let proj = self.trimesh.project_local_point(Vector::new(p[0], p[1], p[2]), false);
+                        let proj = self.trimesh.project_local_point(q, false);
                         proj.is_inside.then_some([proj.point.x, proj.point.y, proj.point.z])
                     })
                     .collect()

@@ -180,6 +180,11 @@ impl TtaConfig {
         }
     }
 
+    /// Whether the adaptation needs the object's mesh: L_depth tests hand vertices against it.
+    pub fn needs_surface(&self) -> bool {
+        self.mode != Mode::None && self.weights.lambda_depth > 0.0
+    }
+
     /// Refuses settings that cannot run.
     pub fn check(&self) -> std::result::Result<(), String> {
         let w = &self.weights;
@@ -412,7 +417,7 @@ impl<'a> Adapter<'a> {
     pub fn refine(&mut self, object: &ObjectPoints, surface: Option<&MeshQuery>, prior: Prior) -> Result<Adapted> {
         let Prior { before, z, mut rng } = prior;
         let k = before.batch();
-        if self.config.mode != Mode::None && self.config.weights.lambda_depth > 0.0 && surface.is_none() {
+        if self.config.needs_surface() && surface.is_none() {
             candle_core::bail!("λ_depth > 0 needs the object's mesh: pass its surface, or set λ_depth to 0");
         }
         let (after, losses, chosen) = match self.config.mode {
@@ -564,7 +569,7 @@ impl<'a> Adapter<'a> {
             .contact_map_with(branch, &hand.detach())?
             .normalised()?;
         let depth = match surface {
-            Some(s) if self.config.weights.lambda_depth > 0.0 => {
+            Some(s) if self.config.needs_surface() => {
                 Some(DepthTargets::new(s, hand, self.nets.layer.faces(), shifts)?)
             }
             _ => None,

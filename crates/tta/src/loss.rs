@@ -38,7 +38,7 @@ pub struct TtaWeights {
     /// mesh (d: the distance to its surface, the depth metric's), summed per sample, averaged
     /// over the batch. Not in the paper (0 there): L_penetr counts object points inside the
     /// hand, and a fingertip can sink into the object between them; the depth metric counts
-    /// hand vertices. Needs the mesh ([`depth_targets`]).
+    /// hand vertices. Needs the mesh ([`DepthTargets`]).
     #[serde(default)]
     pub lambda_depth: f64,
 }
