@@ -134,6 +134,11 @@ fn a_resumed_run_ends_with_the_weights_of_an_uninterrupted_one() {
     let (straight, resumed) = (tmp("straight"), tmp("resumed"));
     ok(&train(&straight, &["--epochs", "2"]));
     ok(&train(&resumed, &["--epochs", "1"]));
+    let epoch1 = tmp("epoch1_outputs");
+    std::fs::create_dir_all(&epoch1).unwrap();
+    for f in ["weights.safetensors", "config.json"] {
+        std::fs::copy(resumed.join(f), epoch1.join(f)).unwrap();
+    }
     // Without --resume an existing run is not overwritten.
     let again = train(&resumed, &["--epochs", "2"]);
     assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("--resume"));
@@ -167,6 +172,19 @@ fn a_resumed_run_ends_with_the_weights_of_an_uninterrupted_one() {
     // Different options are refused on resume.
     let other = train(&resumed, &["--epochs", "3", "--resume", "--lambda-h", "10"]);
     assert!(!other.status.success() && String::from_utf8_lossy(&other.stderr).contains("other options"));
+    // Killed after its last checkpoint but before its outputs: they are epoch 1's, and resuming
+    // the finished run brings them to the checkpoint's.
+    for f in ["weights.safetensors", "config.json"] {
+        std::fs::copy(epoch1.join(f), resumed.join(f)).unwrap();
+    }
+    ok(&train(&resumed, &["--epochs", "2", "--resume"]));
+    let b = tensors(&resumed.join("weights.safetensors"));
+    for (k, t) in &a {
+        assert_eq!(max_diff(t, &b[k]), 0.0, "{k} not restored from the checkpoint");
+    }
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(resumed.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["epochs_done"], 2);
 }
 
 #[test]

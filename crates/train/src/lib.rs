@@ -412,6 +412,11 @@ pub fn train(
     std::fs::create_dir_all(out).map_err(|e| TrainError::Invalid(format!("cannot create {}: {e}", out.display())))?;
     // A run killed while writing its checkpoint leaves the previous one and a temporary file.
     grasptta_geometry::io::remove_stale_temporaries(out);
+    // One killed after its checkpoint but before its outputs left them an epoch behind; a
+    // resumed run whose last epoch was that one would otherwise never rewrite them.
+    if state.epochs_done > 0 {
+        write_outputs(out, &state, &varmap)?;
+    }
     let ctx = Step {
         objective: options.objective.as_ref(),
         pose_noise: options.pose_noise,
