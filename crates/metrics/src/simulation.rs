@@ -11,9 +11,15 @@
 //!
 //! Contacts are recomputed every step (rapier's contact recycling, which keeps contacts until a
 //! pair has moved 5 cm, lowered the mean displacement of a test set of grasps from 1.0 to
-//! 0.6 cm), and speculative contacts reach [`SimulationConfig::contact_prediction_m`], more than
-//! the object can travel in one step, instead of rapier's 2 cm (which costs twice the time and
-//! changes nothing).
+//! 0.6 cm). Every hand triangle within the speculative-contact distance of a part of the object
+//! is a contact to generate and solve, so that distance sets the cost. It is chosen per step:
+//! twice the distance the object's fastest point travels in one step at its current velocity,
+//! plus gravity's share, and at least [`SimulationConfig::contact_prediction_m`] (2 mm). A
+//! shorter reach than the object's travel lets a thin part pass through the hand's triangles in
+//! one step (rapier's continuous collision detection does not sweep against triangle meshes);
+//! a fixed reach long enough for the fastest fall (1 cm, used until 2026-12-19) took 40 % more
+//! time on held objects, which barely move, and agreed with PyBullet no better (docs/metrics.md,
+//! "The simulation's contacts").
 //!
 //! The decomposition follows what PyBullet's V-HACD produces for the reference: a convex object
 //! is one hull, and every hull keeps at most 64 vertices (V-HACD's `maxNumVerticesPerCH`).
@@ -59,8 +65,8 @@ pub struct SimulationConfig {
     /// A closed object whose convex hull is larger than the object by less than this fraction of
     /// its volume is simulated as that one hull.
     pub convex_tolerance: f64,
-    /// Distance at which speculative contacts start, m: more than the object's largest travel in
-    /// one step (g·steps·dt² = 6 mm for the defaults).
+    /// Shortest distance at which speculative contacts start, m; a moving object's reach is
+    /// longer (see the module docs).
     pub contact_prediction_m: f32,
 }
 
@@ -80,7 +86,7 @@ impl Default for SimulationConfig {
             max_convex_hulls: 16,
             max_hull_vertices: 64,
             convex_tolerance: 0.0025,
-            contact_prediction_m: 0.01,
+            contact_prediction_m: 0.002,
         }
     }
 }
@@ -196,7 +202,6 @@ pub fn displacement_cm(object_shape: &SharedShape, hand: &Mesh, config: &Simulat
     world.integration_parameters.num_solver_iterations = 1;
     world.integration_parameters.num_internal_pgs_iterations = config.solver_iterations;
     world.integration_parameters.contact_recycling = false;
-    world.integration_parameters.normalized_prediction_distance = config.contact_prediction_m;
     let mut hand_box = None;
     if let Ok(hand_collider) = ColliderBuilder::trimesh(vectors(hand), hand.triangles.clone()) {
         let (_, collider) = world.insert(
@@ -214,8 +219,29 @@ pub fn displacement_cm(object_shape: &SharedShape, hand: &Mesh, config: &Simulat
     let (body, object) = world.insert(RigidBodyBuilder::dynamic(), object);
     let start = world.bodies[body].center_of_mass();
     let dt = config.dt;
+    // No point of the object is farther than this from its centre of mass.
+    let radius = {
+        let b = world.colliders[object].compute_aabb();
+        (0..8)
+            .map(|k| {
+                let corner = Vector::new(
+                    if k & 1 == 0 { b.mins.x } else { b.maxs.x },
+                    if k & 2 == 0 { b.mins.y } else { b.maxs.y },
+                    if k & 4 == 0 { b.mins.z } else { b.maxs.z },
+                );
+                (corner - start).length()
+            })
+            .fold(0.0, f32::max)
+    };
     let mut end = start;
     for step in 0..config.steps {
+        // Speculative contacts must reach as far as the object can move in this step, or it
+        // can pass through a thin part of the hand (the test below): twice its fastest point's
+        // travel at the current velocity, plus what gravity adds.
+        let b = &world.bodies[body];
+        let speed = b.linvel().length() + b.angvel().length() * radius;
+        let reach = 2.0 * speed * dt + world.gravity.length() * dt * dt;
+        world.integration_parameters.normalized_prediction_distance = reach.max(config.contact_prediction_m);
         world.step();
         end = world.bodies[body].center_of_mass();
         // Falling clear of the hand: untouched, and its remaining free fall (semi-implicit
@@ -342,6 +368,29 @@ mod tests {
         );
         let d = displacement_cm(&decompose(&object, &c), &hand, &c);
         assert!((0.9..1.2).contains(&d), "{d} cm");
+    }
+
+    #[test]
+    fn an_object_dropped_onto_a_plate_of_zero_thickness_stops_on_it() {
+        // A 1 mm thick square 4–5 cm above a "hand" of two triangles arrives at 0.9–1.0 m/s, about
+        // 4 mm per step: more than the shortest contact reach plus its thickness, so with that
+        // reach at every step some start heights let it pass through between two steps' contact
+        // checks (and read the free fall's 10.7 cm). Every height 0.1 mm apart must land.
+        let c = SimulationConfig::default();
+        let object = cuboid([-0.02, -0.02, -0.0005], [0.02, 0.02, 0.0005]);
+        let shape = decompose(&object, &c);
+        assert!(0.9 / 240.0 > c.contact_prediction_m + 0.001);
+        for k in 0..100 {
+            let drop = 0.04 + 0.0001 * k as f32;
+            let z = -0.0005 - drop;
+            let plate = Mesh {
+                vertices: vec![[-0.1, -0.1, z], [0.1, -0.1, z], [0.1, 0.1, z], [-0.1, 0.1, z]],
+                triangles: vec![[0, 1, 2], [0, 2, 3]],
+            };
+            let d = displacement_cm(&shape, &plate, &c);
+            let expected = 100.0 * drop as f64;
+            assert!((d - expected).abs() < 0.3, "dropped {expected:.2} cm: moved {d} cm");
+        }
     }
 
     #[test]
