@@ -26,7 +26,7 @@ pub struct ForwardArgs {
     /// the posterior mean of this hand is decoded (reconstruction) instead of a prior sample.
     #[arg(long)]
     hand: Option<PathBuf>,
-    /// GraspCVAE latents, [latent] or [B, latent]; default: drawn from N(0, I) with --seed.
+    /// GraspCVAE latents, `[latent]` or [B, latent]; default: drawn from N(0, I) with --seed.
     #[arg(long)]
     z: Option<PathBuf>,
     /// Seed of the prior latents.
@@ -36,7 +36,7 @@ pub struct ForwardArgs {
     /// default: the diagonal of each cloud's bounding box.
     #[arg(long)]
     scale: Option<f64>,
-    /// Output .npy (f32): [B, 61] parameters or [B, N] contact values; [61] / [N] for unbatched inputs.
+    /// Output .npy (f32): [B, 61] parameters or [B, N] contact values; `[61]` / `[N]` for unbatched inputs.
     #[arg(long)]
     out: PathBuf,
 }

@@ -1,6 +1,6 @@
 //! ObMan (Hasson et al. 2019) into a grasp set. The layout (SPEC "Data"): `ROOT/<split>/meta/
 //! <id>.pkl`, a pickled dict per sample with `verts_3d` [778, 3] (the hand, metres, render
-//! frame), `hand_pose` [45] (axis-angle finger pose, flat hand mean), `obj_path` (a ShapeNet
+//! frame), `hand_pose` `[45]` (axis-angle finger pose, flat hand mean), `obj_path` (a ShapeNet
 //! `model_normalized` path on the machine that made the data), `obj_scale` and
 //! `affine_transform` (the object's pose after scaling); `z`, `trans`, `pose`, `shape` are
 //! SMPL+H body values, not MANO's. The objects are ShapeNetCore.v2 meshes under `--shapenet`.

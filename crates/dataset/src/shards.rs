@@ -6,14 +6,14 @@
 //! | tensor | shape | dtype | meaning |
 //! |---|---|---|---|
 //! | `object_points` | [G, N, 3] | f32 | N area-weighted surface points of the object |
-//! | `object_scale` | [G] | f32 | the object's bounding-box diagonal, m |
-//! | `object_id` | [G] | i64 | index of the object in the manifest's `objects` (its mesh path) |
+//! | `object_scale` | `[G]` | f32 | the object's bounding-box diagonal, m |
+//! | `object_id` | `[G]` | i64 | index of the object in the manifest's `objects` (its mesh path) |
 //! | `mano_params` | [G, 61] | f32 | β 0:10, global_orient 10:13, 45 PCA coefficients 13:58 (flat hand mean), transl 58:61 |
 //! | `hand_vertices` | [G, 778, 3] | f32 | the hand those parameters give |
 //! | `contact_map` | [G, N] | f32 | the pseudo contact map Ω of the object points from those vertices |
-//! | `metric.<name>` | [G] | f32 | each numeric metric of `GraspMetrics` (`penetration_volume_surface_cm3`, …) |
-//! | `metric.contact` | [G] | u8 | 1 when in contact |
-//! | `metric.fingers` | [G] | u8 | bit i set when finger i (thumb .. pinky) touches |
+//! | `metric.<name>` | `[G]` | f32 | each numeric metric of `GraspMetrics` (`penetration_volume_surface_cm3`, …) |
+//! | `metric.contact` | `[G]` | u8 | 1 when in contact |
+//! | `metric.fingers` | `[G]` | u8 | bit i set when finger i (thumb .. pinky) touches |
 //!
 //! The manifest names the format and its version, the hand model (by the SHA-256 of its
 //! canonical file bytes), the generator's settings and seed, every object (mesh path relative to
@@ -71,18 +71,18 @@ pub(crate) fn invalid(file: &Path, reason: impl Into<String>) -> DataError {
 pub struct Grasp {
     /// Index into the manifest's objects.
     pub object_id: u32,
-    /// Object surface points, [N], metres.
+    /// Object surface points, `[N]`, metres.
     pub object_points: Vec<[f32; 3]>,
-    /// Outward unit normals of the object at those points, [N] — or empty: shards do not
+    /// Outward unit normals of the object at those points, `[N]` — or empty: shards do not
     /// store them; [`GraspSet::attach_normals`] takes them from the object's mesh.
     pub object_normals: Vec<[f32; 3]>,
     /// Bounding-box diagonal of the object, metres.
     pub object_scale: f32,
     /// MANO parameters in the reference's 61-D layout.
     pub mano_params: [f32; PARAMS],
-    /// Hand vertices, [778], metres.
+    /// Hand vertices, `[778]`, metres.
     pub hand_vertices: Vec<[f32; 3]>,
-    /// Pseudo contact map of the object points, [N], in (0, 1].
+    /// Pseudo contact map of the object points, `[N]`, in (0, 1].
     pub contact_map: Vec<f32>,
     /// The grasp's metrics.
     pub metrics: GraspMetrics,

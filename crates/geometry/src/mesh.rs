@@ -49,9 +49,9 @@ fn file_suffix(file: &Option<PathBuf>) -> String {
 /// seen from outside.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mesh {
-    /// Vertex positions, [V][3], metres.
+    /// Vertex positions, [V, 3], metres.
     pub vertices: Vec<[f32; 3]>,
-    /// Triangles as vertex indices, [F][3].
+    /// Triangles as vertex indices, [F, 3].
     pub triangles: Vec<[u32; 3]>,
 }
 

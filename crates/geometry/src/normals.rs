@@ -24,7 +24,7 @@ fn normalize(a: [f32; 3]) -> [f32; 3] {
     }
 }
 
-/// Unnormalised face normals, [F][3]: the cross product of two edges, whose length is twice
+/// Unnormalised face normals, [F, 3]: the cross product of two edges, whose length is twice
 /// the triangle's area (so sums of them are area-weighted).
 pub fn face_area_normals(mesh: &Mesh) -> Vec<[f32; 3]> {
     mesh.triangles
@@ -36,12 +36,12 @@ pub fn face_area_normals(mesh: &Mesh) -> Vec<[f32; 3]> {
         .collect()
 }
 
-/// Unit face normals, [F][3] (zero for degenerate triangles).
+/// Unit face normals, [F, 3] (zero for degenerate triangles).
 pub fn face_normals(mesh: &Mesh) -> Vec<[f32; 3]> {
     face_area_normals(mesh).into_iter().map(normalize).collect()
 }
 
-/// Unit vertex normals, [V][3]: the area-weighted mean of the adjacent face normals (zero for
+/// Unit vertex normals, [V, 3]: the area-weighted mean of the adjacent face normals (zero for
 /// isolated vertices). This is the normal SPEC's interior test uses.
 pub fn vertex_normals(mesh: &Mesh) -> Vec<[f32; 3]> {
     let mut acc = vec![[0.0f32; 3]; mesh.vertices.len()];

@@ -5,7 +5,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::Mesh;
 
-/// Points on a mesh's surface, [N][3] metres, with the triangle each lies on.
+/// Points on a mesh's surface, [N, 3] metres, with the triangle each lies on.
 pub struct SurfaceSample {
     /// Sampled points.
     pub points: Vec<[f32; 3]>,

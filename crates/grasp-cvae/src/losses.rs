@@ -93,7 +93,7 @@ pub fn penetration_loss(d: &HandObjectDistances, form: Penetration) -> Result<Te
     penetration_per_sample(d, form)?.sum_all()? / b
 }
 
-/// L_penetr of each sample, [B], m² ([`penetration_loss`] is their mean).
+/// L_penetr of each sample, `[B]`, m² ([`penetration_loss`] is their mean).
 pub fn penetration_per_sample(d: &HandObjectDistances, form: Penetration) -> Result<Tensor> {
     let per_sample = (&d.sq * &d.inside)?.sum(1)?;
     match form {
@@ -132,7 +132,7 @@ pub fn hand_centric_loss(d: &HandObjectDistances, form: HandCentric) -> Result<T
     hand_centric_per_sample(d, form)?.sum_all()? / b
 }
 
-/// Each sample's share of L_H, [B], m² ([`hand_centric_loss`] is their mean). In the
+/// Each sample's share of L_H, `[B]`, m² ([`hand_centric_loss`] is their mean). In the
 /// reference form the count that normalises it is the whole batch's, as in the released script.
 pub fn hand_centric_per_sample(d: &HandObjectDistances, form: HandCentric) -> Result<Tensor> {
     match form {
@@ -176,7 +176,7 @@ pub fn object_distance_loss(pred_sq: &Tensor, gt_sq: &Tensor) -> Result<Tensor> 
 
 /// L_depth of each sample: Σ over hand vertices v inside the object of |v − p|², p the nearest
 /// object point of v, from `object` [B, N, 3], its outward unit `normals` [B, N, 3] and `hand`
-/// [B, V, 3] (metres) → [B], m². v is inside when (v − p)·n_p < 0: L_penetr's interior test
+/// [B, V, 3] (metres) → `[B]`, m². v is inside when (v − p)·n_p < 0: L_penetr's interior test
 /// with hand and object exchanged. The mask has no gradient; the distance has, in the hand.
 pub fn depth_per_sample(object: &Tensor, normals: &Tensor, hand: &Tensor) -> Result<Tensor> {
     let object = object.detach();
@@ -196,7 +196,7 @@ pub fn depth_per_sample(object: &Tensor, normals: &Tensor, hand: &Tensor) -> Res
 pub const TOUCH_QUADRATIC_M: f64 = 0.01;
 
 /// L_touch of each sample from `sq` [B, N] (m², object points to their nearest hand vertex) →
-/// [B], m²: with e = max(0, g_b − `allowed_m`), g_b = √(min_p D_b(p)), it is e² up to
+/// `[B]`, m²: with e = max(0, g_b − `allowed_m`), g_b = √(min_p D_b(p)), it is e² up to
 /// e = δ = [`TOUCH_QUADRATIC_M`] and δ·(2e − δ) beyond (the Huber form: value and slope
 /// continuous). Zero for a hand that touches or penetrates, a pull along the closest pair for
 /// one that is away.

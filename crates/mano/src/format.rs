@@ -13,10 +13,10 @@
 //! | `weights` | F64 | [V, 16] | skinning weights |
 //! | `kintree_table` | I64 | [2, 16] | row 0 parents (root 4294967295, as MANO), row 1 joint ids |
 //! | `hands_components` | F64 | [45, 45] | PCA pose basis, one component per row |
-//! | `hands_mean` | F64 | [45] | mean pose, axis-angle radians |
-//! | `fingertips` | U32 | [5] | fingertip vertices: thumb, index, middle, ring, pinky |
-//! | `region.<name>` | U32 | [n] | contact-prior regions: thumb, index, middle, ring, pinky, palm |
-//! | `finger.<name>` | U32 | [n] | finger vertex sets: thumb, index, middle, ring, pinky |
+//! | `hands_mean` | F64 | `[45]` | mean pose, axis-angle radians |
+//! | `fingertips` | U32 | `[5]` | fingertip vertices: thumb, index, middle, ring, pinky |
+//! | `region.<name>` | U32 | `[n]` | contact-prior regions: thumb, index, middle, ring, pinky, palm |
+//! | `finger.<name>` | U32 | `[n]` | finger vertex sets: thumb, index, middle, ring, pinky |
 //!
 //! Metadata (string map): `format` = `grasptta-mano`, `format_version` = `1`, `name`, `side`
 //! (`right`/`left`), `source`, `licence`.

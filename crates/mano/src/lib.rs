@@ -2,7 +2,7 @@
 //!
 //! - [`ManoModel`]: the model's arrays (template, blend shapes, regressor, weights, PCA basis,
 //!   regions), whichever file they came from.
-//! - [`format`]: the native safetensors file (documented there for other tools).
+//! - [`format`](mod@format): the native safetensors file (documented there for other tools).
 //! - [`pickle`] and [`import`]: the licensed `MANO_RIGHT.pkl` / `MANO_LEFT.pkl` read in pure Rust.
 //! - [`ManoLayer`]: the differentiable forward model in candle, batched, CPU or CUDA, f32 or f64.
 //! - [`procedural`]: the license-free default right hand, built deterministically.

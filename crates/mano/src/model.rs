@@ -69,11 +69,11 @@ pub struct ManoModel {
     pub j_regressor: Vec<f64>,
     /// Skinning weights, [V, 16]; each row sums to one.
     pub weights: Vec<f64>,
-    /// Parent of each joint, [16]; -1 for the root.
+    /// Parent of each joint, `[16]`; -1 for the root.
     pub parents: [i64; NUM_JOINTS],
     /// PCA pose basis, [45, 45], row i is component i in axis-angle space (not orthonormal).
     pub hands_components: Vec<f64>,
-    /// Mean hand pose, [45], axis-angle, radians.
+    /// Mean hand pose, `[45]`, axis-angle, radians.
     pub hands_mean: Vec<f64>,
     /// Fingertip vertex ids in the order of [`FINGER_NAMES`].
     pub fingertips: [u32; 5],

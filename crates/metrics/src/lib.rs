@@ -175,7 +175,7 @@ fn check_surface(mesh: &Mesh, what: &str) -> Result<(), GeometryError> {
 /// Penetration volume two ways (SPEC): `surface` counts the object's surface voxels whose centre
 /// is inside the hand (the reference's number, an underestimate); `solid` is the volume of the
 /// filled object inside the filled hand, from voxels at the pitch refined near either surface
-/// (see [`SolidGrid`]).
+/// (the private `SolidGrid`).
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct PenetrationVolume {
     /// Surface-voxel volume, cm³.

@@ -168,9 +168,9 @@ impl Stn3d {
 /// What the encoder returns.
 #[derive(Debug, Clone)]
 pub struct PointFeatures {
-    /// Global feature (max over points of the last layer, no ReLU), [B, widths[2]].
+    /// Global feature (max over points of the last layer, no ReLU), [B, widths\[2\]].
     pub global: Tensor,
-    /// Per-point feature after the first layer, [B, N, widths[0]].
+    /// Per-point feature after the first layer, [B, N, widths\[0\]].
     pub local: Tensor,
 }
 

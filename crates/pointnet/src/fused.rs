@@ -1,5 +1,5 @@
 //! Fused CPU operations (f32) with hand-written backward passes: a whole dense layer with its
-//! BatchNorm and ReLU ([`DenseOp`]), BatchNorm alone ([`BnTrain`]), the last PointNet layer
+//! BatchNorm and ReLU ([`DenseOp`]), BatchNorm alone (`BnTrain`), the last PointNet layer
 //! with its max-pool over points ([`DenseMax`]) and the reference ContactNet's fused rows with
 //! `bnfuse` ([`FuseRows`]).
 //!
@@ -419,7 +419,7 @@ impl CustomOp3 for DenseOp {
 }
 
 /// The reference ContactNet's fused rows as one operation: for object point n of cloud b,
-/// z[b, n] = [u_o[n]·g_o[b] + u_h[n]·g_h[b] ; L[b, n]] and y[b, n] = ReLU(a[n]·z[b, n] + c[n]),
+/// z[b, n] = [u_o\[n\]·g_o\[b\] + u_h\[n\]·g_h\[b\] ; L[b, n]] and y[b, n] = ReLU(a\[n\]·z[b, n] + c\[n\]),
 /// where `g` [B, 2, G] holds the two global features, `l` [B, N, L] the local features mixed
 /// across the points axis and `coef` [4, N] the rows u_o, u_h (the fuse weights' row sums), a, c.
 /// In evaluation (a, c) folds `bnfuse` and the fuse bias; with `batch_norm` (training)

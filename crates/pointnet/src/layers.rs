@@ -49,7 +49,7 @@ impl Dense {
         &self.weight
     }
 
-    /// Bias, [out].
+    /// Bias, `[out]`.
     pub fn bias(&self) -> &Tensor {
         &self.bias
     }
@@ -145,7 +145,7 @@ impl Dense {
     }
 }
 
-/// x·wᵀ (+ b) over the last axis of `x` [.., in], `w` [out, in], `b` [out].
+/// x·wᵀ (+ b) over the last axis of `x` [.., in], `w` [out, in], `b` `[out]`.
 pub fn linear_map(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
     let dims = x.dims().to_vec();
     let rows: usize = dims[..dims.len() - 1].iter().product();
@@ -188,7 +188,7 @@ impl BatchNorm {
         })
     }
 
-    /// Per-channel scale s = γ/√(σ²_run + ε) and shift t = β − μ_run·s of evaluation mode, [C] each.
+    /// Per-channel scale s = γ/√(σ²_run + ε) and shift t = β − μ_run·s of evaluation mode, `[C]` each.
     pub fn scale_shift(&self) -> Result<(Tensor, Tensor)> {
         let s = (&self.weight / (self.running_var.as_tensor() + self.eps)?.sqrt()?)?;
         let t = (&self.bias - (self.running_mean.as_tensor() * &s)?)?;
@@ -201,7 +201,7 @@ impl BatchNorm {
     }
 
     /// The coefficients p = [a; c] ([2, C]) with which the fused CPU operations apply this
-    /// BatchNorm to z = x·Wᵀ of a dense map whose `bias` [C] is left out of z: in training
+    /// BatchNorm to z = x·Wᵀ of a dense map whose `bias` `[C]` is left out of z: in training
     /// [γ; β] (the operation normalises z with its batch statistics; the bias would only shift
     /// the batch mean, which BatchNorm removes), in evaluation the fold a = s, c = s·b + t.
     pub fn coefficients(&self, bias: &Tensor, train: bool) -> Result<Tensor> {
@@ -213,7 +213,7 @@ impl BatchNorm {
     }
 
     /// Moves the running statistics towards the batch statistics a fused training-mode
-    /// operation computed over `rows` values per channel; `bias` [C] is the dense map's bias
+    /// operation computed over `rows` values per channel; `bias` `[C]` is the dense map's bias
     /// that was left out of them (it shifts the mean).
     pub fn record_batch(&self, stats: crate::fused::StatsHandle, bias: &Tensor, rows: usize) -> Result<()> {
         let (mean, var) = stats.batch_stats().expect("a training-mode forward pass ran");
@@ -232,7 +232,7 @@ impl BatchNorm {
     }
 
     /// Training mode on `x` [.., C], followed by a ReLU when `relu`; the running mean records
-    /// the batch mean plus `shift` [C] (the bias of a preceding dense map left out of `x`).
+    /// the batch mean plus `shift` `[C]` (the bias of a preceding dense map left out of `x`).
     pub fn train_shifted(&self, x: &Tensor, shift: Option<&Tensor>, relu: bool) -> Result<Tensor> {
         let dims = x.dims().to_vec();
         let c = dims[dims.len() - 1];

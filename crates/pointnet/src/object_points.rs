@@ -100,14 +100,14 @@ impl ObjectFrame {
 pub struct PlacedObject {
     /// The mesh in the networks' frame, metres.
     pub mesh: Mesh,
-    /// Its sampled points and scale, [1, N, 3] and [1].
+    /// Its sampled points and scale, [1, N, 3] and `[1]`.
     pub points: ObjectPoints,
     /// The motion from the mesh's own frame into the networks' (its inverse brings hands back).
     pub motion: RigidMotion,
 }
 
 /// Object point clouds: xyz [B, N, 3] in metres in the frame the networks see, and each
-/// object's scale [B] (its bounding-box diagonal, metres), the object encoder's 4th channel.
+/// object's scale `[B]` (its bounding-box diagonal, metres), the object encoder's 4th channel.
 #[derive(Debug, Clone)]
 pub struct ObjectPoints {
     xyz: Tensor,
@@ -115,7 +115,7 @@ pub struct ObjectPoints {
 }
 
 impl ObjectPoints {
-    /// Checks `xyz` [B, N, 3] and `scale` [B] (same dtype and device, N ≥ 1).
+    /// Checks `xyz` [B, N, 3] and `scale` `[B]` (same dtype and device, N ≥ 1).
     pub fn new(xyz: Tensor, scale: Tensor) -> Result<Self> {
         let (b, n, c) = xyz.dims3()?;
         if c != 3 || n == 0 {
@@ -151,7 +151,7 @@ impl ObjectPoints {
         &self.xyz
     }
 
-    /// Object scales, [B], metres.
+    /// Object scales, `[B]`, metres.
     pub fn scale(&self) -> &Tensor {
         &self.scale
     }
@@ -239,7 +239,7 @@ impl ContactMap {
     }
 }
 
-/// The bounding-box diagonal of each cloud `points` [B, N, 3] → [B], metres.
+/// The bounding-box diagonal of each cloud `points` [B, N, 3] → `[B]`, metres.
 pub fn bounding_box_diagonal(points: &Tensor) -> Result<Tensor> {
     (points.max(1)? - points.min(1)?)?.sqr()?.sum(1)?.sqrt()
 }

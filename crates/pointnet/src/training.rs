@@ -14,7 +14,7 @@ use crate::checkpoint::CheckpointError;
 pub struct GraspBatch {
     /// Object surface points, [B, N, 3].
     pub object: Tensor,
-    /// Object bounding-box diagonals, [B], metres.
+    /// Object bounding-box diagonals, `[B]`, metres.
     pub scale: Tensor,
     /// Ground-truth hand vertices, [B, 778, 3].
     pub hand: Tensor,

@@ -88,7 +88,7 @@ pub struct TtaLoss {
     pub touch: Tensor,
     /// L_depth, unweighted, m² (zero when λ_depth is 0: it is then not computed).
     pub depth: Tensor,
-    /// Each sample's weighted sum, [B], without gradient (`total` is their mean).
+    /// Each sample's weighted sum, `[B]`, without gradient (`total` is their mean).
     pub per_sample: Tensor,
 }
 

@@ -14,7 +14,7 @@
 //! - `posedirs` are zero: the hand has no pose correctives.
 //! - 45 PCA pose components and the mean come from [`poses::sample_postures`] (2000 postures
 //!   around ten grasp types of Feix et al.'s taxonomy), whitened: row i = √λ_i · e_i.
-//! - Regions and finger sets mean what they mean on MANO (see [`rig::regions`]).
+//! - Regions and finger sets mean what they mean on MANO (see `rig::regions`).
 //!
 //! [`build`] is deterministic; `data/hands/procedural_right.safetensors` is its output.
 
