@@ -220,19 +220,12 @@ pub fn displacement_cm(object_shape: &SharedShape, hand: &Mesh, config: &Simulat
     let start = world.bodies[body].center_of_mass();
     let dt = config.dt;
     // No point of the object is farther than this from its centre of mass.
-    let radius = {
-        let b = world.colliders[object].compute_aabb();
-        (0..8)
-            .map(|k| {
-                let corner = Vector::new(
-                    if k & 1 == 0 { b.mins.x } else { b.maxs.x },
-                    if k & 2 == 0 { b.mins.y } else { b.maxs.y },
-                    if k & 4 == 0 { b.mins.z } else { b.maxs.z },
-                );
-                (corner - start).length()
-            })
-            .fold(0.0, f32::max)
-    };
+    let radius = world.colliders[object]
+        .compute_aabb()
+        .vertices()
+        .iter()
+        .map(|&corner| (corner - start).length())
+        .fold(0.0, f32::max);
     let mut end = start;
     for step in 0..config.steps {
         // Speculative contacts must reach as far as the object can move in this step, or it
