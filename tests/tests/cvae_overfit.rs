@@ -38,6 +38,12 @@ struct Handful {
 }
 
 fn handful(frame: ObjectFrame, k: usize) -> Handful {
+    handful_with(frame, k, grasptta_mano::reference_layout::LEN, 3)
+}
+
+/// [`handful`] with a decoder of `params` outputs (61: axis-angle, 64: 6-D rotation) and a
+/// hand encoder of `hand_channels` (3, or 6 with the vertex template).
+fn handful_with(frame: ObjectFrame, k: usize, params: usize, hand_channels: usize) -> Handful {
     let dev = Device::Cpu;
     let model = grasptta_mano::format::load_hand(None).unwrap();
     let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &dev).unwrap();
@@ -53,15 +59,22 @@ fn handful(frame: ObjectFrame, k: usize) -> Handful {
     let batch = to_batch(&grasps, &(0..k).collect::<Vec<_>>(), n, &dev).unwrap();
     let config = CvaeConfig {
         object: small(4),
-        hand: small(3),
+        hand: PointNetConfig {
+            channels: hand_channels,
+            ..small(3)
+        },
         encoder: vec![128],
         latent: 16,
         decoder: vec![256, 256],
-        params: 61,
+        params,
     };
     let vars = VarMap::new();
     let net = GraspCvae::new(VarBuilder::from_varmap(&vars, DType::F32, &dev), &config).unwrap();
     seeded_init(&vars, 0).unwrap();
+    if hand_channels == 6 {
+        let template = Tensor::from_slice(&model.v_template, (model.num_vertices(), 3), &dev).unwrap();
+        GraspCvae::set_vertex_template(&vars, &template).unwrap();
+    }
     let prior = model.contact_prior_vertices();
     Handful {
         layer,
@@ -87,8 +100,13 @@ impl Handful {
 /// training grasps after `steps` Adam steps (lr 1e-3, the last third 2.5e-4) on them with
 /// `objective`, in `frame`.
 fn overfit(objective: &CvaeObjective, frame: ObjectFrame, k: usize, steps: usize) -> (f64, f64) {
+    overfit_with(objective, frame, k, steps, grasptta_mano::reference_layout::LEN)
+}
+
+/// [`overfit`] with a decoder of `params` outputs.
+fn overfit_with(objective: &CvaeObjective, frame: ObjectFrame, k: usize, steps: usize, params: usize) -> (f64, f64) {
     let dev = Device::Cpu;
-    let h = handful(frame, k);
+    let h = handful_with(frame, k, params, 3);
     let latent = h.net.config().latent;
     let mut adam = Adam::new(&h.vars, 1e-3, |_| true).unwrap();
     let trainer = h.trainer(objective);
@@ -113,7 +131,8 @@ fn overfit(objective: &CvaeObjective, frame: ObjectFrame, k: usize, steps: usize
     let hand = trainer.hand_of(&out.params).unwrap();
     let per_vertex = (hand - &batch.hand).unwrap().sqr().unwrap().sum(2).unwrap();
     let rms = per_vertex.mean_all().unwrap().to_scalar::<f32>().unwrap().sqrt() as f64 * 100.0;
-    let (_, rot) = placement_errors(&out.params, &batch.params).unwrap();
+    let reference = h.net.hand_params(&out.params).unwrap().to_reference_vector().unwrap();
+    let (_, rot) = placement_errors(&reference, &batch.params).unwrap();
     (rms, rot)
 }
 
@@ -167,4 +186,152 @@ fn the_prior_term_is_the_penetration_and_contact_of_the_grasps_the_prior_decodes
         (added - expected).abs() <= 1e-4 * expected,
         "the term added {added}, expected {expected}"
     );
+}
+
+#[test]
+fn a_six_d_rotation_output_is_learnt_from_the_vertices_alone() {
+    // The paper's λ_θ = 0.1, where the vertex term has to find the global rotation. Through
+    // axis-angle the same network and steps stop at a compromise: 1.88 cm and 25° (the test
+    // above's comment); the 6-D form has no jump at π to straddle: 0.56 cm and 3.1°.
+    let d = CvaeObjective::default();
+    let objective = CvaeObjective {
+        losses: LossSet::Base,
+        lambda_kld: d.lambda_kld / 10.0,
+        lambda_theta: 0.1,
+        ..d
+    };
+    let six_d = grasptta_grasp_cvae::model::six_d_layout::LEN;
+    let (cm, deg) = overfit_with(&objective, ObjectFrame::Canonical, 8, 600, six_d);
+    eprintln!("6-D rotation, λ_θ 0.1, 8 grasps, 600 steps: {cm:.2} cm per vertex, rotation {deg:.1}°");
+    assert!(
+        cm < 1.0 && deg < 5.0,
+        "reconstruction {cm:.2} cm per vertex, rotation {deg:.1}°"
+    );
+}
+
+#[test]
+fn a_six_d_networks_hands_keep_their_shape_in_the_reference_layout() {
+    // Generation writes the reference's 61-D vectors (axis-angle, converted outside the
+    // graph); they must pose the hands the 6-D outputs posed, for rotations of any angle.
+    let h = handful_with(
+        ObjectFrame::Canonical,
+        2,
+        grasptta_grasp_cvae::model::six_d_layout::LEN,
+        3,
+    );
+    let dev = Device::Cpu;
+    let outputs = (Tensor::randn(0f32, 1.0, (64, 64), &dev).unwrap() * 0.5).unwrap();
+    let params = h.net.hand_params(&outputs).unwrap();
+    let reference = params.to_reference_vector().unwrap();
+    let direct = h.layer.forward(&params).unwrap().vertices;
+    let via = h
+        .layer
+        .forward(&grasptta_mano::ManoParams::from_reference_vector(&reference).unwrap())
+        .unwrap()
+        .vertices;
+    let worst: f32 = (direct - via)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar()
+        .unwrap();
+    assert!(worst < 1e-5, "{worst} m");
+}
+
+#[test]
+fn axis_angle_weights_start_a_six_d_network_with_the_same_hands_at_the_identity_rotation() {
+    let aa = handful(ObjectFrame::Canonical, 4);
+    let mut tensors: std::collections::HashMap<String, Tensor> = aa
+        .vars
+        .data()
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().copy().unwrap()))
+        .collect();
+    grasptta_grasp_cvae::axis_angle_to_six_d(&mut tensors).unwrap();
+    let six = handful_with(
+        ObjectFrame::Canonical,
+        4,
+        grasptta_grasp_cvae::model::six_d_layout::LEN,
+        3,
+    );
+    for (name, var) in six.vars.data().lock().unwrap().iter() {
+        var.set(&tensors[name]).unwrap();
+    }
+    let dev = Device::Cpu;
+    let z = prior_latents(4, aa.net.config().latent, 7, &dev).unwrap();
+    let objects = aa.batch.object_points().unwrap();
+    let a = aa.net.sample(&objects, &z).unwrap();
+    let b = six.net.sample(&objects, &z).unwrap();
+    let diff =
+        |x: &Tensor, y: &Tensor| -> f32 { (x - y).unwrap().abs().unwrap().max_all().unwrap().to_scalar().unwrap() };
+    assert!(diff(&a.betas, &b.betas) < 1e-6);
+    assert!(diff(&a.hand_pose, &b.hand_pose) < 1e-6);
+    assert!(diff(&a.transl, &b.transl) < 1e-6);
+    let identity = Tensor::new(&[[1f32, 0., 0., 0., 1., 0., 0., 0., 1.]], &dev)
+        .unwrap()
+        .repeat((4, 1))
+        .unwrap();
+    assert!(diff(&b.global_orient, &identity) < 1e-6);
+    // The axis-angle network's rotations were not the identity: the rows did move.
+    assert!(diff(&a.global_orient, &Tensor::zeros((4, 3), DType::F32, &dev).unwrap()) > 1e-3);
+}
+
+#[test]
+fn only_a_hand_encoder_with_the_vertex_template_knows_which_vertex_is_which() {
+    // PointNet is blind to the order of its points: shuffling the hand's vertices leaves the
+    // bare encoder's posterior as it was, and changes the template-reading one's.
+    let dev = Device::Cpu;
+    let mut order: Vec<u32> = (0..778).collect();
+    order.reverse();
+    let order = Tensor::new(order.as_slice(), &dev).unwrap();
+    for channels in [3, 6] {
+        let h = handful_with(
+            ObjectFrame::Canonical,
+            2,
+            grasptta_mano::reference_layout::LEN,
+            channels,
+        );
+        let f_o = h.net.object_feature(&h.batch.object_points().unwrap(), false).unwrap();
+        let mu = |hand: &Tensor| h.net.encode(hand, &f_o, false).unwrap().0;
+        let shuffled = h.batch.hand.index_select(&order, 1).unwrap();
+        let d: f32 = (mu(&h.batch.hand) - mu(&shuffled))
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        // Untrained and in evaluation mode the features are small: 7e-4 with the template.
+        if channels == 3 {
+            assert!(d < 1e-6, "bare encoder moved by {d}");
+        } else {
+            assert!(d > 1e-4, "template encoder moved by only {d}");
+        }
+    }
+    // The template is not trained.
+    let h = handful_with(ObjectFrame::Canonical, 4, grasptta_mano::reference_layout::LEN, 6);
+    let template = || {
+        let data = h.vars.data().lock().unwrap();
+        data[grasptta_grasp_cvae::VERTEX_TEMPLATE].as_tensor().copy().unwrap()
+    };
+    let before = template();
+    let objective = CvaeObjective::default();
+    let mut adam = Adam::new(&h.vars, 1e-2, |_| true).unwrap();
+    let eps = prior_latents(4, h.net.config().latent, 0, &dev).unwrap();
+    adam.backward_step(&h.trainer(&objective).losses(&h.batch, &eps, true).unwrap().total)
+        .unwrap();
+    let moved: f32 = (template() - before)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar()
+        .unwrap();
+    assert_eq!(moved, 0.0);
 }

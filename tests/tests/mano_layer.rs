@@ -208,6 +208,12 @@ fn global_rotation_is_rigid_about_the_wrist() {
         .unwrap();
     assert!(max_abs_diff(&b.vertices, &expect) < 1e-12);
     assert!(max_abs_diff(&b.joints.narrow(1, 0, 1).unwrap(), &wrist) < 1e-12);
+    // The same rotation given as a matrix poses the same hand, and converts back to r.
+    let mut as_matrix = base.clone();
+    as_matrix.global_orient = Tensor::from_slice(&m, (1, 9), &dev).unwrap();
+    let c = layer.forward(&as_matrix).unwrap();
+    assert!(max_abs_diff(&c.vertices, &expect) < 1e-12);
+    assert!(max_abs_diff(&as_matrix.axis_angle().unwrap(), &rotated.global_orient) < 1e-12);
 }
 
 #[test]

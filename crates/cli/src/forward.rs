@@ -168,7 +168,8 @@ pub fn run(args: ForwardArgs) -> Result<()> {
             }
             (None, None) => prior_latents(b, net.config().latent, args.seed, &dev)?,
         };
-        net.decode(&z, &f_o)?
+        // The reference layout whatever the network's rotation output.
+        net.hand_params(&net.decode(&z, &f_o)?)?.to_reference_vector()?
     } else {
         let (net, _) = ContactNet::from_checkpoint(&ckpt, &dev)?;
         let cfg = net.config();

@@ -9,6 +9,7 @@ use grasptta_contactnet::Variant;
 use grasptta_dataset::shards::HandRef;
 use grasptta_grasp_cvae::losses::Penetration;
 use grasptta_grasp_cvae::train::{CvaeObjective, LossSet};
+use grasptta_grasp_cvae::CvaeConfig;
 use grasptta_mano::ManoModel;
 use grasptta_pointnet::training::Schedule;
 use grasptta_pointnet::ObjectFrame;
@@ -109,6 +110,14 @@ pub struct TrainArgs {
     /// object exceeds 2 mm (ours; default 0): it keeps the depth term from lifting them off.
     #[arg(long)]
     lambda_prior_touch: Option<f64>,
+    /// GraspCVAE: the decoder's global rotation, `axis-angle` (the reference's 61 outputs) or
+    /// `6d` (64 outputs: the continuous 6-D form, which has no jump at π).
+    #[arg(long, value_parser = ["axis-angle", "6d"])]
+    rotation: Option<String>,
+    /// GraspCVAE: the hand encoder reads each vertex with its rest position (6 channels), so
+    /// that it knows which vertex is which, instead of the reference's bare point set.
+    #[arg(long)]
+    vertex_ids: bool,
     /// ContactNet: paper, reference, object-only or global-only (preset: default paper, reference reference).
     #[arg(long)]
     variant: Option<String>,
@@ -119,6 +128,8 @@ pub struct TrainArgs {
     frame: String,
     /// Start from these weights (weights.safetensors of an earlier run of the same network and
     /// --frame) instead of the seeded initialisation: the second stage of a staged schedule.
+    /// Axis-angle GraspCVAE weights may start a `--rotation 6d` run (the rotation is learnt
+    /// anew from the identity; everything else is kept).
     #[arg(long)]
     init: Option<PathBuf>,
     /// ContactNet: standard deviation of Gaussian noise added to the 45 PCA pose coefficients
@@ -160,8 +171,19 @@ fn run_options(args: &TrainArgs, model: &ManoModel) -> Result<RunOptions> {
             },
             ..d
         };
-        (Some(preset.cvae), None, Some(objective))
+        let params = match args.rotation.as_deref().unwrap_or("axis-angle") {
+            "6d" => grasptta_grasp_cvae::model::six_d_layout::LEN,
+            _ => grasptta_mano::reference_layout::LEN,
+        };
+        let mut cvae = CvaeConfig { params, ..preset.cvae };
+        if args.vertex_ids {
+            cvae.hand.channels = 6;
+        }
+        (Some(cvae), None, Some(objective))
     } else {
+        if args.rotation.is_some() || args.vertex_ids {
+            bail!("--rotation and --vertex-ids are GraspCVAE options");
+        }
         let mut c = preset.contactnet;
         if let Some(v) = &args.variant {
             let variant = Variant::parse(v)

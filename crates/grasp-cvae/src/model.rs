@@ -6,7 +6,8 @@ use std::collections::HashMap;
 
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use grasptta_mano::ManoParams;
+use grasptta_mano::rodrigues::six_d_to_matrix;
+use grasptta_mano::{ManoParams, PoseSpace};
 use grasptta_pointnet::{Checkpoint, CheckpointError, Dense, ObjectPoints, PointNetConfig, PointNetEncoder};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
@@ -18,7 +19,9 @@ use serde::{Deserialize, Serialize};
 pub struct CvaeConfig {
     /// The object encoder (4 channels: xyz and the bounding-box diagonal).
     pub object: PointNetConfig,
-    /// The hand encoder (3 channels, the 778 hand vertices).
+    /// The hand encoder: 3 channels (the 778 hand vertices, as the reference) or 6 (each vertex
+    /// with its rest position, [`VERTEX_TEMPLATE`]: which vertex it is, which an unordered
+    /// point set otherwise hides and the hand's rotation depends on).
     pub hand: PointNetConfig,
     /// Hidden widths of the encoder MLP after its input concat(F_h, F_o) (reference 1024, 512, 256).
     pub encoder: Vec<usize>,
@@ -26,8 +29,56 @@ pub struct CvaeConfig {
     pub latent: usize,
     /// Hidden widths of the decoder MLP after its input concat(z, F_o) (reference 1024, 256).
     pub decoder: Vec<usize>,
-    /// Output size: the 61-D MANO vector.
+    /// Output size: 61 for the reference's MANO vector (axis-angle global rotation), 64 for
+    /// [`six_d_layout`] (the continuous 6-D rotation).
     pub params: usize,
+}
+
+/// Vertices of the MANO hand.
+const HAND_VERTICES: usize = 778;
+
+/// Name of the [V, 3] rest positions (metres, the hand model's template) that a 6-channel
+/// hand encoder reads beside each posed vertex. Stored with the weights, not trained.
+pub const VERTEX_TEMPLATE: &str = "hand_encoder.vertex_template";
+
+/// How the decoder's output gives the hand's global rotation, read from its width.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RotationOutput {
+    /// Axis-angle, in the reference's 61-D layout (`grasptta_mano::reference_layout`).
+    AxisAngle,
+    /// The 6-D representation (Zhou et al., CVPR 2019), in the 64-D [`six_d_layout`]. Axis-angle
+    /// jumps where the angle passes π, and MSE on it averages the two sides; the first weights'
+    /// validation rotation error was 101° for grasps with angles above 3 rad against 25–30°
+    /// below 2.5 (docs/training.md).
+    SixD,
+}
+
+/// The 64-D decoder output of a [`RotationOutput::SixD`] network: β, the rotation's 6-D form
+/// (added to the identity's, so that a zero output is no rotation), the 45 PCA pose
+/// coefficients (flat hand mean) and the translation (metres).
+pub mod six_d_layout {
+    use std::ops::Range;
+    /// Shape coefficients β.
+    pub const BETAS: Range<usize> = 0..10;
+    /// The global rotation's 6-D form, minus the identity's (1, 0, 0, 0, 1, 0).
+    pub const ROTATION: Range<usize> = 10..16;
+    /// 45 PCA pose coefficients.
+    pub const HAND_POSE: Range<usize> = 16..61;
+    /// Translation, metres.
+    pub const TRANSL: Range<usize> = 61..64;
+    /// Length of the vector.
+    pub const LEN: usize = 64;
+}
+
+impl CvaeConfig {
+    /// The rotation output its width implies; `None` for a width that is neither layout's.
+    pub fn rotation(&self) -> Option<RotationOutput> {
+        match self.params {
+            grasptta_mano::reference_layout::LEN => Some(RotationOutput::AxisAngle),
+            six_d_layout::LEN => Some(RotationOutput::SixD),
+            _ => None,
+        }
+    }
 }
 
 impl CvaeConfig {
@@ -83,7 +134,7 @@ impl CvaeConfig {
 /// What a training forward pass returns.
 #[derive(Debug, Clone)]
 pub struct CvaeOutput {
-    /// Decoded MANO parameters, [B, 61] (reference layout).
+    /// Decoder outputs, [B, params] (their hands: [`GraspCvae::hand_params`]).
     pub params: Tensor,
     /// Posterior mean, [B, latent].
     pub mu: Tensor,
@@ -104,6 +155,8 @@ pub struct GraspCvae {
     linear_means: Dense,
     linear_log_var: Dense,
     decoder: Vec<Dense>,
+    /// [V, 3] rest positions for a 6-channel hand encoder ([`VERTEX_TEMPLATE`]).
+    vertex_template: Option<Tensor>,
 }
 
 /// An MLP's dense layers `{prefix}.L{i}` from `input` through `widths`.
@@ -120,8 +173,14 @@ fn mlp(vb: &VarBuilder, input: usize, widths: &[usize]) -> Result<Vec<Dense>> {
 impl GraspCvae {
     /// Builds the network under `vb` (empty prefix: the reference's key names).
     pub fn new(vb: VarBuilder, config: &CvaeConfig) -> Result<Self> {
-        if config.object.channels != 4 || config.hand.channels != 3 {
-            candle_core::bail!("GraspCVAE needs a 4-channel object encoder and a 3-channel hand encoder");
+        if config.object.channels != 4 || !matches!(config.hand.channels, 3 | 6) {
+            candle_core::bail!("GraspCVAE needs a 4-channel object encoder and a 3- or 6-channel hand encoder");
+        }
+        if config.rotation().is_none() {
+            candle_core::bail!(
+                "GraspCVAE outputs 61 (axis-angle) or 64 (6-D rotation) parameters, not {}",
+                config.params
+            );
         }
         let fo = config.object.global();
         let fh = config.hand.global();
@@ -136,6 +195,9 @@ impl GraspCvae {
             linear_means: Dense::linear(vb.pp("cvae.encoder.linear_means"), last, config.latent)?,
             linear_log_var: Dense::linear(vb.pp("cvae.encoder.linear_log_var"), last, config.latent)?,
             decoder: mlp(&vb.pp("cvae.decoder.MLP"), config.latent + fo, &dec_widths)?,
+            vertex_template: (config.hand.channels == 6)
+                .then(|| vb.get((HAND_VERTICES, 3), VERTEX_TEMPLATE))
+                .transpose()?,
         })
     }
 
@@ -150,6 +212,17 @@ impl GraspCvae {
             reason: "not a GraspCVAE checkpoint (no obj_encoder.*, hand_encoder.* and cvae.* tensors)".into(),
         })?;
         grasptta_pointnet::checkpoint::build(checkpoint, device, |vb| GraspCvae::new(vb, &config))
+    }
+
+    /// Sets the rest positions a 6-channel hand encoder reads (`template` [V, 3], metres: the
+    /// hand model's `v_template`) in `varmap`, the network's variables. A new network must be
+    /// given them before training; trained weights carry them.
+    pub fn set_vertex_template(varmap: &VarMap, template: &Tensor) -> Result<()> {
+        let data = varmap.data().lock().expect("VarMap lock");
+        match data.get(VERTEX_TEMPLATE) {
+            Some(var) => var.set(&template.to_dtype(var.dtype())?),
+            None => candle_core::bail!("this GraspCVAE's hand encoder reads no vertex template"),
+        }
     }
 
     /// Its widths.
@@ -178,7 +251,16 @@ impl GraspCvae {
     /// Posterior (μ, logσ²), [B, latent] each, of hand vertices `hand` [B, 778, 3] (metres,
     /// object frame) given the object feature `f_o` [B, global].
     pub fn encode(&self, hand: &Tensor, f_o: &Tensor, train: bool) -> Result<(Tensor, Tensor)> {
-        let f_h = self.hand_encoder.forward_t(hand, train)?.global;
+        let f_h = match &self.vertex_template {
+            Some(template) => {
+                let b = hand.dims()[0];
+                let template = template.unsqueeze(0)?.broadcast_as((b, HAND_VERTICES, 3))?;
+                self.hand_encoder
+                    .forward_t(&Tensor::cat(&[hand, &template], 2)?, train)?
+                    .global
+            }
+            None => self.hand_encoder.forward_t(hand, train)?.global,
+        };
         // Every encoder layer is followed by a ReLU.
         let mut x = Tensor::cat(&[&f_h, f_o], 1)?;
         for layer in &self.encoder {
@@ -187,8 +269,30 @@ impl GraspCvae {
         Ok((self.linear_means.forward(&x)?, self.linear_log_var.forward(&x)?))
     }
 
-    /// MANO parameters [B, 61] from latents `z` [B, latent] and the object feature `f_o`:
-    /// ReLU between the layers, none after the last.
+    /// The MANO parameters of decoder outputs `v` [B, params] (PCA-45, flat hand mean): for a
+    /// 6-D network the rotation comes as a matrix, differentiably.
+    pub fn hand_params(&self, v: &Tensor) -> Result<ManoParams> {
+        let params = match self.config.rotation() {
+            Some(RotationOutput::SixD) => {
+                use six_d_layout as l;
+                let part = |r: std::ops::Range<usize>| v.narrow(1, r.start, r.len());
+                let identity = Tensor::new(&[[1f32, 0., 0., 0., 1., 0.]], v.device())?.to_dtype(v.dtype())?;
+                let rotation = six_d_to_matrix(&part(l::ROTATION)?.broadcast_add(&identity)?)?;
+                ManoParams::new(
+                    part(l::BETAS)?,
+                    rotation,
+                    part(l::HAND_POSE)?,
+                    part(l::TRANSL)?,
+                    PoseSpace::Pca(45),
+                )
+            }
+            _ => ManoParams::from_reference_vector(v),
+        };
+        params.map_err(candle_core::Error::wrap)
+    }
+
+    /// Decoder outputs [B, params] from latents `z` [B, latent] and the object feature `f_o`
+    /// (their hands: [`GraspCvae::hand_params`]): ReLU between the layers, none after the last.
     pub fn decode(&self, z: &Tensor, f_o: &Tensor) -> Result<Tensor> {
         let mut x = Tensor::cat(&[z, f_o], 1)?;
         let last = self.decoder.len() - 1;
@@ -219,8 +323,36 @@ impl GraspCvae {
     /// `object` for latents `z` [B, latent] (see [`prior_latents`]).
     pub fn sample(&self, object: &ObjectPoints, z: &Tensor) -> Result<ManoParams> {
         let f_o = self.object_feature(object, false)?;
-        ManoParams::from_reference_vector(&self.decode(z, &f_o)?).map_err(candle_core::Error::wrap)
+        self.hand_params(&self.decode(z, &f_o)?)
     }
+}
+
+/// Rewrites the state dict of an axis-angle GraspCVAE (`tensors`, as read from its weights)
+/// into a 6-D one's: every layer is kept, and the decoder's output rows move from the 61-D
+/// layout to [`six_d_layout`] (β, pose and translation unchanged; the six rotation rows zero,
+/// i.e. the identity rotation, to be learnt by the run that starts from it). Starts a 6-D
+/// network from trained axis-angle weights without learning the object and hand features anew.
+pub fn axis_angle_to_six_d(tensors: &mut HashMap<String, Tensor>) -> Result<()> {
+    use grasptta_mano::reference_layout as l;
+    let config =
+        CvaeConfig::infer(tensors).ok_or_else(|| candle_core::Error::Msg("not a GraspCVAE state dict".into()))?;
+    if config.rotation() != Some(RotationOutput::AxisAngle) {
+        candle_core::bail!(
+            "the state dict's decoder has {} outputs, not the axis-angle 61",
+            config.params
+        );
+    }
+    let last = config.decoder.len();
+    for suffix in ["weight", "bias"] {
+        let name = format!("cvae.decoder.MLP.L{last}.{suffix}");
+        let t = &tensors[&name];
+        let rows = |r: std::ops::Range<usize>| t.narrow(0, r.start, r.len());
+        let rotation = rows(l::GLOBAL_ORIENT)?;
+        let zeros = Tensor::cat(&[&rotation.zeros_like()?, &rotation.zeros_like()?], 0)?;
+        let moved = Tensor::cat(&[&rows(l::BETAS)?, &zeros, &rows(l::HAND_POSE)?, &rows(l::TRANSL)?], 0)?;
+        tensors.insert(name, moved);
+    }
+    Ok(())
 }
 
 /// `b` latents of size `latent` drawn from N(0, I) with `seed`: [b, latent] f32. The same seed

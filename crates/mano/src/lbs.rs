@@ -122,7 +122,9 @@ pub mod reference_layout {
 pub struct ManoParams {
     /// Shape coefficients, [B, S].
     pub betas: Tensor,
-    /// Global rotation about the wrist joint, axis-angle, [B, 3].
+    /// Global rotation about the wrist joint: [B, 3] axis-angle (radians) or [B, 9] a
+    /// row-major rotation matrix (what a network with a continuous rotation output gives,
+    /// [`crate::rodrigues::six_d_to_matrix`]).
     pub global_orient: Tensor,
     /// Finger pose, [B, 45] axis-angle or [B, k] PCA coefficients.
     pub hand_pose: Tensor,
@@ -142,12 +144,20 @@ impl ManoParams {
         transl: Tensor,
         pose_space: PoseSpace,
     ) -> Result<Self, ManoError> {
-        let b = global_orient
-            .dims2()
-            .map_err(|_| bad(format!("global_orient must be [B, 3], got {:?}", global_orient.dims())))?
-            .0;
+        let (b, rotation_width) = global_orient.dims2().map_err(|_| {
+            bad(format!(
+                "global_orient must be [B, 3] or [B, 9], got {:?}",
+                global_orient.dims()
+            ))
+        })?;
+        if rotation_width != 3 && rotation_width != 9 {
+            return Err(bad(format!(
+                "global_orient must be [B, 3] (axis-angle) or [B, 9] (rotation matrix), got {:?}",
+                global_orient.dims()
+            )));
+        }
         for (name, t, width) in [
-            ("global_orient", &global_orient, Some(3)),
+            ("global_orient", &global_orient, None),
             ("transl", &transl, Some(3)),
             ("hand_pose", &hand_pose, Some(pose_space.dim())),
             ("betas", &betas, None),
@@ -206,15 +216,41 @@ impl ManoParams {
         )
     }
 
-    /// The reference's 61-D layout, [B, 61]; requires 10 betas and PCA-45.
+    /// The reference's 61-D layout, [B, 61]; requires 10 betas and PCA-45. A rotation given
+    /// as a matrix is converted to axis-angle on the CPU in f64, outside the graph (no
+    /// gradient flows back through it).
     pub fn to_reference_vector(&self) -> Result<Tensor, ManoError> {
         if self.pose_space != PoseSpace::Pca(45) || self.betas.dims()[1] != 10 {
             return Err(bad("the 61-D layout needs 10 betas and PCA-45 poses".into()));
         }
         Ok(Tensor::cat(
-            &[&self.betas, &self.global_orient, &self.hand_pose, &self.transl],
+            &[&self.betas, &self.axis_angle()?, &self.hand_pose, &self.transl],
             1,
         )?)
+    }
+
+    /// The global rotation as axis-angle, [B, 3], radians (converted without gradient when it
+    /// is given as a matrix).
+    pub fn axis_angle(&self) -> Result<Tensor, ManoError> {
+        if self.global_orient.dims()[1] == 3 {
+            return Ok(self.global_orient.clone());
+        }
+        let rows: Vec<Vec<f64>> = self.global_orient.to_dtype(DType::F64)?.to_vec2()?;
+        let aa: Vec<f64> = rows
+            .iter()
+            .flat_map(|m| crate::rodrigues::matrix_to_axis_angle(&std::array::from_fn(|k| m[k])))
+            .collect();
+        let device = self.global_orient.device();
+        Ok(Tensor::from_vec(aa, (rows.len(), 3), device)?.to_dtype(self.global_orient.dtype())?)
+    }
+
+    /// The global rotation as row-major matrices, [B, 9] (differentiable either way).
+    pub fn rotation_matrix(&self) -> Result<Tensor, ManoError> {
+        Ok(if self.global_orient.dims()[1] == 9 {
+            self.global_orient.clone()
+        } else {
+            rodrigues(&self.global_orient)?
+        })
     }
 
     /// Batch size B.
@@ -460,8 +496,14 @@ impl ManoLayer {
         let offsets = joint_tab.narrow(1, 3 * nj, 3 * nj)?.reshape((b, nj, 3, 1))?;
 
         // 2. Rotations of all 16 joints, [B, 16, 9].
-        let full_pose = Tensor::cat(&[&params.global_orient, &self.hand_pose_axis_angle(params)?], 1)?;
-        let rot = rodrigues(&full_pose.reshape((b * nj, 3))?)?.reshape((b, nj, 9))?;
+        let fingers = rodrigues(&self.hand_pose_axis_angle(params)?.reshape((b * (nj - 1), 3))?)?;
+        let rot = Tensor::cat(
+            &[
+                &params.rotation_matrix()?.unsqueeze(1)?,
+                &fingers.reshape((b, nj - 1, 9))?,
+            ],
+            1,
+        )?;
 
         // 3. Blend coefficients of the rest-pose vertices: β, then vec(R_1..15 − I) for the
         //    pose correctives (SPEC "Hand model").

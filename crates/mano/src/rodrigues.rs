@@ -49,6 +49,47 @@ pub fn rodrigues(r: &Tensor) -> Result<Tensor> {
     (k.broadcast_mul(&a)? + k2.broadcast_mul(&b)?)?.broadcast_add(&eye)
 }
 
+/// The continuous 6-D rotation representation (Zhou et al., CVPR 2019) to rotation matrices:
+/// the two 3-vectors a₁ = `x[0..3]`, a₂ = `x[3..6]` are made orthonormal by Gram–Schmidt,
+/// b₁ = a₁/|a₁|, b₂ = (a₂ − (b₁·a₂)b₁)/|…|, b₃ = b₁ × b₂, and R = [b₁ b₂ b₃] (columns).
+/// Unlike axis-angle, nearby rotations always have nearby representations (no jump at π),
+/// which is what a network regressing rotations needs.
+///
+/// `x`: [N, 6]. Returns [N, 9], row-major. Differentiable; a₁ and a₂ must not be (near)
+/// parallel or zero (their norms are floored at 1e-8).
+pub fn six_d_to_matrix(x: &Tensor) -> Result<Tensor> {
+    let (n, w) = x.dims2()?;
+    if w != 6 {
+        candle_core::bail!("6-D rotations are [N, 6], got {:?}", x.dims());
+    }
+    let unit = |v: &Tensor| -> Result<Tensor> {
+        let norm = v.sqr()?.sum_keepdim(1)?.sqrt()?.clamp(1e-8, f64::INFINITY)?;
+        v.broadcast_div(&norm)
+    };
+    let b1 = unit(&x.narrow(1, 0, 3)?)?;
+    let a2 = x.narrow(1, 3, 3)?;
+    let b2 = unit(&(&a2 - b1.broadcast_mul(&(&b1 * &a2)?.sum_keepdim(1)?)?)?)?;
+    let c = |v: &Tensor, i: usize| v.narrow(1, i, 1);
+    let b3 = Tensor::cat(
+        &[
+            ((c(&b1, 1)? * c(&b2, 2)?)? - (c(&b1, 2)? * c(&b2, 1)?)?)?,
+            ((c(&b1, 2)? * c(&b2, 0)?)? - (c(&b1, 0)? * c(&b2, 2)?)?)?,
+            ((c(&b1, 0)? * c(&b2, 1)?)? - (c(&b1, 1)? * c(&b2, 0)?)?)?,
+        ],
+        1,
+    )?;
+    // Columns b₁ b₂ b₃: entry (i, j) = b_j[i] at i·3 + j.
+    Tensor::stack(&[&b1, &b2, &b3], 2)?.reshape((n, 9))
+}
+
+/// The 6-D representation of row-major rotation matrices (their first two columns), the
+/// inverse of [`six_d_to_matrix`] on rotations: [N, 9] → [N, 6].
+pub fn matrix_to_six_d(m: &Tensor) -> Result<Tensor> {
+    let n = m.dims2()?.0;
+    let m = m.reshape((n, 3, 3))?;
+    Tensor::cat(&[&m.narrow(2, 0, 1)?.squeeze(2)?, &m.narrow(2, 1, 1)?.squeeze(2)?], 1)
+}
+
 /// Rotation matrix (row-major 3×3) to axis-angle, radians: the inverse of [`rodrigues`] for
 /// angles in [0, π). CPU, f64; used to build pose data, not inside the graph.
 pub fn matrix_to_axis_angle(m: &[f64; 9]) -> [f64; 3] {
@@ -197,6 +238,85 @@ mod tests {
                     g[k]
                 );
             }
+        }
+    }
+
+    #[test]
+    fn six_d_gives_rotations_and_round_trips_through_matrices() {
+        let dev = Device::Cpu;
+        // Arbitrary 6-vectors become proper rotations whose first column is a₁'s direction.
+        let x = Tensor::new(
+            &[[0.3f64, -2.0, 0.5, 1.0, 1.0, -0.7], [5.0, 0.0, 0.0, 0.1, 3.0, 0.2]],
+            &dev,
+        )
+        .unwrap();
+        let m: Vec<Vec<f64>> = six_d_to_matrix(&x).unwrap().to_vec2().unwrap();
+        let xs: Vec<Vec<f64>> = x.to_vec2().unwrap();
+        for (row, xr) in m.iter().zip(&xs) {
+            let mm: [f64; 9] = row.clone().try_into().unwrap();
+            let mt: [f64; 9] = std::array::from_fn(|k| mm[3 * (k % 3) + k / 3]);
+            let p = mat3_mul(&mm, &mt);
+            for (k, x) in p.iter().enumerate() {
+                assert!((x - if k % 4 == 0 { 1.0 } else { 0.0 }).abs() < 1e-12, "{row:?}");
+            }
+            let det = mm[0] * (mm[4] * mm[8] - mm[5] * mm[7]) - mm[1] * (mm[3] * mm[8] - mm[5] * mm[6])
+                + mm[2] * (mm[3] * mm[7] - mm[4] * mm[6]);
+            assert!((det - 1.0).abs() < 1e-12);
+            let n = (xr[0] * xr[0] + xr[1] * xr[1] + xr[2] * xr[2]).sqrt();
+            for i in 0..3 {
+                assert!((mm[3 * i] - xr[i] / n).abs() < 1e-12);
+            }
+        }
+        // A rotation's 6-D form gives the rotation back, near π too.
+        for r in [
+            [0.3, -1.2, 0.7],
+            [3.1, 0.2, -0.1],
+            [0.0, 0.0, std::f64::consts::PI - 1e-6],
+        ] {
+            let m = Tensor::new(&[axis_angle_to_matrix(r)], &dev).unwrap();
+            let back = six_d_to_matrix(&matrix_to_six_d(&m).unwrap()).unwrap();
+            let d: f64 = (back - &m)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar()
+                .unwrap();
+            assert!(d < 1e-12, "{r:?}: {d}");
+        }
+    }
+
+    #[test]
+    fn six_d_gradient_matches_finite_differences() {
+        let dev = Device::Cpu;
+        let x0 = [0.3f64, -2.0, 0.5, 1.0, 1.0, -0.7];
+        let w = Tensor::new(&[[0.2f64, -1.0, 0.4, 0.9, 0.1, -0.3, 0.5, 0.7, -0.8]], &dev).unwrap();
+        let f = |x: [f64; 6]| -> f64 {
+            let m = six_d_to_matrix(&Tensor::new(&[x], &dev).unwrap()).unwrap();
+            (m * &w).unwrap().sum_all().unwrap().to_scalar().unwrap()
+        };
+        let v = candle_core::Var::new(&[x0], &dev).unwrap();
+        let loss = (six_d_to_matrix(v.as_tensor()).unwrap() * &w)
+            .unwrap()
+            .sum_all()
+            .unwrap();
+        let g: Vec<f64> = loss
+            .backward()
+            .unwrap()
+            .get(v.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        for k in 0..6 {
+            let h = 1e-6;
+            let (mut a, mut b) = (x0, x0);
+            a[k] += h;
+            b[k] -= h;
+            let numeric = (f(a) - f(b)) / (2.0 * h);
+            assert!((g[k] - numeric).abs() < 1e-8, "d/dx{k}: {} vs {numeric}", g[k]);
         }
     }
 

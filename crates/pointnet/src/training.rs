@@ -87,7 +87,7 @@ impl Adam {
         let data = varmap.data().lock().expect("VarMap lock");
         let mut vars: Vec<(String, Var)> = data
             .iter()
-            .filter(|(k, _)| !k.ends_with("running_mean") && !k.ends_with("running_var") && trainable(k))
+            .filter(|(k, _)| !is_buffer(k) && trainable(k))
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
         vars.sort_by(|a, b| a.0.cmp(&b.0));
@@ -165,6 +165,12 @@ pub fn seeded_init(varmap: &VarMap, seed: u64) -> Result<()> {
         var.set(&Tensor::from_vec(values, var.dims(), var.device())?.to_dtype(var.dtype())?)?;
     }
     Ok(())
+}
+
+/// Whether the variable `name` is state the optimiser leaves alone: BatchNorm's running
+/// statistics and a GraspCVAE hand encoder's vertex template.
+pub fn is_buffer(name: &str) -> bool {
+    name.ends_with("running_mean") || name.ends_with("running_var") || name.ends_with("vertex_template")
 }
 
 /// Prefix of the optimiser tensors in a training checkpoint (not network weights).

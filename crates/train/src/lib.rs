@@ -18,7 +18,7 @@ use grasptta_dataset::batches::{epoch_batches, place_grasps, to_batch};
 use grasptta_dataset::objects::Split;
 use grasptta_dataset::shards::{DataError, Grasp, GraspSet, HandRef};
 use grasptta_grasp_cvae::train::{CvaeObjective, CvaeTrainer};
-use grasptta_grasp_cvae::{prior_latents, CvaeConfig, GraspCvae};
+use grasptta_grasp_cvae::{axis_angle_to_six_d, prior_latents, CvaeConfig, GraspCvae, RotationOutput};
 use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams};
 use grasptta_metrics::report::{write_curves_png, Curve};
 use grasptta_pointnet::checkpoint::{save_safetensors, write_atomic, CheckpointError};
@@ -92,7 +92,8 @@ pub struct RunOptions {
     #[serde(default)]
     pub frame: ObjectFrame,
     /// Weights to start from instead of the seeded initialisation (a later stage of a staged
-    /// schedule); they must be of the same network and frame.
+    /// schedule); they must be of the same network and frame, except that an axis-angle
+    /// GraspCVAE may start a 6-D one ([`axis_angle_to_six_d`]).
     #[serde(default)]
     pub init: Option<PathBuf>,
 }
@@ -357,8 +358,22 @@ pub fn train(
         _ => return invalid(format!("net '{}' needs its architecture in the options", options.net)),
     };
     seeded_init(&varmap, options.seed)?;
+    if let Trainee::Cvae(net) = &net {
+        if net.config().hand.channels == 6 {
+            let template = Tensor::from_slice(&model.v_template, (model.num_vertices(), 3), device)?;
+            GraspCvae::set_vertex_template(&varmap, &template)?;
+        }
+    }
     if let Some(path) = &options.init {
-        let ckpt = Checkpoint::read(path)?;
+        let mut ckpt = Checkpoint::read(path)?;
+        let rotation = |c: Option<CvaeConfig>| c.and_then(|c| c.rotation());
+        if let Trainee::Cvae(net) = &net {
+            if net.config().rotation() == Some(RotationOutput::SixD)
+                && rotation(CvaeConfig::infer(&ckpt.tensors)) == Some(RotationOutput::AxisAngle)
+            {
+                axis_angle_to_six_d(&mut ckpt.tensors)?;
+            }
+        }
         let frame = ObjectFrame::of_checkpoint(&ckpt)?;
         if frame != options.frame {
             return invalid(format!(

@@ -385,9 +385,8 @@ impl<'a> Adapter<'a> {
         // One encoder pass: BatchNorm is in evaluation mode, so the K copies' features are equal.
         let f_o = self.nets.cvae.object_feature(object, false)?.detach().repeat((k, 1))?;
         let cvae = self.nets.cvae;
-        let decode = |z: &Tensor, f_o: &Tensor| -> Result<ManoParams> {
-            ManoParams::from_reference_vector(&cvae.decode(z, f_o)?.detach()).map_err(candle_core::Error::wrap)
-        };
+        let decode =
+            |z: &Tensor, f_o: &Tensor| -> Result<ManoParams> { cvae.hand_params(&cvae.decode(z, f_o)?.detach()) };
         // "Before" is always the network as given: offline and noise reset the decoder first;
         // online decodes with the initial weights and goes on from the adapted ones.
         let before = match self.config.mode {
@@ -477,7 +476,7 @@ impl<'a> Adapter<'a> {
         let mut losses = Vec::with_capacity(c.iterations + 1);
         for i in 0..=c.iterations {
             let vector = self.nets.cvae.decode(&z, &f_o)?;
-            let params = ManoParams::from_reference_vector(&vector).map_err(candle_core::Error::wrap)?;
+            let params = self.nets.cvae.hand_params(&vector)?;
             let loss = self.loss(&batch, surface, Some(&shifts), &branch, &self.hands(&params)?, i)?;
             best.offer(i, &loss.per_sample, &vector)?;
             losses.push(Terms::of(&loss)?);
@@ -497,8 +496,7 @@ impl<'a> Adapter<'a> {
                 (vector, vec![c.iterations; k])
             }
         };
-        let after = ManoParams::from_reference_vector(&after).map_err(candle_core::Error::wrap)?;
-        Ok((after, losses, chosen))
+        Ok((self.nets.cvae.hand_params(&after)?, losses, chosen))
     }
 
     /// The direct modes: optm optimises each grasp's 45 pose coefficients, released its whole
@@ -636,7 +634,8 @@ impl BestIterates {
         }
     }
 
-    /// Iterate `i`: per-sample losses [B] and reference vectors [B, 61], B ≥ K. A tie keeps
+    /// Iterate `i`: per-sample losses [B] and parameter vectors [B, W] (decoder outputs or
+    /// reference vectors), B ≥ K. A tie keeps
     /// the earlier iterate.
     fn offer(&mut self, i: usize, per_sample: &Tensor, vectors: &Tensor) -> Result<()> {
         let k = self.loss.len();
@@ -656,7 +655,7 @@ impl BestIterates {
         Ok(())
     }
 
-    /// The chosen vectors [K, 61] and iterates.
+    /// The chosen vectors [K, W] and iterates.
     fn finish(self, dtype: DType, dev: &Device) -> Result<(Tensor, Vec<usize>)> {
         let k = self.vectors.len();
         let flat: Vec<f64> = self.vectors.into_iter().flatten().collect();
