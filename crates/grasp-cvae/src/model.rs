@@ -47,9 +47,9 @@ pub enum RotationOutput {
     /// Axis-angle, in the reference's 61-D layout (`grasptta_mano::reference_layout`).
     AxisAngle,
     /// The 6-D representation (Zhou et al., CVPR 2019), in the 64-D [`six_d_layout`]. Axis-angle
-    /// jumps where the angle passes π, and MSE on it averages the two sides; the first weights'
-    /// validation rotation error was 101° for grasps with angles above 3 rad against 25–30°
-    /// below 2.5 (docs/training.md).
+    /// jumps where the angle passes π, and MSE on it averages the two sides; the shipped
+    /// axis-angle weights' validation rotation error is 101° for grasps with angles above 3 rad
+    /// against 24–30° below 2.5 (docs/training.md).
     SixD,
 }
 
@@ -79,9 +79,7 @@ impl CvaeConfig {
             _ => None,
         }
     }
-}
 
-impl CvaeConfig {
     /// The paper's widths (the released checkpoint's).
     pub fn reference() -> Self {
         CvaeConfig {
