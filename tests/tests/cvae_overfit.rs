@@ -136,19 +136,23 @@ fn overfit_with(objective: &CvaeObjective, frame: ObjectFrame, k: usize, steps: 
     (rms, rot)
 }
 
-#[test]
-fn the_cvae_overfits_a_handful_of_training_grasps() {
-    // The reconstruction objective: L_base (the contact terms move the hand off its ground
-    // truth by design) with a tenth of the default λ_KLD (which trades reconstruction for a
-    // latent close to the prior). On the bundled set of 2026-12-15 (curled fingers) it ends at
-    // 0.23 cm and 0.3°; with the first weights' λ_θ = 0.1 instead of 200, at 1.88 cm and 25°.
+/// The reconstruction objective: L_base (the contact terms move the hand off its ground truth
+/// by design) with a tenth of the default λ_KLD (which trades reconstruction for a latent close
+/// to the prior).
+fn reconstruction_objective() -> CvaeObjective {
     let d = CvaeObjective::default();
-    let objective = CvaeObjective {
+    CvaeObjective {
         losses: LossSet::Base,
         lambda_kld: d.lambda_kld / 10.0,
         ..d
-    };
-    let (cm, deg) = overfit(&objective, ObjectFrame::Canonical, 8, 600);
+    }
+}
+
+#[test]
+fn the_cvae_overfits_a_handful_of_training_grasps() {
+    // On the bundled set of 2026-12-15 (curled fingers) it ends at 0.23 cm and 0.3°; with the
+    // first weights' λ_θ = 0.1 instead of 200, at 1.88 cm and 25°.
+    let (cm, deg) = overfit(&reconstruction_objective(), ObjectFrame::Canonical, 8, 600);
     eprintln!("8 grasps, 600 steps: {cm:.2} cm per vertex, rotation {deg:.1}°");
     assert!(
         cm < 0.5 && deg < 2.0,
@@ -193,12 +197,9 @@ fn a_six_d_rotation_output_is_learnt_from_the_vertices_alone() {
     // The paper's λ_θ = 0.1, where the vertex term has to find the global rotation. Through
     // axis-angle the same network and steps stop at a compromise: 1.88 cm and 25° (the test
     // above's comment); the 6-D form has no jump at π to straddle: 0.56 cm and 3.1°.
-    let d = CvaeObjective::default();
     let objective = CvaeObjective {
-        losses: LossSet::Base,
-        lambda_kld: d.lambda_kld / 10.0,
         lambda_theta: 0.1,
-        ..d
+        ..reconstruction_objective()
     };
     let six_d = grasptta_grasp_cvae::model::six_d_layout::LEN;
     let (cm, deg) = overfit_with(&objective, ObjectFrame::Canonical, 8, 600, six_d);
