@@ -1,1 +1,17 @@
-//! Shared helpers for the end-to-end tests live in the test files themselves.
+//! Helpers shared by the end-to-end tests; the rest live in the test files themselves.
+
+use candle_core::{DType, Tensor};
+
+/// The largest absolute difference between `a` and `b` (same shape), computed in f64 so that
+/// f32 inputs lose nothing in the subtraction.
+pub fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
+    assert_eq!(a.dims(), b.dims());
+    (a.to_dtype(DType::F64).unwrap() - b.to_dtype(DType::F64).unwrap())
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f64>()
+        .unwrap()
+}

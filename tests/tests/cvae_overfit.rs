@@ -15,6 +15,7 @@ use grasptta_grasp_cvae::{prior_latents, CvaeConfig, GraspCvae};
 use grasptta_mano::{LayerOptions, ManoLayer};
 use grasptta_pointnet::training::{seeded_init, Adam, GraspBatch};
 use grasptta_pointnet::{ObjectFrame, PointNetConfig};
+use grasptta_tests::max_abs_diff;
 
 fn small(channels: usize) -> PointNetConfig {
     PointNetConfig {
@@ -230,14 +231,7 @@ fn a_six_d_networks_hands_keep_their_shape_in_the_reference_layout() {
         .forward(&grasptta_mano::ManoParams::from_reference_vector(&reference).unwrap())
         .unwrap()
         .vertices;
-    let worst: f32 = (direct - via)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar()
-        .unwrap();
+    let worst = max_abs_diff(&direct, &via);
     assert!(worst < 1e-5, "{worst} m");
 }
 
@@ -267,18 +261,16 @@ fn axis_angle_weights_start_a_six_d_network_with_the_same_hands_at_the_identity_
     let objects = aa.batch.object_points().unwrap();
     let a = aa.net.sample(&objects, &z).unwrap();
     let b = six.net.sample(&objects, &z).unwrap();
-    let diff =
-        |x: &Tensor, y: &Tensor| -> f32 { (x - y).unwrap().abs().unwrap().max_all().unwrap().to_scalar().unwrap() };
-    assert!(diff(&a.betas, &b.betas) < 1e-6);
-    assert!(diff(&a.hand_pose, &b.hand_pose) < 1e-6);
-    assert!(diff(&a.transl, &b.transl) < 1e-6);
+    assert!(max_abs_diff(&a.betas, &b.betas) < 1e-6);
+    assert!(max_abs_diff(&a.hand_pose, &b.hand_pose) < 1e-6);
+    assert!(max_abs_diff(&a.transl, &b.transl) < 1e-6);
     let identity = Tensor::new(&[[1f32, 0., 0., 0., 1., 0., 0., 0., 1.]], &dev)
         .unwrap()
         .repeat((4, 1))
         .unwrap();
-    assert!(diff(&b.global_orient, &identity) < 1e-6);
+    assert!(max_abs_diff(&b.global_orient, &identity) < 1e-6);
     // The axis-angle network's rotations were not the identity: the rows did move.
-    assert!(diff(&a.global_orient, &Tensor::zeros((4, 3), DType::F32, &dev).unwrap()) > 1e-3);
+    assert!(max_abs_diff(&a.global_orient, &Tensor::zeros((4, 3), DType::F32, &dev).unwrap()) > 1e-3);
 }
 
 #[test]
@@ -299,14 +291,7 @@ fn only_a_hand_encoder_with_the_vertex_template_knows_which_vertex_is_which() {
         let f_o = h.net.object_feature(&h.batch.object_points().unwrap(), false).unwrap();
         let mu = |hand: &Tensor| h.net.encode(hand, &f_o, false).unwrap().0;
         let shuffled = h.batch.hand.index_select(&order, 1).unwrap();
-        let d: f32 = (mu(&h.batch.hand) - mu(&shuffled))
-            .unwrap()
-            .abs()
-            .unwrap()
-            .max_all()
-            .unwrap()
-            .to_scalar()
-            .unwrap();
+        let d = max_abs_diff(&mu(&h.batch.hand), &mu(&shuffled));
         // Untrained and in evaluation mode the features are small: 7e-4 with the template.
         if channels == 3 {
             assert!(d < 1e-6, "bare encoder moved by {d}");
@@ -326,13 +311,6 @@ fn only_a_hand_encoder_with_the_vertex_template_knows_which_vertex_is_which() {
     let eps = prior_latents(4, h.net.config().latent, 0, &dev).unwrap();
     adam.backward_step(&h.trainer(&objective).losses(&h.batch, &eps, true).unwrap().total)
         .unwrap();
-    let moved: f32 = (template() - before)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar()
-        .unwrap();
+    let moved = max_abs_diff(&template(), &before);
     assert_eq!(moved, 0.0);
 }

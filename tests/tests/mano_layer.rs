@@ -6,6 +6,7 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor, Var};
 use grasptta_mano::import::import_pickle;
 use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams, PoseSpace};
+use grasptta_tests::max_abs_diff;
 
 fn fixture_model() -> ManoModel {
     import_pickle(
@@ -13,19 +14,6 @@ fn fixture_model() -> ManoModel {
         None,
     )
     .unwrap()
-}
-
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
-    (a.to_dtype(DType::F64).unwrap() - b.to_dtype(DType::F64).unwrap())
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f64>()
-        .unwrap()
 }
 
 #[test]

@@ -9,6 +9,7 @@ use candle_nn::VarMap;
 use grasptta_contactnet::{ContactNet, Variant};
 use grasptta_grasp_cvae::GraspCvae;
 use grasptta_pointnet::{Checkpoint, ObjectPoints};
+use grasptta_tests::max_abs_diff;
 
 fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -18,18 +19,6 @@ fn fixture(name: &str) -> PathBuf {
 
 fn npy(name: &str) -> Tensor {
     Tensor::read_npy(fixture(name)).unwrap().to_dtype(DType::F32).unwrap()
-}
-
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims());
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
 }
 
 fn object() -> ObjectPoints {
@@ -140,7 +129,7 @@ fn assert_gradients_match(out: &Tensor, varmap: &VarMap, pairs: &[(&str, &str)])
         let scale = want.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
         let d = max_abs_diff(&g, &want);
         assert!(
-            d < 1e-4 * scale.max(1.0),
+            d < 1e-4 * f64::from(scale.max(1.0)),
             "gradient of {key} differs from PyTorch by {d} (scale {scale})"
         );
     }

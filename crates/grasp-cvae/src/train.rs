@@ -172,35 +172,19 @@ impl CvaeTrainer<'_> {
         Ok(self.layer.forward(&p).map_err(candle_core::Error::wrap)?.vertices)
     }
 
-    /// Hand vertices [B, 778, 3] of reference vectors [B, 61].
-    fn hand_of_reference(&self, params: &Tensor) -> Result<Tensor> {
-        let p = ManoParams::from_reference_vector(params).map_err(candle_core::Error::wrap)?;
-        Ok(self.layer.forward(&p).map_err(candle_core::Error::wrap)?.vertices)
-    }
-
-    /// θ of L_θ, [B, 48] or [B, 54]: the global rotation and the 45 pose coefficients, the
-    /// rotation as the network gives it (axis-angle, or the matrix of a 6-D network: its
-    /// squared Frobenius error is about twice the squared angle for small errors). `p`:
-    /// decoder outputs; `gt`: reference vectors.
-    fn theta(&self, p: &Tensor, gt: &Tensor) -> Result<(Tensor, Tensor)> {
-        use grasptta_mano::reference_layout as l;
-        let narrow = |t: &Tensor, r: std::ops::Range<usize>| t.narrow(1, r.start, r.len());
-        match self.net.config().rotation() {
-            Some(RotationOutput::SixD) => {
-                let pred = self.net.hand_params(p)?;
-                let gt_rotation = grasptta_mano::rodrigues::rodrigues(&narrow(gt, l::GLOBAL_ORIENT)?)?;
-                let pred_rotation = pred.rotation_matrix().map_err(candle_core::Error::wrap)?;
-                Ok((
-                    Tensor::cat(&[&pred_rotation, &pred.hand_pose], 1)?,
-                    Tensor::cat(&[&gt_rotation, &narrow(gt, l::HAND_POSE)?], 1)?,
-                ))
+    /// L_θ on the global rotation and the 45 pose coefficients of the decoded hands `pred`
+    /// against the ground truth's `gt`, the rotation as the network gives it: axis-angle, or
+    /// for a 6-D network the matrix (its squared Frobenius error is about twice the squared
+    /// angle for small errors).
+    fn theta_loss(&self, pred: &ManoParams, gt: &ManoParams) -> Result<Tensor> {
+        let rotation = |p: &ManoParams| -> Result<Tensor> {
+            match self.net.config().rotation() {
+                Some(RotationOutput::SixD) => p.rotation_matrix().map_err(candle_core::Error::wrap),
+                _ => Ok(p.global_orient.clone()),
             }
-            _ => {
-                // Adjacent in the 61-D layout.
-                let theta = l::GLOBAL_ORIENT.start..l::HAND_POSE.end;
-                Ok((narrow(p, theta.clone())?, narrow(gt, theta)?))
-            }
-        }
+        };
+        let theta = |p: &ManoParams| -> Result<Tensor> { Tensor::cat(&[&rotation(p)?, &p.hand_pose], 1) };
+        param_loss(&theta(pred)?, &theta(gt)?)
     }
 
     /// The objective on `batch` with posterior noise `eps` [B, latent]; `train` selects
@@ -209,10 +193,11 @@ impl CvaeTrainer<'_> {
         use grasptta_mano::reference_layout as l;
         let o = self.objective;
         let out = self.net.forward_t(&batch.object_points()?, &batch.hand, eps, train)?;
-        let hand = self.hand_of(&out.params)?;
+        let pred = self.net.hand_params(&out.params)?;
+        let gt = ManoParams::from_reference_vector(&batch.params).map_err(candle_core::Error::wrap)?;
+        let hand = self.layer.forward(&pred).map_err(candle_core::Error::wrap)?.vertices;
         let l_v = vertex_loss(&hand, &batch.hand)?;
-        let (theta, theta_gt) = self.theta(&out.params, &batch.params)?;
-        let l_theta = param_loss(&theta, &theta_gt)?;
+        let l_theta = self.theta_loss(&pred, &gt)?;
         // β comes first in both layouts.
         let beta = |p: &Tensor| p.narrow(1, l::BETAS.start, l::BETAS.len());
         let l_beta = param_loss(&beta(&out.params)?, &beta(&batch.params)?)?;
@@ -293,23 +278,19 @@ impl CvaeTrainer<'_> {
             // What a reader can picture: per-vertex RMS distance and the hand's placement.
             let v = hand.dims()[1] as f64;
             terms.push(("recon_cm", 100.0 * (value(&l_v)? / v).sqrt()));
-            let reference = self.net.hand_params(&out.params)?.to_reference_vector();
-            let reference = reference.map_err(candle_core::Error::wrap)?;
+            let reference = pred.to_reference_vector().map_err(candle_core::Error::wrap)?;
             let (transl_cm, rotation_deg) = placement_errors(&reference, &batch.params)?;
             terms.push(("transl_cm", transl_cm));
             terms.push(("rot_deg", rotation_deg));
             // The same hands placed where the ground truth's are: what remains is the error of
             // shape and finger pose alone.
-            let gt: Vec<Vec<f32>> = batch.params.to_dtype(candle_core::DType::F32)?.to_vec2()?;
-            let mut placed: Vec<Vec<f32>> = reference.to_dtype(candle_core::DType::F32)?.to_vec2()?;
-            for (row, g) in placed.iter_mut().zip(&gt) {
-                for i in l::GLOBAL_ORIENT.chain(l::TRANSL) {
-                    row[i] = g[i];
-                }
-            }
-            let placed = Tensor::from_vec(placed.concat(), (gt.len(), l::LEN), batch.params.device())?
-                .to_dtype(batch.params.dtype())?;
-            let pose_l_v = vertex_loss(&self.hand_of_reference(&placed)?, &batch.hand)?;
+            let placed = ManoParams {
+                global_orient: gt.global_orient.clone(),
+                transl: gt.transl.clone(),
+                ..pred.clone()
+            };
+            let placed_hand = self.layer.forward(&placed).map_err(candle_core::Error::wrap)?.vertices;
+            let pose_l_v = vertex_loss(&placed_hand, &batch.hand)?;
             terms.push(("pose_cm", 100.0 * (value(&pose_l_v)? / v).sqrt()));
         }
         terms.insert(0, ("loss", value(&total)?));

@@ -144,18 +144,15 @@ impl ManoParams {
         transl: Tensor,
         pose_space: PoseSpace,
     ) -> Result<Self, ManoError> {
-        let (b, rotation_width) = global_orient.dims2().map_err(|_| {
-            bad(format!(
-                "global_orient must be [B, 3] or [B, 9], got {:?}",
-                global_orient.dims()
-            ))
-        })?;
-        if rotation_width != 3 && rotation_width != 9 {
-            return Err(bad(format!(
-                "global_orient must be [B, 3] (axis-angle) or [B, 9] (rotation matrix), got {:?}",
-                global_orient.dims()
-            )));
-        }
+        let b = match *global_orient.dims() {
+            [b, 3] | [b, 9] => b,
+            _ => {
+                return Err(bad(format!(
+                    "global_orient must be [B, 3] (axis-angle) or [B, 9] (rotation matrix), got {:?}",
+                    global_orient.dims()
+                )))
+            }
+        };
         for (name, t, width) in [
             ("global_orient", &global_orient, None),
             ("transl", &transl, Some(3)),

@@ -82,14 +82,6 @@ pub fn six_d_to_matrix(x: &Tensor) -> Result<Tensor> {
     Tensor::stack(&[&b1, &b2, &b3], 2)?.reshape((n, 9))
 }
 
-/// The 6-D representation of row-major rotation matrices (their first two columns), the
-/// inverse of [`six_d_to_matrix`] on rotations: [N, 9] → [N, 6].
-pub fn matrix_to_six_d(m: &Tensor) -> Result<Tensor> {
-    let n = m.dims2()?.0;
-    let m = m.reshape((n, 3, 3))?;
-    Tensor::cat(&[&m.narrow(2, 0, 1)?.squeeze(2)?, &m.narrow(2, 1, 1)?.squeeze(2)?], 1)
-}
-
 /// Rotation matrix (row-major 3×3) to axis-angle, radians: the inverse of [`rodrigues`] for
 /// angles in [0, π). CPU, f64; used to build pose data, not inside the graph.
 pub fn matrix_to_axis_angle(m: &[f64; 9]) -> [f64; 3] {
@@ -239,6 +231,13 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The 6-D form of row-major rotations [N, 9]: their first two columns, [N, 6].
+    fn matrix_to_six_d(m: &Tensor) -> Result<Tensor> {
+        let n = m.dims2()?.0;
+        let m = m.reshape((n, 3, 3))?;
+        Tensor::cat(&[&m.narrow(2, 0, 1)?.squeeze(2)?, &m.narrow(2, 1, 1)?.squeeze(2)?], 1)
     }
 
     #[test]

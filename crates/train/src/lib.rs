@@ -366,11 +366,9 @@ pub fn train(
     }
     if let Some(path) = &options.init {
         let mut ckpt = Checkpoint::read(path)?;
-        let rotation = |c: Option<CvaeConfig>| c.and_then(|c| c.rotation());
         if let Trainee::Cvae(net) = &net {
-            if net.config().rotation() == Some(RotationOutput::SixD)
-                && rotation(CvaeConfig::infer(&ckpt.tensors)) == Some(RotationOutput::AxisAngle)
-            {
+            let given = CvaeConfig::infer(&ckpt.tensors).and_then(|c| c.rotation());
+            if net.config().rotation() == Some(RotationOutput::SixD) && given == Some(RotationOutput::AxisAngle) {
                 axis_angle_to_six_d(&mut ckpt.tensors)?;
             }
         }

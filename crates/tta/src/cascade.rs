@@ -635,8 +635,7 @@ impl BestIterates {
     }
 
     /// Iterate `i`: per-sample losses [B] and parameter vectors [B, W] (decoder outputs or
-    /// reference vectors), B ≥ K. A tie keeps
-    /// the earlier iterate.
+    /// reference vectors), B ≥ K. A tie keeps the earlier iterate.
     fn offer(&mut self, i: usize, per_sample: &Tensor, vectors: &Tensor) -> Result<()> {
         let k = self.loss.len();
         let loss: Vec<f64> = per_sample.narrow(0, 0, k)?.to_dtype(DType::F64)?.to_vec1()?;
