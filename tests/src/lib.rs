@@ -15,3 +15,16 @@ pub fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
         .to_scalar::<f64>()
         .unwrap()
 }
+
+/// A small PointNet (STN on, widths 32–128) reading `channels` per point: wide enough for the
+/// overfit tests to fit a handful of grasps, small enough to train in seconds.
+pub fn small_pointnet(channels: usize) -> grasptta_pointnet::PointNetConfig {
+    grasptta_pointnet::PointNetConfig {
+        channels,
+        stn: true,
+        stn_channels: 3,
+        stn_widths: [16, 32, 64],
+        stn_fc: [64, 32],
+        widths: [32, 64, 128],
+    }
+}

@@ -14,24 +14,13 @@ use grasptta_dataset::batches::to_batch;
 use grasptta_dataset::objects::Split;
 use grasptta_dataset::shards::{Grasp, GraspSet};
 use grasptta_pointnet::training::{seeded_init, Adam, GraspBatch};
-use grasptta_pointnet::PointNetConfig;
+use grasptta_tests::small_pointnet;
 
 const POINTS: usize = 256;
 const OBJECTS: usize = 2;
 const PER_OBJECT: usize = 4;
 /// Adam steps per fit (200 reach only 0.30 of the bound, 300 reach 0.14).
 const STEPS: usize = 300;
-
-fn small(channels: usize) -> PointNetConfig {
-    PointNetConfig {
-        channels,
-        stn: true,
-        stn_channels: 3,
-        stn_widths: [16, 32, 64],
-        stn_fc: [64, 32],
-        widths: [32, 64, 128],
-    }
-}
 
 /// `PER_OBJECT` training grasps of each of the first `OBJECTS` objects of data/grasps that have
 /// that many (centred frame, as ContactNet trains), in object order.
@@ -77,8 +66,8 @@ fn fitted_error(variant: Variant, batch: &GraspBatch, steps: usize) -> f64 {
     let dev = Device::Cpu;
     let config = ContactNetConfig {
         variant,
-        object: small(4),
-        hand: (variant != Variant::ObjectOnly).then(|| small(3)),
+        object: small_pointnet(4),
+        hand: (variant != Variant::ObjectOnly).then(|| small_pointnet(3)),
         head: vec![128, 64],
         object_points: POINTS,
         hand_points: 778,

@@ -15,18 +15,7 @@ use grasptta_grasp_cvae::{prior_latents, CvaeConfig, GraspCvae};
 use grasptta_mano::{LayerOptions, ManoLayer};
 use grasptta_pointnet::training::{seeded_init, Adam, GraspBatch};
 use grasptta_pointnet::{ObjectFrame, PointNetConfig};
-use grasptta_tests::max_abs_diff;
-
-fn small(channels: usize) -> PointNetConfig {
-    PointNetConfig {
-        channels,
-        stn: true,
-        stn_channels: 3,
-        stn_widths: [16, 32, 64],
-        stn_fc: [64, 32],
-        widths: [32, 64, 128],
-    }
-}
+use grasptta_tests::{max_abs_diff, small_pointnet};
 
 /// A small seeded GraspCVAE and one batch of `k` training grasps (one each of the first `k`
 /// objects of data/grasps) in `frame`, with the hand layer.
@@ -59,10 +48,10 @@ fn handful_with(frame: ObjectFrame, k: usize, params: usize, hand_channels: usiz
     place_grasps(&mut grasps, &model, frame, n);
     let batch = to_batch(&grasps, &(0..k).collect::<Vec<_>>(), n, &dev).unwrap();
     let config = CvaeConfig {
-        object: small(4),
+        object: small_pointnet(4),
         hand: PointNetConfig {
             channels: hand_channels,
-            ..small(3)
+            ..small_pointnet(3)
         },
         encoder: vec![128],
         latent: 16,
@@ -222,7 +211,9 @@ fn a_six_d_networks_hands_keep_their_shape_in_the_reference_layout() {
         3,
     );
     let dev = Device::Cpu;
-    let outputs = (Tensor::randn(0f32, 1.0, (64, 64), &dev).unwrap() * 0.5).unwrap();
+    // Seeded: unseeded outputs failed one run in ten (up to 2.5 mm) before the axis-angle
+    // conversion handled angles near π.
+    let outputs = (prior_latents(64, 64, 7, &dev).unwrap() * 0.5).unwrap();
     let params = h.net.hand_params(&outputs).unwrap();
     let reference = params.to_reference_vector().unwrap();
     let direct = h.layer.forward(&params).unwrap().vertices;

@@ -83,28 +83,38 @@ pub fn six_d_to_matrix(x: &Tensor) -> Result<Tensor> {
 }
 
 /// Rotation matrix (row-major 3×3) to axis-angle, radians: the inverse of [`rodrigues`] for
-/// angles in [0, π). CPU, f64; used to build pose data, not inside the graph.
+/// angles in [0, π] (at π either of the two equal answers). CPU, f64; used to build pose data
+/// and to write 6-D networks' rotations in the reference layout, not inside the graph.
+///
+/// The skew part v = 2 sin θ · axis gives the axis only while sin θ is not small: near π it
+/// divides rounding noise by sin θ (for a matrix rounded to f32, a millimetre at the
+/// fingertips). Beyond cos θ = −0.9 (θ > 2.69 rad) the symmetric part,
+/// (R + Rᵀ)/2 − cos θ·I = (1 − cos θ)·axis·axisᵀ, gives the axis and v only its sign, and the
+/// angle is atan2(|v|/2, cos θ), which stays accurate up to π. (Below that the formula is the
+/// one the committed default hand was built with, kept bit for bit.)
 pub fn matrix_to_axis_angle(m: &[f64; 9]) -> [f64; 3] {
     let trace = m[0] + m[4] + m[8];
-    let cos = ((trace - 1.0) / 2.0).clamp(-1.0, 1.0);
-    let angle = cos.acos();
+    let cos = (trace - 1.0) / 2.0;
     let v = [m[7] - m[5], m[2] - m[6], m[3] - m[1]];
+    if cos < -0.9 {
+        let sin = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt() / 2.0;
+        let angle = sin.atan2(cos);
+        let sym = |i: usize, j: usize| (m[3 * i + j] + m[3 * j + i]) / 2.0 - if i == j { cos } else { 0.0 };
+        let k = (0..3).max_by(|&i, &j| sym(i, i).total_cmp(&sym(j, j))).unwrap_or(0);
+        let column = [sym(0, k), sym(1, k), sym(2, k)];
+        let norm = (column[0] * column[0] + column[1] * column[1] + column[2] * column[2]).sqrt();
+        let sign = if column[0] * v[0] + column[1] * v[1] + column[2] * v[2] < 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
+        return column.map(|x| sign * x / norm * angle);
+    }
+    let angle = cos.clamp(-1.0, 1.0).acos();
     let sin = angle.sin();
     if sin.abs() < 1e-9 {
-        if angle < 1.0 {
-            return [v[0] / 2.0, v[1] / 2.0, v[2] / 2.0];
-        }
-        // θ ≈ π: axis from the diagonal.
-        let axis = [
-            ((m[0] + 1.0) / 2.0).max(0.0).sqrt(),
-            ((m[4] + 1.0) / 2.0).max(0.0).sqrt(),
-            ((m[8] + 1.0) / 2.0).max(0.0).sqrt(),
-        ];
-        return [
-            axis[0] * angle,
-            axis[1].copysign(m[1] + m[3]) * angle,
-            axis[2].copysign(m[2] + m[6]) * angle,
-        ];
+        // θ ≈ 0.
+        return [v[0] / 2.0, v[1] / 2.0, v[2] / 2.0];
     }
     let s = angle / (2.0 * sin);
     [v[0] * s, v[1] * s, v[2] * s]
@@ -325,6 +335,22 @@ mod tests {
             let back = matrix_to_axis_angle(&axis_angle_to_matrix(r));
             for k in 0..3 {
                 assert!((back[k] - r[k]).abs() < 1e-9, "{r:?} -> {back:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn axis_angle_from_f32_matrices_near_pi_is_the_rotation() {
+        // Matrices rounded to f32 (what a 6-D network's Gram–Schmidt gives) at angles up to
+        // π: the axis-angle found must give the same matrix back to f32 precision.
+        let axes = [[0.6, -0.64, 0.48], [0.0, 0.0, 1.0], [-0.36, 0.48, 0.8], [0.8, 0.6, 0.0]];
+        for axis in axes {
+            for gap in [1e-1, 1e-3, 1e-5, 1e-7, 0.0] {
+                let r = axis.map(|x| x * (std::f64::consts::PI - gap));
+                let m32 = axis_angle_to_matrix(r).map(|x| x as f32 as f64);
+                let back = axis_angle_to_matrix(matrix_to_axis_angle(&m32));
+                let worst = (0..9).map(|k| (back[k] - m32[k]).abs()).fold(0.0, f64::max);
+                assert!(worst < 1e-6, "axis {axis:?}, π − {gap}: matrix off by {worst}");
             }
         }
     }
