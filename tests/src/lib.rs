@@ -28,3 +28,16 @@ pub fn small_pointnet(channels: usize) -> grasptta_pointnet::PointNetConfig {
         widths: [32, 64, 128],
     }
 }
+
+/// Fits the variables `vars` with `steps` Adam steps on `loss(step)`: lr 1e-3, the last third
+/// at a quarter of it. Adam at 1e-3 alone ends wherever its oscillation happens to be (the
+/// GraspCVAE overfit at 1e-3 throughout: 0.89 cm after 400 steps, 1.94 after 600).
+pub fn fit_handful(vars: &candle_nn::VarMap, steps: usize, mut loss: impl FnMut(usize) -> Tensor) {
+    let mut adam = grasptta_pointnet::training::Adam::new(vars, 1e-3, |_| true).unwrap();
+    for step in 0..steps {
+        if step == 2 * steps / 3 {
+            adam.lr = 2.5e-4;
+        }
+        adam.backward_step(&loss(step)).unwrap();
+    }
+}

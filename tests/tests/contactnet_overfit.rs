@@ -13,8 +13,8 @@ use grasptta_contactnet::{contact_loss, ContactNet, ContactNetConfig, Variant};
 use grasptta_dataset::batches::to_batch;
 use grasptta_dataset::objects::Split;
 use grasptta_dataset::shards::{Grasp, GraspSet};
-use grasptta_pointnet::training::{seeded_init, Adam, GraspBatch};
-use grasptta_tests::small_pointnet;
+use grasptta_pointnet::training::{seeded_init, GraspBatch};
+use grasptta_tests::{fit_handful, small_pointnet};
 
 const POINTS: usize = 256;
 const OBJECTS: usize = 2;
@@ -75,7 +75,6 @@ fn fitted_error(variant: Variant, batch: &GraspBatch, steps: usize) -> f64 {
     let vars = VarMap::new();
     let net = ContactNet::new(VarBuilder::from_varmap(&vars, DType::F32, &dev), &config).unwrap();
     seeded_init(&vars, 0).unwrap();
-    let mut adam = Adam::new(&vars, 1e-3, |_| true).unwrap();
     let object = batch.object_points().unwrap();
     let loss = |net: &ContactNet| -> Tensor {
         contact_loss(
@@ -84,12 +83,7 @@ fn fitted_error(variant: Variant, batch: &GraspBatch, steps: usize) -> f64 {
         )
         .unwrap()
     };
-    for step in 0..steps {
-        if step == 2 * steps / 3 {
-            adam.lr = 2.5e-4;
-        }
-        adam.backward_step(&loss(&net)).unwrap();
-    }
+    fit_handful(&vars, steps, |_| loss(&net));
     loss(&net).to_scalar::<f32>().unwrap() as f64
 }
 

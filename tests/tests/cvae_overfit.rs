@@ -15,7 +15,7 @@ use grasptta_grasp_cvae::{prior_latents, CvaeConfig, GraspCvae};
 use grasptta_mano::{LayerOptions, ManoLayer};
 use grasptta_pointnet::training::{seeded_init, Adam, GraspBatch};
 use grasptta_pointnet::{ObjectFrame, PointNetConfig};
-use grasptta_tests::{max_abs_diff, small_pointnet};
+use grasptta_tests::{fit_handful, max_abs_diff, small_pointnet};
 
 /// A small seeded GraspCVAE and one batch of `k` training grasps (one each of the first `k`
 /// objects of data/grasps) in `frame`, with the hand layer.
@@ -98,19 +98,12 @@ fn overfit_with(objective: &CvaeObjective, frame: ObjectFrame, k: usize, steps: 
     let dev = Device::Cpu;
     let h = handful_with(frame, k, params, 3);
     let latent = h.net.config().latent;
-    let mut adam = Adam::new(&h.vars, 1e-3, |_| true).unwrap();
     let trainer = h.trainer(objective);
     let batch = &h.batch;
-    for step in 0..steps {
-        // The last third at a quarter of the rate: Adam at 1e-3 alone ends wherever its
-        // oscillation happens to be (1e-3 throughout: 0.89 cm after 400 steps, 1.94 after 600).
-        if step == 2 * steps / 3 {
-            adam.lr = 2.5e-4;
-        }
+    fit_handful(&h.vars, steps, |step| {
         let eps = prior_latents(k, latent, step as u64, &dev).unwrap();
-        adam.backward_step(&trainer.losses(batch, &eps, true).unwrap().total)
-            .unwrap();
-    }
+        trainer.losses(batch, &eps, true).unwrap().total
+    });
     // The posterior mean, with BatchNorm on the handful's own statistics (in evaluation mode
     // the running variance of so small a batch is its unbiased one, 8/7 of what training saw).
     let zeros = Tensor::zeros((k, latent), DType::F32, &dev).unwrap();
