@@ -22,21 +22,30 @@ import numpy as np
 
 
 def read_ply(path):
+    """Vertices [V, 3] and triangles [F, 3] of a binary little-endian PLY whose vertices are
+    float x, y, z optionally followed by uchar properties (generate's coloured meshes)."""
     with open(path, "rb") as fh:
-        header, counts = [], {}
+        header, counts, vertex_props, element = [], {}, [], None
         while True:
             line = fh.readline().decode("ascii").strip()
             header.append(line)
             t = line.split()
             if t[0] == "element":
-                counts[t[1]] = int(t[2])
+                element = t[1]
+                counts[element] = int(t[2])
+            if t[0] == "property" and element == "vertex":
+                vertex_props.append(t[1])
             if line == "end_header":
                 break
         if "format binary_little_endian 1.0" not in header:
             raise SystemExit(f"{path}: only binary little-endian PLY is read here")
         if "property list uchar uint vertex_indices" not in header:
             raise SystemExit(f"{path}: faces must be 'list uchar uint vertex_indices'")
-        v = np.frombuffer(fh.read(12 * counts["vertex"]), dtype="<f4").reshape(-1, 3).astype(np.float64)
+        if vertex_props[:3] != ["float"] * 3 or any(p != "uchar" for p in vertex_props[3:]):
+            raise SystemExit(f"{path}: vertices must be float x, y, z and optional uchar properties")
+        stride = 12 + len(vertex_props) - 3
+        raw = np.frombuffer(fh.read(stride * counts["vertex"]), dtype=np.uint8).reshape(-1, stride)
+        v = raw[:, :12].copy().view("<f4").reshape(-1, 3).astype(np.float64)
         rows = np.frombuffer(fh.read(13 * counts["face"]), dtype=np.uint8).reshape(-1, 13)
         if not (rows[:, 0] == 3).all():
             raise SystemExit(f"{path}: only triangles are read here")
