@@ -1,12 +1,13 @@
-"""How much the training grasps of a set's mugs touch the handle.
+"""What a set's training grasps are like per family, and how much those of mugs touch the handle.
 
-A synthesised mug is two closed parts, the cup and a tube handle (docs/data.md); the handle is
+Per family: the number of training grasps and their mean surface penetration volume (cm³) and
+depth (cm), the set's stored metrics. A synthesised mug is two closed parts, the cup and a tube handle (docs/data.md); the handle is
 the part with fewer mesh vertices. Per training grasp of a mug, the object's stored surface
 points are labelled by the part of their nearest mesh vertex, and those within 5 mm of a hand
 vertex are its contact points. Prints the share of contact points on handles, the handle's
 share of the surface points, and how many grasps have 10 or more contact points on it.
 
-    python3 crates/grasp-cvae/benches/mug_handles.py SET [--grasps 150]
+    python3 crates/grasp-cvae/benches/training_grasps.py SET [--grasps 150]
 
 Reads the set's manifest.json, its train shards (safetensors, parsed here) and PLY objects.
 Needs numpy only; metres.
@@ -60,12 +61,16 @@ def main():
     args = ap.parse_args()
     manifest = json.load(open(os.path.join(args.set, "manifest.json")))
     contact_on_handle, handle_share, touching = [], [], 0
+    by_family = {}
+    keys = ["object_id", "hand_vertices", "object_points"]
+    keys += ["metric.penetration_volume_surface_cm3", "metric.penetration_depth_cm"]
     for shard in manifest["shards"]:
-        if shard["split"] != "train" or len(handle_share) >= args.grasps:
+        if shard["split"] != "train":
             continue
-        d = read_safetensors(os.path.join(args.set, shard["file"]), ["object_id", "hand_vertices", "object_points"])
-        for oid, hand, points in zip(d["object_id"], d["hand_vertices"], d["object_points"]):
+        d = read_safetensors(os.path.join(args.set, shard["file"]), keys)
+        for oid, hand, points, volume, depth in zip(*(d[k] for k in keys)):
             obj = manifest["objects"][oid]
+            by_family.setdefault(obj["family"], []).append((volume, depth))
             if obj["family"] != "mug" or len(handle_share) >= args.grasps:
                 continue
             v, f = read_ply(os.path.join(args.set, obj["path"]))
@@ -80,6 +85,9 @@ def main():
             if contact.any():
                 contact_on_handle.append(on_handle[contact].mean())
             touching += int((contact & on_handle).sum() >= 10)
+    for family, rows in sorted(by_family.items()):
+        volume, depth = np.mean(rows, 0)
+        print(f"{family:10s} {len(rows):5d} training grasps: volume {volume:.2f} cm3, depth {depth:.2f} cm")
     print(f"{len(handle_share)} training mug grasps: {100 * np.mean(contact_on_handle):.1f} % of contact points on "
           f"the handle (the handle is {100 * np.mean(handle_share):.1f} % of the surface points); "
           f"{touching} grasps with 10 or more contact points on it")
