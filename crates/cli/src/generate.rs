@@ -623,11 +623,26 @@ impl RunReport {
     }
 }
 
-/// The name of an object's output folder: its file stem.
-fn stem(path: &Path) -> String {
-    path.file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "object".into())
+/// The names of the objects' output folders: each file's stem, and where a stem is taken
+/// already (`mug.obj` beside `mug.ply`, or two sets' `box_00010`) the first free of `stem_2`,
+/// `stem_3`, …, so that no object's outputs overwrite another's.
+fn output_names(files: &[PathBuf]) -> Vec<String> {
+    let mut used = std::collections::HashSet::new();
+    files
+        .iter()
+        .map(|path| {
+            let stem = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "object".into());
+            let name = (1..)
+                .map(|k| if k == 1 { stem.clone() } else { format!("{stem}_{k}") })
+                .find(|n| !used.contains(n))
+                .expect("an unused name");
+            used.insert(name.clone());
+            name
+        })
+        .collect()
 }
 
 /// Runs the command.
@@ -642,17 +657,21 @@ pub fn run(args: GenerateArgs) -> Result<()> {
         bail!("--grasps must be 1 to 10000, got {}", args.grasps);
     }
     let config = args.settings.config(mode)?;
-    let files: Vec<PathBuf> = match (&args.object, &args.objects) {
-        (Some(f), None) => vec![f.clone()],
+    // Output names come from the whole folder, so that a shard names its objects as the
+    // unsharded run does and the shards merge.
+    let (files, names): (Vec<PathBuf>, Vec<String>) = match (&args.object, &args.objects) {
+        (Some(f), None) => (vec![f.clone()], output_names(std::slice::from_ref(f))),
         (None, Some(d)) => {
-            let mut f = crate::args::files_in(d, &["obj", "ply", "stl", "off"], "meshes")?;
+            let f = crate::args::files_in(d, &["obj", "ply", "stl", "off"], "meshes")?;
+            let names = output_names(&f);
+            let mut pairs: Vec<(PathBuf, String)> = f.into_iter().zip(names).collect();
             if let Some((i, n)) = args.shard {
-                f = f.into_iter().skip(i).step_by(n).collect();
-                if f.is_empty() {
+                pairs = pairs.into_iter().skip(i).step_by(n).collect();
+                if pairs.is_empty() {
                     bail!("shard {i}/{n} of '{}' has no meshes", d.display());
                 }
             }
-            f
+            pairs.into_iter().unzip()
         }
         _ => bail!("give --object MESH or --objects DIR"),
     };
@@ -690,8 +709,7 @@ pub fn run(args: GenerateArgs) -> Result<()> {
     let current = std::rc::Rc::new(std::cell::RefCell::new(String::new()));
     let (b, c) = (bar.clone(), current.clone());
     adapter.set_progress(move |i, n| b.set_message(format!("{}, TTA iteration {i}/{n}", c.borrow())));
-    for path in &files {
-        let name = stem(path);
+    for (path, name) in files.iter().zip(names) {
         current.replace(name.clone());
         bar.set_message(name.clone());
         let result = read_object(path, args.scale)
@@ -815,6 +833,7 @@ pub fn run_table4(args: Table4Args) -> Result<()> {
     if files.is_empty() {
         bail!("give --objects DIR or --set DIR");
     }
+    let names = output_names(&files);
     let mut rows: Vec<(String, Summary)> = Vec::new();
     let mut runs = Vec::new();
     let mut settings = RunSettings {
@@ -833,11 +852,10 @@ pub fn run_table4(args: Table4Args) -> Result<()> {
         );
         bar.set_prefix(mode.name());
         let mut reports = Vec::new();
-        for path in &files {
-            let name = stem(path);
+        for (path, name) in files.iter().zip(&names) {
             bar.set_message(name.clone());
             let mesh = read_object(path, None)?;
-            let dir = args.out.join(mode.name()).join(&name);
+            let dir = args.out.join(mode.name()).join(name);
             settings.measure_before = rows.is_empty();
             reports.push(run_object(&pipeline, &mut adapter, path, &mesh, &settings, &dir)?);
             bar.inc(1);
@@ -875,4 +893,33 @@ pub fn run_table4(args: Table4Args) -> Result<()> {
     )?;
     say!("{table}");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Same stems from two folders or two formats get distinct folders, in order; a file whose
+    /// own stem an earlier suffixed name took is suffixed in turn.
+    #[test]
+    fn output_names_never_repeat() {
+        let files: Vec<PathBuf> = [
+            "a/box_00010.ply",
+            "b/box_00010.ply",
+            "a/mug.obj",
+            "a/mug.ply",
+            "c/mug_2.obj",
+            "c/box_00010.off",
+        ]
+        .iter()
+        .map(PathBuf::from)
+        .collect();
+        let names = output_names(&files);
+        assert_eq!(
+            names,
+            ["box_00010", "box_00010_2", "mug", "mug_2", "mug_2_2", "box_00010_3"]
+        );
+        let unique: std::collections::HashSet<_> = names.iter().collect();
+        assert_eq!(unique.len(), files.len());
+    }
 }
