@@ -37,7 +37,7 @@ def overlap(obj_dir, grasps, points):
     smallest = label == ids[counts.argmin()] if len(ids) > 1 else None
     report = json.load(open(os.path.join(obj_dir, "grasps.json")))["grasps"]
     rows = []
-    for i, g in enumerate(report[:grasps]):
+    for g in report[:grasps]:
         hv, hf = read_ply(os.path.join(obj_dir, os.path.basename(g["file"])))
         mask = winding(p, hv[hf[:, 0]], hv[hf[:, 1]], hv[hf[:, 2]]) > 0.5
         inside = p[mask]

@@ -1,8 +1,8 @@
 """What a set's training grasps are like per family, and how much those of mugs touch the handle.
 
 Per family: the number of training grasps and their mean surface penetration volume (cm³) and
-depth (cm), the set's stored metrics. A synthesised mug is two closed parts, the cup and a tube handle (docs/data.md); the handle is
-the part with fewer mesh vertices. Per training grasp of a mug, the object's stored surface
+depth (cm), the set's stored metrics. A synthesised mug is two closed parts, the cup and a tube
+handle (docs/data.md); the handle is the part with fewer mesh vertices. Per training grasp of a mug, the object's stored surface
 points are labelled by the part of their nearest mesh vertex, and those within 5 mm of a hand
 vertex are its contact points. Prints the share of contact points on handles, the handle's
 share of the surface points, and how many grasps have 10 or more contact points on it.
@@ -61,7 +61,7 @@ def main():
     args = ap.parse_args()
     manifest = json.load(open(os.path.join(args.set, "manifest.json")))
     contact_on_handle, handle_share, touching = [], [], 0
-    by_family = {}
+    by_family, mugs = {}, {}
     keys = ["object_id", "hand_vertices", "object_points"]
     keys += ["metric.penetration_volume_surface_cm3", "metric.penetration_depth_cm"]
     for shard in manifest["shards"]:
@@ -73,13 +73,16 @@ def main():
             by_family.setdefault(obj["family"], []).append((volume, depth))
             if obj["family"] != "mug" or len(handle_share) >= args.grasps:
                 continue
-            v, f = read_ply(os.path.join(args.set, obj["path"]))
-            label = parts(len(v), f)
-            ids, counts = np.unique(label, return_counts=True)
-            if len(ids) < 2:
+            if oid not in mugs:  # a mug's mesh and parts, once for all its grasps
+                v, f = read_ply(os.path.join(args.set, obj["path"]))
+                label = parts(len(v), f)
+                ids, counts = np.unique(label, return_counts=True)
+                mugs[oid] = (v, label == ids[counts.argmin()]) if len(ids) > 1 else None
+            if mugs[oid] is None:
                 continue
+            v, handle_vertex = mugs[oid]
             p = points.astype(np.float64)
-            on_handle = label[((p[:, None] - v[None]) ** 2).sum(-1).argmin(1)] == ids[counts.argmin()]
+            on_handle = handle_vertex[((p[:, None] - v[None]) ** 2).sum(-1).argmin(1)]
             contact = np.sqrt(((p[:, None] - hand[None].astype(np.float64)) ** 2).sum(-1).min(1)) < 0.005
             handle_share.append(on_handle.mean())
             if contact.any():
