@@ -2,9 +2,9 @@
 
 Per family: the number of training grasps and their mean surface penetration volume (cm³) and
 depth (cm), the set's stored metrics. A synthesised mug is two closed parts, the cup and a tube
-handle (docs/data.md); the handle is the part with fewer mesh vertices. Per training grasp of a mug, the object's stored surface
-points are labelled by the part of their nearest mesh vertex, and those within 5 mm of a hand
-vertex are its contact points. Prints the share of contact points on handles, the handle's
+handle (docs/data.md); the handle is the part with fewer mesh vertices. Per training grasp of
+a mug, the object's stored surface points are labelled by the part of their nearest mesh
+vertex, and those within 5 mm of a hand vertex are its contact points. Prints the share of contact points on handles, the handle's
 share of the surface points, and how many grasps have 10 or more contact points on it.
 
     python3 crates/grasp-cvae/benches/training_grasps.py SET [--grasps 150]
