@@ -110,6 +110,11 @@ pub struct TrainArgs {
     /// object exceeds 2 mm (ours; default 0): it keeps the depth term from lifting them off.
     #[arg(long)]
     lambda_prior_touch: Option<f64>,
+    /// GraspCVAE: multiplies the prior grasps' penetration term inside --lambda-prior's term
+    /// (ours; default 1): the prior's object points inside the hand, such as a thin wall
+    /// through a finger, cost this many times their weight on the posterior's grasps.
+    #[arg(long)]
+    prior_penetr_factor: Option<f64>,
     /// GraspCVAE: the decoder's global rotation, `axis-angle` (the reference's 61 outputs) or
     /// `6d` (64 outputs: the continuous 6-D form, which has no jump at π).
     #[arg(long, value_parser = ["axis-angle", "6d"])]
@@ -161,6 +166,7 @@ fn run_options(args: &TrainArgs, model: &ManoModel) -> Result<RunOptions> {
             lambda_prior: args.lambda_prior.unwrap_or(d.lambda_prior),
             lambda_prior_depth: args.lambda_prior_depth.unwrap_or(d.lambda_prior_depth),
             lambda_prior_touch: args.lambda_prior_touch.unwrap_or(d.lambda_prior_touch),
+            prior_penetr_factor: args.prior_penetr_factor.unwrap_or(d.prior_penetr_factor),
             losses,
             lh_gt: args.lh == "gt",
             lo_dist: args.lo == "dist",
@@ -171,6 +177,14 @@ fn run_options(args: &TrainArgs, model: &ManoModel) -> Result<RunOptions> {
             },
             ..d
         };
+        if let Some(f) = args.prior_penetr_factor {
+            if !(f.is_finite() && f >= 0.0) {
+                bail!("--prior-penetr-factor must be a non-negative number, got {f}");
+            }
+            if objective.lambda_prior <= 0.0 {
+                bail!("--prior-penetr-factor scales a part of --lambda-prior's term: give --lambda-prior too");
+            }
+        }
         let params = match args.rotation.as_deref().unwrap_or("axis-angle") {
             "6d" => grasptta_grasp_cvae::model::six_d_layout::LEN,
             _ => grasptta_mano::reference_layout::LEN,

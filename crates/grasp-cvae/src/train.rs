@@ -73,7 +73,8 @@ pub struct CvaeObjective {
     /// Normalisation of L_penetr.
     pub penetration: Penetration,
     /// λ_prior (ours; 0 in the paper): the grasps decoded from z ~ N(0, I), which are what
-    /// generation draws, pay λ_prior·(λ_p·L_penetr + λ_H·L_H) too. The objective above only
+    /// generation draws, pay λ_prior·(λ_p·L_penetr + λ_H·L_H) too (L_penetr's part scaled by
+    /// [`Self::prior_penetr_factor`]). The objective above only
     /// sees posterior reconstructions, so nothing in it stops a prior grasp from passing
     /// through the object. The prior's z is the batch's posterior noise ε itself (a draw from
     /// N(0, I) independent of the grasps).
@@ -90,6 +91,12 @@ pub struct CvaeObjective {
     /// ([`crate::losses::touch_per_sample`]), m². L_H stops pulling beyond its 1 cm threshold,
     /// so without this the depth term can buy zero by moving the prior's hands off the object.
     pub lambda_prior_touch: f64,
+    /// Multiplies the prior grasps' L_penetr inside λ_prior's term (ours; default 1, the two
+    /// parts at their posterior weights): λ_prior·(factor·λ_p·L_penetr + λ_H·L_H). At factor 1
+    /// the shipped weights' prior L_H outweighs their prior L_penetr about sixfold in the
+    /// objective, and fingers close through thin walls (docs/quality.md "Thin parts through
+    /// the hand"), where the wall's points inside a finger are what L_penetr charges.
+    pub prior_penetr_factor: f64,
 }
 
 /// The gap the prior touch term allows, metres (as TTA's `measured` preset).
@@ -113,6 +120,7 @@ impl Default for CvaeObjective {
             lambda_prior: 0.0,
             lambda_prior_depth: 0.0,
             lambda_prior_touch: 0.0,
+            prior_penetr_factor: 1.0,
         }
     }
 }
@@ -260,7 +268,7 @@ impl CvaeTrainer<'_> {
                 let lp_h = hand_centric_loss(dp, HandCentric::Paper { threshold_m })?;
                 terms.push(("prior_penetr", value(&lp_p)?));
                 terms.push(("prior_h", value(&lp_h)?));
-                let prior = ((lp_p * o.lambda_p)? + (lp_h * o.lambda_h)?)?;
+                let prior = ((lp_p * (o.prior_penetr_factor * o.lambda_p))? + (lp_h * o.lambda_h)?)?;
                 total = (total + (prior * o.lambda_prior)?)?;
             }
             if depth_wanted {
@@ -534,5 +542,63 @@ mod tests {
         }
         expected /= b as f64;
         assert!((touch - expected).abs() < 1e-4 * expected, "{touch} vs {expected}");
+    }
+
+    /// `prior_penetr_factor` scales the prior grasps' L_penetr and nothing else in λ_prior's
+    /// term: raising it from 1 to 3 adds exactly 2·λ_prior·λ_p·L_penetr(prior) to the
+    /// objective, and the terms themselves stay. The sphere of radius 6 cm at the origin cuts
+    /// through the untrained decoder's hand, and L_H's threshold is 10 cm, so both L_penetr and
+    /// L_H of the prior are non-zero.
+    #[test]
+    fn the_prior_penetration_factor_scales_only_the_prior_penetration() {
+        let dev = Device::Cpu;
+        let (model, layer, config, _vars, net) = untrained();
+        let (b, n, r) = (2usize, 300usize, 0.06f32);
+        let points: Vec<f32> = (0..b)
+            .flat_map(|_| sphere_directions(n).into_iter().flat_map(|d| d.map(|c| c * r)))
+            .collect();
+        let params = Tensor::zeros((b, grasptta_mano::reference_layout::LEN), candle_core::DType::F32, &dev).unwrap();
+        let batch = GraspBatch {
+            object: Tensor::from_vec(points, (b, n, 3), &dev).unwrap(),
+            scale: Tensor::new(&[2.0 * r, 2.0 * r], &dev).unwrap(),
+            hand: layer
+                .forward(&ManoParams::from_reference_vector(&params).unwrap())
+                .unwrap()
+                .vertices,
+            params,
+            contact: Tensor::ones((b, n), candle_core::DType::F32, &dev).unwrap(),
+            normals: None,
+        };
+        let eps = prior_latents(b, config.latent, 7, &dev).unwrap();
+        let prior = model.contact_prior_vertices();
+        let run = |factor: f64| {
+            let objective = CvaeObjective {
+                lambda_prior: 2.0,
+                prior_penetr_factor: factor,
+                // Wide enough that L_H's points include the sphere's.
+                lh_threshold_m: 0.1,
+                ..CvaeObjective::default()
+            };
+            let trainer = CvaeTrainer {
+                net: &net,
+                layer: &layer,
+                prior: &prior,
+                objective: &objective,
+            };
+            trainer.losses(&batch, &eps, false).unwrap()
+        };
+        let term = |l: &Losses, name: &str| l.terms.iter().find(|(n, _)| *n == name).map(|(_, v)| *v).unwrap();
+        let (one, three) = (run(1.0), run(3.0));
+        let (penetr, h) = (term(&one, "prior_penetr"), term(&one, "prior_h"));
+        assert!(penetr > 0.0 && h > 0.0, "the sphere should cut the hand: {penetr}, {h}");
+        assert_eq!(term(&three, "prior_penetr"), penetr);
+        assert_eq!(term(&three, "prior_h"), h);
+        let lambda_p = CvaeObjective::default().lambda_p;
+        let (t1, t3) = (term(&one, "loss"), term(&three, "loss"));
+        let expected = 2.0 * 2.0 * lambda_p * penetr;
+        assert!(
+            ((t3 - t1) - expected).abs() < 1e-3 * expected,
+            "{t3} − {t1} vs {expected}"
+        );
     }
 }
