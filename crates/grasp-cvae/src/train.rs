@@ -380,6 +380,53 @@ mod tests {
             .collect()
     }
 
+    /// `b` copies of the object `points` (metres, with outward `normals` when given), each with
+    /// the flat hand (all parameters zero) as its ground truth and every point in contact.
+    fn batch_of(layer: &ManoLayer, points: &[[f32; 3]], normals: Option<&[[f32; 3]]>, b: usize, r: f32) -> GraspBatch {
+        let dev = Device::Cpu;
+        let n = points.len();
+        let flat = |v: &[[f32; 3]]| -> Tensor {
+            let data: Vec<f32> = (0..b).flat_map(|_| v.iter().flatten().copied()).collect();
+            Tensor::from_vec(data, (b, n, 3), &dev).unwrap()
+        };
+        let params = Tensor::zeros((b, grasptta_mano::reference_layout::LEN), candle_core::DType::F32, &dev).unwrap();
+        GraspBatch {
+            object: flat(points),
+            scale: Tensor::from_vec(vec![2.0 * r; b], b, &dev).unwrap(),
+            hand: layer
+                .forward(&ManoParams::from_reference_vector(&params).unwrap())
+                .unwrap()
+                .vertices,
+            params,
+            contact: Tensor::ones((b, n), candle_core::DType::F32, &dev).unwrap(),
+            normals: normals.map(flat),
+        }
+    }
+
+    /// The objective of `net` under `objective` on `batch` with prior noise `eps`.
+    fn losses_of(
+        net: &GraspCvae,
+        layer: &ManoLayer,
+        prior: &[u32],
+        objective: &CvaeObjective,
+        batch: &GraspBatch,
+        eps: &Tensor,
+        train: bool,
+    ) -> Result<Losses> {
+        CvaeTrainer {
+            net,
+            layer,
+            prior,
+            objective,
+        }
+        .losses(batch, eps, train)
+    }
+
+    /// The value of the term `name` in `l`, if it was computed.
+    fn term(l: &Losses, name: &str) -> Option<f64> {
+        l.terms.iter().find(|(n, _)| *n == name).map(|(_, v)| *v)
+    }
+
     /// λ_prior_depth adds λ·L_depth of the prior grasps (z = ε) to the objective, and that
     /// L_depth is the one a brute-force loop finds: for each hand vertex decoded from ε, its
     /// nearest object point p, counted when the vertex lies below p's tangent plane. The
@@ -391,22 +438,8 @@ mod tests {
         let (model, layer, config, _vars, net) = untrained();
         let (b, n, r) = (2usize, 200usize, 0.06f32);
         let dirs = sphere_directions(n);
-        let flat = |v: &[[f32; 3]]| -> Vec<f32> { (0..b).flat_map(|_| v.iter().flatten().copied()).collect() };
         let points: Vec<[f32; 3]> = dirs.iter().map(|d| d.map(|c| c * r)).collect();
-        let object = Tensor::from_vec(flat(&points), (b, n, 3), &dev).unwrap();
-        let params = Tensor::zeros((b, grasptta_mano::reference_layout::LEN), candle_core::DType::F32, &dev).unwrap();
-        let hand = layer
-            .forward(&ManoParams::from_reference_vector(&params).unwrap())
-            .unwrap()
-            .vertices;
-        let mut batch = GraspBatch {
-            object: object.clone(),
-            scale: Tensor::new(&[2.0 * r, 2.0 * r], &dev).unwrap(),
-            hand,
-            params,
-            contact: Tensor::ones((b, n), candle_core::DType::F32, &dev).unwrap(),
-            normals: Some(Tensor::from_vec(flat(&dirs), (b, n, 3), &dev).unwrap()),
-        };
+        let mut batch = batch_of(&layer, &points, Some(&dirs), b, r);
         let eps = prior_latents(b, config.latent, 3, &dev).unwrap();
         let prior = model.contact_prior_vertices();
         let total = |lambda: f64, batch: &GraspBatch, train: bool| {
@@ -414,16 +447,9 @@ mod tests {
                 lambda_prior_depth: lambda,
                 ..CvaeObjective::default()
             };
-            let trainer = CvaeTrainer {
-                net: &net,
-                layer: &layer,
-                prior: &prior,
-                objective: &objective,
-            };
-            trainer.losses(batch, &eps, train)
+            losses_of(&net, &layer, &prior, &objective, batch, &eps, train)
         };
         let (off, on) = (total(0.0, &batch, false).unwrap(), total(1e4, &batch, false).unwrap());
-        let term = |l: &Losses, name: &str| l.terms.iter().find(|(n, _)| *n == name).map(|(_, v)| *v);
         let depth = term(&on, "prior_depth").unwrap();
         assert_eq!(
             term(&off, "prior_depth"),
@@ -480,19 +506,7 @@ mod tests {
             .iter()
             .map(|d| [0.5 + r * d[0], r * d[1], r * d[2]])
             .collect();
-        let flat: Vec<f32> = (0..b).flat_map(|_| points.iter().flatten().copied()).collect();
-        let params = Tensor::zeros((b, grasptta_mano::reference_layout::LEN), candle_core::DType::F32, &dev).unwrap();
-        let batch = GraspBatch {
-            object: Tensor::from_vec(flat, (b, n, 3), &dev).unwrap(),
-            scale: Tensor::new(&[2.0 * r, 2.0 * r], &dev).unwrap(),
-            hand: layer
-                .forward(&ManoParams::from_reference_vector(&params).unwrap())
-                .unwrap()
-                .vertices,
-            params,
-            contact: Tensor::ones((b, n), candle_core::DType::F32, &dev).unwrap(),
-            normals: None,
-        };
+        let batch = batch_of(&layer, &points, None, b, r);
         let eps = prior_latents(b, config.latent, 5, &dev).unwrap();
         let prior = model.contact_prior_vertices();
         let run = |lambda: f64| {
@@ -500,15 +514,8 @@ mod tests {
                 lambda_prior_touch: lambda,
                 ..CvaeObjective::default()
             };
-            let trainer = CvaeTrainer {
-                net: &net,
-                layer: &layer,
-                prior: &prior,
-                objective: &objective,
-            };
-            trainer.losses(&batch, &eps, false).unwrap()
+            losses_of(&net, &layer, &prior, &objective, &batch, &eps, false).unwrap()
         };
-        let term = |l: &Losses, name: &str| l.terms.iter().find(|(n, _)| *n == name).map(|(_, v)| *v);
         let (off, on) = (run(0.0), run(1e3));
         assert_eq!(term(&off, "prior_touch_loss"), None, "off at weight 0");
         let touch = term(&on, "prior_touch_loss").unwrap();
@@ -554,21 +561,8 @@ mod tests {
         let dev = Device::Cpu;
         let (model, layer, config, _vars, net) = untrained();
         let (b, n, r) = (2usize, 300usize, 0.06f32);
-        let points: Vec<f32> = (0..b)
-            .flat_map(|_| sphere_directions(n).into_iter().flat_map(|d| d.map(|c| c * r)))
-            .collect();
-        let params = Tensor::zeros((b, grasptta_mano::reference_layout::LEN), candle_core::DType::F32, &dev).unwrap();
-        let batch = GraspBatch {
-            object: Tensor::from_vec(points, (b, n, 3), &dev).unwrap(),
-            scale: Tensor::new(&[2.0 * r, 2.0 * r], &dev).unwrap(),
-            hand: layer
-                .forward(&ManoParams::from_reference_vector(&params).unwrap())
-                .unwrap()
-                .vertices,
-            params,
-            contact: Tensor::ones((b, n), candle_core::DType::F32, &dev).unwrap(),
-            normals: None,
-        };
+        let points: Vec<[f32; 3]> = sphere_directions(n).iter().map(|d| d.map(|c| c * r)).collect();
+        let batch = batch_of(&layer, &points, None, b, r);
         let eps = prior_latents(b, config.latent, 7, &dev).unwrap();
         let prior = model.contact_prior_vertices();
         let run = |factor: f64| {
@@ -579,15 +573,9 @@ mod tests {
                 lh_threshold_m: 0.1,
                 ..CvaeObjective::default()
             };
-            let trainer = CvaeTrainer {
-                net: &net,
-                layer: &layer,
-                prior: &prior,
-                objective: &objective,
-            };
-            trainer.losses(&batch, &eps, false).unwrap()
+            losses_of(&net, &layer, &prior, &objective, &batch, &eps, false).unwrap()
         };
-        let term = |l: &Losses, name: &str| l.terms.iter().find(|(n, _)| *n == name).map(|(_, v)| *v).unwrap();
+        let term = |l: &Losses, name: &str| term(l, name).unwrap();
         let (one, three) = (run(1.0), run(3.0));
         let (penetr, h) = (term(&one, "prior_penetr"), term(&one, "prior_h"));
         assert!(penetr > 0.0 && h > 0.0, "the sphere should cut the hand: {penetr}, {h}");
