@@ -91,11 +91,11 @@ fn prior_grasps_of_the_default_cvae_touch_held_out_objects() {
         contact >= contact0 + 0.15,
         "trained {contact:.2} vs untrained {contact0:.2}"
     );
-    // The shipped weights reach 0.54 cm (their twentyfold prior penetration term trades a little
-    // depth for much less volume through thin walls); the previous weights 0.31 cm,
-    // the ones before them 1.29 cm, the first weights (a fist through the object) 2.63 cm, this
-    // network untrained 0.78 cm.
-    assert!(depth < 0.65, "prior grasps penetrate {depth:.2} cm deep on average");
+    // The shipped weights (the 6-D placing network with the twentyfold prior penetration term)
+    // reach 0.42 cm; the two before them 0.54 and 0.31 cm, the ones before those 1.29 cm, the
+    // first weights (a fist through the object) 2.63 cm, this network untrained 0.23 cm (its
+    // hands mostly miss the object: 42 % touch).
+    assert!(depth < 0.5, "prior grasps penetrate {depth:.2} cm deep on average");
 }
 
 #[test]

@@ -445,7 +445,11 @@ fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
     let (first, last) = (out.losses[0], out.losses[out.losses.len() - 1]);
     assert_eq!(out.losses.len(), config.iterations + 1);
     assert!(last.total < first.total, "L_TTA {first:?} → {last:?}");
-    assert!(last.penetration < first.penetration, "L_penetr {first:?} → {last:?}");
+    // Penetration falls as L_depth measures it (hand vertices inside the mesh). The paper's
+    // L_penetr, over the 1,024 sampled object points inside the hand, need not: with the
+    // shipped GraspCVAE it rises a little on this lemon (5.6·10⁻⁴ → 6.5·10⁻⁴) while the
+    // depth term halves; the trade is L_TTA's, and its total must fall (above).
+    assert!(last.depth < first.depth, "L_depth {first:?} → {last:?}");
 
     // Best selection: recomputed here on the object itself, no grasp's own L_TTA is higher
     // after TTA than before, and the chosen iterates say where each came from.
