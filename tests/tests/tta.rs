@@ -407,6 +407,46 @@ fn offline_is_order_free_online_is_not_and_seeds_repeat() {
 }
 
 #[test]
+fn the_gradient_limit_reaches_the_decoder_steps() {
+    let nets = tiny(DType::F32);
+    let model = hand();
+    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &Device::Cpu).unwrap();
+    let prior = model.contact_prior_vertices();
+    let lemon = object("lemon.obj", 128, 0, DType::F32);
+    let run = |max_grad_norm: Option<f64>| {
+        let config = TtaConfig {
+            max_grad_norm,
+            ..small_config(Mode::Offline)
+        };
+        let networks = Networks {
+            cvae: &nets.cvae,
+            cvae_vars: &nets.cvae_vars,
+            contactnet: &nets.contactnet,
+            layer: &layer,
+            prior: &prior,
+        };
+        let out = Adapter::new(networks, config)
+            .unwrap()
+            .adapt(&lemon, None, 2, 11)
+            .unwrap();
+        let (b, a) = (params_bytes(&out.before), params_bytes(&out.after));
+        (
+            a.clone(),
+            b.iter().zip(&a).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max),
+        )
+    };
+    let (free, moved) = run(None);
+    // A limit above every gradient changes nothing; one far below them all leaves each step a
+    // step of that length, so the grasps hardly move.
+    assert_eq!(run(Some(1e30)).0, free);
+    let (_, held) = run(Some(1e-9));
+    assert!(
+        moved > 0.0 && held < 1e-4 * moved,
+        "moved {moved} without a limit, {held} with one"
+    );
+}
+
+#[test]
 fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
     let dev = Device::Cpu;
     let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data/weights");

@@ -138,6 +138,10 @@ pub struct TtaArgs {
     /// measured preset) or `last` (after the last step; the paper and the released script).
     #[arg(long, value_parser = ["best", "last"])]
     pub select: Option<String>,
+    /// Largest norm of each SGD step's gradient; larger ones are scaled down to it (measured 300
+    /// in the decoder modes; `inf`: no limit, the paper).
+    #[arg(long)]
+    pub max_grad_norm: Option<f64>,
     /// Released mode: largest penetration volume kept, cm³ (4).
     #[arg(long)]
     pub keep_volume: Option<f64>,
@@ -188,6 +192,9 @@ impl TtaArgs {
             Some("last") => Selection::Last,
             _ => c.select,
         };
+        if let Some(m) = self.max_grad_norm {
+            c.max_grad_norm = (m != f64::INFINITY).then_some(m);
+        }
         if self.keep_volume.is_some() || self.keep_displacement.is_some() {
             let k = c.keep.get_or_insert(KeepFilter::released());
             k.max_volume_cm3 = self.keep_volume.unwrap_or(k.max_volume_cm3);

@@ -112,6 +112,10 @@ pub struct TtaConfig {
     /// Which iterate of each grasp is returned.
     #[serde(default)]
     pub select: Selection,
+    /// Largest norm of each step's gradient over the decoder's weights (None: no limit, the
+    /// paper). Larger gradients are scaled down to it ([`SgdMomentum::max_grad_norm`]).
+    #[serde(default)]
+    pub max_grad_norm: Option<f64>,
 }
 
 /// Which of a grasp's iterates TTA returns.
@@ -155,6 +159,7 @@ impl TtaConfig {
             c.weights.lambda_touch = TOUCH_WEIGHT;
             c.weights.touch_m = 0.002;
             c.weights.lambda_depth = DEPTH_WEIGHT;
+            c.max_grad_norm = Some(MAX_GRAD_NORM);
         }
         c
     }
@@ -177,6 +182,7 @@ impl TtaConfig {
             translation_m: 0.05,
             keep: released.then(KeepFilter::released),
             select: Selection::Last,
+            max_grad_norm: None,
         }
     }
 
@@ -214,6 +220,11 @@ impl TtaConfig {
         if self.momentum >= 1.0 {
             return Err(format!("SGD momentum must be below 1, got {}", self.momentum));
         }
+        if let Some(m) = self.max_grad_norm {
+            if !(m.is_finite() && m > 0.0) {
+                return Err(format!("the largest gradient norm must be finite and > 0, got {m}"));
+            }
+        }
         Ok(())
     }
 }
@@ -223,6 +234,11 @@ pub const TOUCH_WEIGHT: f64 = 1e5;
 
 /// λ_depth of the `measured` preset (chosen on the bundled set's training split, docs/tta.md).
 pub const DEPTH_WEIGHT: f64 = 20.0;
+
+/// The `measured` preset's largest gradient norm in the decoder modes: between the norms on the
+/// bundled set's training objects whose steps stayed stable (mostly 2–200, 720 at most) and
+/// those where the steps diverged (960–13,000; docs/tta.md).
+pub const MAX_GRAD_NORM: f64 = 300.0;
 
 /// The networks and hand model of the cascade.
 pub struct Networks<'a> {
@@ -470,7 +486,11 @@ impl<'a> Adapter<'a> {
         let branch = self.nets.contactnet.object_branch(&batch)?;
         let mut opt = match (c.mode, self.online.take()) {
             (Mode::Online, Some(opt)) => opt,
-            _ => SgdMomentum::new(self.decoder.clone(), c.lr, c.momentum),
+            _ => {
+                let mut opt = SgdMomentum::new(self.decoder.clone(), c.lr, c.momentum);
+                opt.max_grad_norm = c.max_grad_norm;
+                opt
+            }
         };
         let mut best = BestIterates::new(k);
         let mut losses = Vec::with_capacity(c.iterations + 1);
@@ -524,6 +544,7 @@ impl<'a> Adapter<'a> {
         };
         let k = objects.batch();
         let mut opt = SgdMomentum::new(vec![var.clone()], c.lr, c.momentum);
+        opt.max_grad_norm = c.max_grad_norm;
         let mut best = BestIterates::new(k);
         let mut losses = Vec::with_capacity(c.iterations + 1);
         for i in 0..=c.iterations {
