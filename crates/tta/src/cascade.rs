@@ -112,8 +112,9 @@ pub struct TtaConfig {
     /// Which iterate of each grasp is returned.
     #[serde(default)]
     pub select: Selection,
-    /// Largest norm of each step's gradient over the decoder's weights (None: no limit, the
-    /// paper). Larger gradients are scaled down to it ([`SgdMomentum::max_grad_norm`]).
+    /// Largest norm of each step's gradient over the adapted variables (the decoder's weights;
+    /// the pose coefficients in TTA-optm). None: no limit, the paper. Larger gradients are
+    /// scaled down to it ([`SgdMomentum::max_grad_norm`]).
     #[serde(default)]
     pub max_grad_norm: Option<f64>,
 }
