@@ -487,11 +487,7 @@ impl<'a> Adapter<'a> {
         let branch = self.nets.contactnet.object_branch(&batch)?;
         let mut opt = match (c.mode, self.online.take()) {
             (Mode::Online, Some(opt)) => opt,
-            _ => {
-                let mut opt = SgdMomentum::new(self.decoder.clone(), c.lr, c.momentum);
-                opt.max_grad_norm = c.max_grad_norm;
-                opt
-            }
+            _ => SgdMomentum::new(self.decoder.clone(), c.lr, c.momentum).with_max_grad_norm(c.max_grad_norm),
         };
         let mut best = BestIterates::new(k);
         let mut losses = Vec::with_capacity(c.iterations + 1);
@@ -544,8 +540,7 @@ impl<'a> Adapter<'a> {
             p.map_err(candle_core::Error::wrap)
         };
         let k = objects.batch();
-        let mut opt = SgdMomentum::new(vec![var.clone()], c.lr, c.momentum);
-        opt.max_grad_norm = c.max_grad_norm;
+        let mut opt = SgdMomentum::new(vec![var.clone()], c.lr, c.momentum).with_max_grad_norm(c.max_grad_norm);
         let mut best = BestIterates::new(k);
         let mut losses = Vec::with_capacity(c.iterations + 1);
         for i in 0..=c.iterations {

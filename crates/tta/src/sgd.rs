@@ -32,6 +32,12 @@ impl SgdMomentum {
         }
     }
 
+    /// The same optimiser with its gradients limited to norm `max` (None: no limit).
+    pub fn with_max_grad_norm(mut self, max: Option<f64>) -> Self {
+        self.max_grad_norm = max;
+        self
+    }
+
     /// One step with the gradients in `grads`; a variable without a gradient is left alone
     /// (and its buffer too), as PyTorch does for a parameter whose `.grad` is None.
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
@@ -98,8 +104,7 @@ mod tests {
         // at first, under 1 once the point is near the minimum.
         let (a, lr, mu, max) = (3.0f64, 0.05, 0.8, 1.0);
         let var = Var::new(&[3.0f64, 4.0], &Device::Cpu).unwrap();
-        let mut opt = SgdMomentum::new(vec![var.clone()], lr, mu);
-        opt.max_grad_norm = Some(max);
+        let mut opt = SgdMomentum::new(vec![var.clone()], lr, mu).with_max_grad_norm(Some(max));
         let (mut p, mut b) = ([3.0f64, 4.0], None::<[f64; 2]>);
         let mut clipped = 0;
         for _ in 0..40 {
