@@ -162,6 +162,7 @@ fn a_resumed_run_ends_with_the_weights_of_an_uninterrupted_one() {
         "train_l_o",
         "val_loss",
         "val_prior_touch",
+        "val_prior_pair_cm",
     ] {
         assert!(lines[0].split(',').any(|c| c == col), "{col} missing: {}", lines[0]);
     }

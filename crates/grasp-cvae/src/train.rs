@@ -156,6 +156,11 @@ pub fn placement_errors(pred: &Tensor, gt: &Tensor) -> Result<(f64, f64)> {
     Ok((100.0 * transl / n, angle / n))
 }
 
+/// The squared distances [B] between the vertex centroids of hands `a` and `b` [B, V, 3], m².
+fn centroid_sq_distances(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    (a.mean(1)? - b.mean(1)?)?.sqr()?.sum(1)
+}
+
 /// What the objective needs besides the network: the MANO layer (reference layout: PCA-45,
 /// flat hand mean) and the hand's faces and contact-prior vertices.
 pub struct CvaeTrainer<'a> {
@@ -306,21 +311,42 @@ impl CvaeTrainer<'_> {
     }
 
     /// What the decoder alone does at test time, on the batch's objects with z ~ N(0, I) from
-    /// `seed` (evaluation mode): the fraction of grasps that come within `touch_m` of the
-    /// object, and the mean fraction of object points inside the hand (a point-cloud proxy for
-    /// penetration; the mesh metrics are `grasptta evaluate`'s).
-    pub fn prior_contact(&self, batch: &GraspBatch, seed: u64, touch_m: f64) -> Result<(f64, f64)> {
+    /// `seed` (evaluation mode): see [`PriorCheck`]; `touch_m` is the reach that counts as a
+    /// touch.
+    pub fn prior_check(&self, batch: &GraspBatch, seed: u64, touch_m: f64) -> Result<PriorCheck> {
         let b = batch.len();
         let z = prior_latents(b, self.net.config().latent, seed, batch.object.device())?;
-        let params = self.net.sample(&batch.object_points()?, &z)?;
-        let hand = self.layer.forward(&params).map_err(candle_core::Error::wrap)?.vertices;
+        let points = batch.object_points()?;
+        let hand_of = |z: &Tensor| -> Result<Tensor> {
+            let params = self.net.sample(&points, z)?;
+            Ok(self.layer.forward(&params).map_err(candle_core::Error::wrap)?.vertices)
+        };
+        let hand = hand_of(&z)?;
         let d = HandObjectDistances::new(&batch.object, &hand, self.layer.faces(), self.prior)?;
         let near =
             d.sq.min(D::Minus1)?
                 .le(touch_m * touch_m)?
                 .to_dtype(candle_core::DType::F64)?;
-        Ok((value(&near.mean_all()?)?, value(&d.inside.mean_all()?)?))
+        let pair = centroid_sq_distances(&hand, &hand_of(&z.neg()?)?)?.sqrt()?.mean_all()?;
+        Ok(PriorCheck {
+            touch: value(&near.mean_all()?)?,
+            inside: value(&d.inside.mean_all()?)?,
+            pair_cm: 100.0 * value(&pair)?,
+        })
     }
+}
+
+/// Prior grasps measured on a batch ([`CvaeTrainer::prior_check`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PriorCheck {
+    /// The fraction of prior grasps that come within the reach of the object.
+    pub touch: f64,
+    /// The mean fraction of object points inside the hand (a point-cloud proxy for
+    /// penetration; the mesh metrics are `grasptta evaluate`'s).
+    pub inside: f64,
+    /// The mean distance between the hand centroids of the grasps of z and −z, cm: how far
+    /// apart the prior puts two grasps of one object (0 for a decoder that ignores z).
+    pub pair_cm: f64,
 }
 
 #[cfg(test)]
@@ -587,6 +613,63 @@ mod tests {
         assert!(
             ((t3 - t1) - expected).abs() < 1e-3 * expected,
             "{t3} − {t1} vs {expected}"
+        );
+    }
+
+    /// The vertex centroids of the hands decoded from the rows of `z` (evaluation mode), in f64.
+    fn centroids(net: &GraspCvae, layer: &ManoLayer, batch: &GraspBatch, z: &Tensor) -> Vec<[f64; 3]> {
+        let f_o = net.object_feature(&batch.object_points().unwrap(), false).unwrap();
+        let params = ManoParams::from_reference_vector(&net.decode(z, &f_o).unwrap()).unwrap();
+        let hands: Vec<Vec<Vec<f32>>> = layer.forward(&params).unwrap().vertices.to_vec3().unwrap();
+        hands
+            .iter()
+            .map(|h| {
+                let mut c = [0.0f64; 3];
+                for v in h {
+                    for k in 0..3 {
+                        c[k] += v[k] as f64 / h.len() as f64;
+                    }
+                }
+                c
+            })
+            .collect()
+    }
+
+    /// `prior_check`'s pair distance is the mean distance between the centroids of the hands
+    /// decoded from z and −z (its seeded latents, evaluation mode), as a loop over their
+    /// vertices finds it.
+    #[test]
+    fn the_prior_pair_distance_is_between_the_antithetic_hands_centroids() {
+        let dev = Device::Cpu;
+        let (model, layer, config, _vars, net) = untrained();
+        let (b, n, r) = (3usize, 100usize, 0.06f32);
+        let points: Vec<[f32; 3]> = sphere_directions(n).iter().map(|d| d.map(|c| c * r)).collect();
+        let batch = batch_of(&layer, &points, None, b, r);
+        let prior = model.contact_prior_vertices();
+        let seed = 11;
+        let check = CvaeTrainer {
+            net: &net,
+            layer: &layer,
+            prior: &prior,
+            objective: &CvaeObjective::default(),
+        }
+        .prior_check(&batch, seed, 0.005)
+        .unwrap();
+        let z = prior_latents(b, config.latent, seed, &dev).unwrap();
+        let (a, c) = (
+            centroids(&net, &layer, &batch, &z),
+            centroids(&net, &layer, &batch, &z.neg().unwrap()),
+        );
+        let pair_cm = 100.0
+            * (0..b)
+                .map(|i| (0..3).map(|k| (a[i][k] - c[i][k]).powi(2)).sum::<f64>().sqrt())
+                .sum::<f64>()
+            / b as f64;
+        assert!(pair_cm > 1e-3, "an untrained decoder still moves with z: {pair_cm}");
+        assert!(
+            (check.pair_cm - pair_cm).abs() < 1e-4 * pair_cm,
+            "{} vs {pair_cm}",
+            check.pair_cm
         );
     }
 }

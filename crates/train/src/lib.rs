@@ -239,9 +239,10 @@ impl Step<'_> {
                 let l = trainer.losses(batch, &eps, train)?;
                 let mut terms = l.terms;
                 if !train {
-                    let (touch, inside) = trainer.prior_contact(batch, seed, 0.005)?;
-                    terms.push(("prior_touch", touch));
-                    terms.push(("prior_inside", inside));
+                    let check = trainer.prior_check(batch, seed, 0.005)?;
+                    terms.push(("prior_touch", check.touch));
+                    terms.push(("prior_inside", check.inside));
+                    terms.push(("prior_pair_cm", check.pair_cm));
                 }
                 Ok((l.total, terms))
             }

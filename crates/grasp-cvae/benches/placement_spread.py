@@ -1,0 +1,75 @@
+"""How far apart does the GraspCVAE put its grasps of one object?
+
+Per object, the centroid of each grasp's 778 hand vertices, and the RMS distance of those
+centroids from their mean (cm): a prior that ignores its latent puts every hand in one place
+and scores about 0, whatever its fingers do. Prints the per-object mean centroid (cm, the
+object's frame), the spread and the mean simulation displacement, then the mean spread.
+
+    python3 crates/grasp-cvae/benches/placement_spread.py OUT/none [OUT2/offline ...]
+    python3 crates/grasp-cvae/benches/placement_spread.py --set set600s3 --split train
+
+OUT/none is one mode's folder of `grasptta table4` (one folder per object with grasp_*.ply
+and all.json beside them). With --set, a grasp set's stored hands, per object with at least
+two grasps. Needs numpy.
+"""
+import argparse
+import glob
+import json
+import os
+
+import numpy as np
+
+from prior_depth_sampling import read_ply
+from training_grasps import read_safetensors
+
+
+def spread_cm(centroids):
+    c = np.asarray(centroids)
+    return 100.0 * np.sqrt(((c - c.mean(0)) ** 2).sum(1).mean())
+
+
+def generated(folder):
+    rows = []
+    for o in json.load(open(os.path.join(folder, "all.json")))["objects"]:
+        name = os.path.splitext(os.path.basename(o["object"]))[0]
+        c = [read_ply(os.path.join(folder, name, os.path.basename(g["file"])))[0].mean(0) for g in o["grasps"]]
+        disp = np.mean([g["simulation_displacement_cm"] for g in o["grasps"]])
+        rows.append((name, 100.0 * np.mean(c, 0), spread_cm(c), disp))
+    return rows
+
+
+def synthesised(root, split):
+    by_object = {}
+    for path in sorted(glob.glob(os.path.join(root, f"{split}-*.safetensors"))):
+        t = read_safetensors(path, ["object_id", "hand_vertices", "metric.simulation_displacement_cm"])
+        for oid, hand, disp in zip(t["object_id"], t["hand_vertices"], t["metric.simulation_displacement_cm"]):
+            by_object.setdefault(int(oid), []).append((hand.astype(float).mean(0), float(disp)))
+    rows = []
+    for oid, grasps in sorted(by_object.items()):
+        if len(grasps) >= 2:
+            c = [g[0] for g in grasps]
+            rows.append((f"object {oid}", 100.0 * np.mean(c, 0), spread_cm(c), np.mean([g[1] for g in grasps])))
+    return rows
+
+
+def report(label, rows, per_object):
+    if per_object:
+        for name, centre, spread, disp in rows:
+            print(f"   {name:24s} centroid {np.round(centre, 1)} cm, spread {spread:.2f} cm, displacement {disp:.2f} cm")
+    print(f"{label}: {len(rows)} objects, spread {np.mean([r[2] for r in rows]):.2f} cm")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("folders", nargs="*")
+    ap.add_argument("--set")
+    ap.add_argument("--split", default="train")
+    args = ap.parse_args()
+    if args.set:
+        report(f"{args.set} {args.split}", synthesised(args.set, args.split), per_object=False)
+    for folder in args.folders:
+        report(folder, generated(folder), per_object=True)
+
+
+if __name__ == "__main__":
+    main()
