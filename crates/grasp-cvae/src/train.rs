@@ -316,18 +316,15 @@ impl CvaeTrainer<'_> {
     pub fn prior_check(&self, batch: &GraspBatch, seed: u64, touch_m: f64) -> Result<PriorCheck> {
         let b = batch.len();
         let z = prior_latents(b, self.net.config().latent, seed, batch.object.device())?;
-        let points = batch.object_points()?;
-        let hand_of = |z: &Tensor| -> Result<Tensor> {
-            let params = self.net.sample(&points, z)?;
-            Ok(self.layer.forward(&params).map_err(candle_core::Error::wrap)?.vertices)
-        };
-        let hand = hand_of(&z)?;
+        let f_o = self.net.object_feature(&batch.object_points()?, false)?;
+        let hand = self.hand_of(&self.net.decode(&z, &f_o)?)?;
         let d = HandObjectDistances::new(&batch.object, &hand, self.layer.faces(), self.prior)?;
         let near =
             d.sq.min(D::Minus1)?
                 .le(touch_m * touch_m)?
                 .to_dtype(candle_core::DType::F64)?;
-        let pair = centroid_sq_distances(&hand, &hand_of(&z.neg()?)?)?.sqrt()?.mean_all()?;
+        let antithetic = self.hand_of(&self.net.decode(&z.neg()?, &f_o)?)?;
+        let pair = centroid_sq_distances(&hand, &antithetic)?.sqrt()?.mean_all()?;
         Ok(PriorCheck {
             touch: value(&near.mean_all()?)?,
             inside: value(&d.inside.mean_all()?)?,

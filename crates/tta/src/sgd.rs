@@ -62,7 +62,8 @@ impl SgdMomentum {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            let g = &(g * scale)?;
+            // Unlimited steps keep the gradient itself (no multiplication on the hot path).
+            let g = &if scale < 1.0 { (g * scale)? } else { g.clone() };
             let b = match buffer.take() {
                 None => g.clone(),
                 Some(b) => ((b * self.momentum)? + g)?,
