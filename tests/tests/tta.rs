@@ -201,7 +201,7 @@ fn tta_loss_gradients_match_central_differences() {
     // zero by construction (the squared distance's is 2(v − c) either way), and they come from
     // f32 queries, whose rounding would swamp a central difference if found again each time.
     let hand0 = hands_of(&params0);
-    let depth = DepthTargets::new(&surface, &hand0, layer.faces(), None).unwrap();
+    let depth = DepthTargets::new(&[&surface], &hand0, layer.faces(), None).unwrap();
     let loss_of = |hand: &Tensor| -> f64 {
         tta_loss(obj.xyz(), Some(&depth), hand, layer.faces(), &prior, &target, &weights)
             .unwrap()
@@ -407,6 +407,53 @@ fn offline_is_order_free_online_is_not_and_seeds_repeat() {
 }
 
 #[test]
+fn each_grasp_sees_its_own_row_of_a_per_grasp_object_batch() {
+    // Grasp 0 of a [lemon, can] batch is grasp 0 of the lemon alone and grasp 1 is grasp 1 of
+    // the can alone, before adaptation and after optm (each grasp its own variable; no gradient
+    // limit to couple them).
+    let nets = tiny(DType::F32);
+    let model = hand();
+    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &Device::Cpu).unwrap();
+    let prior = model.contact_prior_vertices();
+    let (lemon, can) = (
+        object("lemon.obj", 128, 0, DType::F32),
+        object("soda_can.obj", 128, 0, DType::F32),
+    );
+    let both = ObjectPoints::cat(&[&lemon, &can]).unwrap();
+    for mode in [Mode::None, Mode::Optm] {
+        let mut adapter = Adapter::new(
+            Networks {
+                cvae: &nets.cvae,
+                cvae_vars: &nets.cvae_vars,
+                contactnet: &nets.contactnet,
+                layer: &layer,
+                prior: &prior,
+            },
+            small_config(mode),
+        )
+        .unwrap();
+        let mut run = |object: &ObjectPoints| {
+            let out = adapter.adapt(object, None, 2, 7).unwrap();
+            (params_bytes(&out.before), params_bytes(&out.after))
+        };
+        let (mixed, alone_lemon, alone_can) = (run(&both), run(&lemon), run(&can));
+        for (got, want) in [(&mixed.0, &alone_lemon.0), (&mixed.1, &alone_lemon.1)] {
+            assert_eq!(got[..61], want[..61], "{mode:?}: grasp 0 is not the lemon's");
+        }
+        for (got, want) in [(&mixed.0, &alone_can.0), (&mixed.1, &alone_can.1)] {
+            assert_eq!(got[61..], want[61..], "{mode:?}: grasp 1 is not the can's");
+        }
+        assert_ne!(
+            alone_lemon.0[61..],
+            alone_can.0[61..],
+            "the two objects gave the same grasp"
+        );
+        let three = ObjectPoints::cat(&[&lemon, &can, &can]).unwrap();
+        assert!(adapter.adapt(&three, None, 2, 7).is_err(), "a batch of 3 for 2 grasps");
+    }
+}
+
+#[test]
 fn the_gradient_limit_reaches_the_decoder_steps() {
     let nets = tiny(DType::F32);
     let model = hand();
@@ -481,7 +528,7 @@ fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
         adapter.adapt(lemon, None, 4, 0).is_err(),
         "λ_depth > 0 without the mesh must be refused"
     );
-    let out = adapter.adapt(lemon, Some(&surface), 4, 0).unwrap();
+    let out = adapter.adapt(lemon, Some(&[&surface]), 4, 0).unwrap();
     let (first, last) = (out.losses[0], out.losses[out.losses.len() - 1]);
     assert_eq!(out.losses.len(), config.iterations + 1);
     assert!(last.total < first.total, "L_TTA {first:?} → {last:?}");
@@ -497,7 +544,7 @@ fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
         let hands = layer.forward(params).unwrap();
         let objects = lemon.repeat(params.batch()).unwrap();
         let target = contactnet.contact_map(&objects, &hands).unwrap().normalised().unwrap();
-        let depth = DepthTargets::new(&surface, &hands.vertices, layer.faces(), None).unwrap();
+        let depth = DepthTargets::new(&[&surface], &hands.vertices, layer.faces(), None).unwrap();
         tta_loss(
             objects.xyz(),
             Some(&depth),

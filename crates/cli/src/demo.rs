@@ -10,7 +10,7 @@ use grasptta_geometry::io::{write_atomic, write_mesh};
 use grasptta_mano::format;
 use grasptta_tta::{Mode, TtaConfig};
 
-use crate::generate::{print_object, read_object, run_object, Pipeline, RunReport, RunSettings};
+use crate::generate::{print_object, read_object, run_object, Frames, Pipeline, RunReport, RunSettings};
 use crate::hand::{hand_info, pose_mesh, print_info, render_hand, PoseArg};
 
 /// Options of `grasptta demo`.
@@ -59,6 +59,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         seed: 0,
         tile: 200,
         measure_before: true,
+        frames: Frames::PerGrasp,
     };
     let mut reports = Vec::new();
     for (name, bytes) in OBJECTS {

@@ -10,7 +10,7 @@ use candle_core::{DType, Device};
 use clap::Args;
 use grasptta_contactnet::ContactNet;
 use grasptta_geometry::contact::point_contact_map;
-use grasptta_geometry::frame::RigidMotion;
+use grasptta_geometry::frame::{HalfTurn, RigidMotion};
 use grasptta_geometry::io::{read_mesh, remove_finished_mark, write_atomic, write_mesh};
 use grasptta_geometry::neighbours::PointCloud;
 use grasptta_geometry::query::MeshQuery;
@@ -22,8 +22,10 @@ use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams};
 use grasptta_metrics::report;
 use grasptta_metrics::summary::{summarize, Summary};
 use grasptta_metrics::{GraspMetrics, MetricsConfig, ObjectContext};
-use grasptta_pointnet::ObjectFrame;
+use grasptta_pointnet::{ObjectFrame, ObjectPoints, PlacedObject};
 use grasptta_tta::{Adapter, KeepFilter, Mode, Networks, Selection, Terms, TtaConfig, TtaWeights};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -63,6 +65,10 @@ pub struct GenerateArgs {
     /// Object points the networks see (default: ContactNet's N for the reference variant, else 1024).
     #[arg(long)]
     pub points: Option<usize>,
+    /// In which of the canonical frame's sign choices the networks see the object, grasp by
+    /// grasp (weights trained in the canonical frame only).
+    #[arg(long, value_enum, default_value_t = Frames::PerGrasp)]
+    pub frames: Frames,
     #[command(flatten)]
     pub settings: TtaArgs,
     /// Generate only part I of N of the folder (every N-th object from I); `grasptta merge`
@@ -83,6 +89,34 @@ pub struct GenerateArgs {
     /// they are its results.
     #[arg(long)]
     pub measure_before: bool,
+}
+
+/// In which frames the networks see an object, grasp by grasp. The canonical frame fixes the
+/// object's axes, but their signs only by third moments, which sampling decides on a nearly
+/// symmetric object; and the GraspCVAE puts every grasp of one frame in about one place
+/// (docs/quality.md "The prior stage collapses the placement"). The four sign choices
+/// ([`HalfTurn`]) are equally canonical, and the network grasps as well in each.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Frames {
+    /// Each grasp in one of the four sign choices, as evenly as the number of grasps allows,
+    /// in an order drawn from the seed: up to four placements per object.
+    PerGrasp,
+    /// Every grasp in the sign choice that [`grasptta_geometry::frame::canonical_frame`] picks.
+    Fixed,
+}
+
+impl Frames {
+    /// The turn after the canonical frame of each of `k` grasps drawn with `seed`; no turns for
+    /// networks trained in the `centred` frame, which saw objects in every orientation.
+    pub fn turns(self, frame: ObjectFrame, k: usize, seed: u64) -> Vec<HalfTurn> {
+        if self == Frames::Fixed || frame != ObjectFrame::Canonical {
+            return vec![HalfTurn::None; k];
+        }
+        let mut turns: Vec<HalfTurn> = (0..k).map(|i| HalfTurn::ALL[i % 4]).collect();
+        // A stream of its own (the latents and the TTA batch use the seed itself).
+        turns.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x7475_726e));
+        turns
+    }
 }
 
 /// The TTA settings as flags (missing ones keep the mode's defaults: the paper's, or the
@@ -216,9 +250,12 @@ pub struct TtaRecord {
     pub seed: u64,
     /// The frame the networks saw the object in.
     pub frame: ObjectFrame,
-    /// The motion from the mesh's own frame into the networks' (x ↦ R·x + t, metres); grasps
-    /// are written in the mesh's own frame.
+    /// The motion from the mesh's own frame into the networks' (x ↦ R·x + t, metres), before
+    /// each grasp's turn; grasps are written in the mesh's own frame.
     pub motion: RigidMotion,
+    /// For each grasp, the half-turn that followed `motion` into the frame it was generated in.
+    #[serde(default)]
+    pub turns: Vec<HalfTurn>,
     /// Seconds for the cascade and the adaptation of this object (metrics not included).
     pub seconds: f64,
     /// L_TTA's terms at the start and after each step.
@@ -346,10 +383,11 @@ pub fn read_object(path: &Path, scale: Option<f32>) -> Result<Mesh> {
     Ok(mesh)
 }
 
-/// Hand meshes of parameter vectors (networks' frame), moved by `back` into the mesh's frame.
-fn hand_meshes(layer: &ManoLayer, params: &ManoParams, back: &RigidMotion) -> Result<Vec<Mesh>> {
+/// Hand meshes of K parameter vectors (networks' frame), hand i moved by `backs[i]` into the
+/// mesh's frame.
+fn hand_meshes(layer: &ManoLayer, params: &ManoParams, backs: &[RigidMotion]) -> Result<Vec<Mesh>> {
     let mut meshes = layer.forward(params)?.to_meshes(layer.faces())?;
-    for m in &mut meshes {
+    for (m, back) in meshes.iter_mut().zip(backs) {
         for v in &mut m.vertices {
             *v = back.apply_f32(*v);
         }
@@ -357,19 +395,67 @@ fn hand_meshes(layer: &ManoLayer, params: &ManoParams, back: &RigidMotion) -> Re
     Ok(meshes)
 }
 
-/// Rows of a [K, 61] parameter tensor (networks' frame) moved by `back` into the mesh's frame:
-/// they give the hands of [`hand_meshes`].
-fn parameter_rows(params: &ManoParams, model: &ManoModel, back: &RigidMotion) -> Result<Vec<Vec<f32>>> {
+/// Rows of a [K, 61] parameter tensor (networks' frame), row i moved by `backs[i]` into the
+/// mesh's frame: they give the hands of [`hand_meshes`].
+fn parameter_rows(params: &ManoParams, model: &ManoModel, backs: &[RigidMotion]) -> Result<Vec<Vec<f32>>> {
     use grasptta_mano::reference_layout::{moved, LEN};
     let rows: Vec<Vec<f32>> = params.to_reference_vector()?.to_dtype(DType::F32)?.to_vec2()?;
     rows.into_iter()
-        .map(|r| {
+        .zip(backs)
+        .map(|(r, back)| {
             let r: [f32; LEN] = r
                 .try_into()
                 .map_err(|_| anyhow::anyhow!("a parameter row is not 61 long"))?;
             Ok(moved(&r, model, back).to_vec())
         })
         .collect()
+}
+
+/// One object as each of K grasps sees it: the object in each frame used, and which frame each
+/// grasp is in.
+struct GraspFrames {
+    /// The object placed in each frame used (the base placement turned).
+    frames: Vec<PlacedObject>,
+    /// For each grasp, its frame's index in `frames`.
+    rows: Vec<usize>,
+}
+
+impl GraspFrames {
+    fn new(placed: &PlacedObject, turns: &[HalfTurn]) -> Result<Self> {
+        let used: Vec<HalfTurn> = HalfTurn::ALL.into_iter().filter(|t| turns.contains(t)).collect();
+        let rows = turns
+            .iter()
+            .map(|t| used.iter().position(|u| u == t).expect("every turn is used"))
+            .collect();
+        let frames = used
+            .iter()
+            .map(|&t| placed.turned(t))
+            .collect::<candle_core::Result<_>>()?;
+        Ok(GraspFrames { frames, rows })
+    }
+
+    /// The points the networks see: a batch of one when every grasp shares a frame, else one
+    /// row per grasp.
+    fn points(&self) -> Result<ObjectPoints> {
+        if let [one] = &self.frames[..] {
+            return Ok(one.points.clone());
+        }
+        let clouds: Vec<&ObjectPoints> = self.frames.iter().map(|f| &f.points).collect();
+        Ok(ObjectPoints::cat(&clouds)?.rows(&self.rows)?)
+    }
+
+    /// Each of `surfaces` (one per frame) as [`Self::points`] lays them out.
+    fn per_grasp<'a>(&self, surfaces: &'a [MeshQuery]) -> Vec<&'a MeshQuery> {
+        match surfaces {
+            [one] => vec![one],
+            _ => self.rows.iter().map(|&r| &surfaces[r]).collect(),
+        }
+    }
+
+    /// For each grasp, the motion from its frame back into the mesh's own.
+    fn backs(&self) -> Vec<RigidMotion> {
+        self.rows.iter().map(|&r| self.frames[r].motion.inverse()).collect()
+    }
 }
 
 /// Blue (0) → red (1) colour of a contact value.
@@ -443,6 +529,8 @@ pub struct RunSettings {
     pub tile: u32,
     /// Whether the grasps before TTA are measured too (`table4` measures them once).
     pub measure_before: bool,
+    /// The frames the networks see the object in.
+    pub frames: Frames,
 }
 
 /// Generates, adapts, measures and writes the grasps of one object into `dir`.
@@ -464,20 +552,23 @@ pub fn run_object(
     let placed = pipeline
         .frame
         .place(mesh, pipeline.points, seed, DType::F32, &Device::Cpu)?;
-    let (points, back) = (&placed.points, placed.motion.inverse());
+    let turns = settings.frames.turns(pipeline.frame, k, seed);
+    let frames = GraspFrames::new(&placed, &turns)?;
+    let (points, backs) = (&frames.points()?, frames.backs());
     let layer = &pipeline.layer;
     let model = pipeline.model();
     let on_object = || format!("object '{}'", path.display());
     let prior = adapter.prior(points, k, seed).with_context(on_object)?;
     // L_depth's inside test and closest points, on the mesh where the networks see it.
-    let surface = adapter
+    let surfaces: Option<Vec<MeshQuery>> = adapter
         .config()
         .needs_surface()
-        .then(|| MeshQuery::new(&placed.mesh))
+        .then(|| frames.frames.iter().map(|f| MeshQuery::new(&f.mesh)).collect())
         .transpose()?;
+    let surfaces = surfaces.as_deref().map(|s| frames.per_grasp(s));
     let prior_seconds = start.elapsed().as_secs_f64();
-    let before = hand_meshes(layer, &prior.before, &back)?;
-    let before_rows = parameter_rows(&prior.before, model, &back)?;
+    let before = hand_meshes(layer, &prior.before, &backs)?;
+    let before_rows = parameter_rows(&prior.before, model, &backs)?;
     // With no adaptation the prior grasps are the results: measured either way.
     let measure_before = settings.measure_before || adapter.config().mode == Mode::None;
     // The object's preparation (mostly its convex decomposition, one thread) and the prior
@@ -494,7 +585,7 @@ pub fn run_object(
         });
         let refine_start = Instant::now();
         let adapted = adapter
-            .refine(points, surface.as_ref(), prior)
+            .refine(points, surfaces.as_deref(), prior)
             .with_context(on_object)
             .map(|a| (a, refine_start.elapsed().as_secs_f64()));
         let prepared = side
@@ -504,19 +595,26 @@ pub fn run_object(
     });
     let ((adapted, refine_seconds), (ctx, mut before_reports)) = (adapted?, prepared?);
     let seconds = prior_seconds + refine_seconds;
-    let after = hand_meshes(layer, &adapted.after, &back)?;
-    let after_rows = parameter_rows(&adapted.after, model, &back)?;
+    let after = hand_meshes(layer, &adapted.after, &backs)?;
+    let after_rows = parameter_rows(&adapted.after, model, &backs)?;
 
-    // ContactNet's map of the adapted grasps (their mean), on the object's vertices.
+    // ContactNet's map of the adapted grasps (their mean), on the object's vertices: point i
+    // is the same sample in every frame.
+    let per_grasp = match points.batch() {
+        1 => points.repeat(k)?,
+        _ => points.clone(),
+    };
     let maps: Vec<Vec<f32>> = pipeline
         .contactnet
-        .contact_map(&points.repeat(k)?, &layer.forward(&adapted.after)?)?
+        .contact_map(&per_grasp, &layer.forward(&adapted.after)?)?
         .values()
         .to_vec2()?;
     let mean_map: Vec<f32> = (0..pipeline.points)
         .map(|i| maps.iter().map(|m| m[i]).sum::<f32>() / maps.len() as f32)
         .collect();
-    let sample: Vec<[f32; 3]> = points
+    let back = placed.motion.inverse();
+    let sample: Vec<[f32; 3]> = placed
+        .points
         .xyz()
         .squeeze(0)?
         .to_vec2::<f32>()?
@@ -570,6 +668,7 @@ pub fn run_object(
         seed,
         frame: pipeline.frame,
         motion: placed.motion,
+        turns,
         seconds,
         losses: adapted.losses,
         chosen: adapted.chosen,
@@ -711,6 +810,7 @@ pub fn run(args: GenerateArgs) -> Result<()> {
         seed: args.seed,
         tile: 200,
         measure_before: args.measure_before,
+        frames: args.frames,
     };
     let (mut reports, mut failed) = (Vec::new(), Vec::new());
     let current = std::rc::Rc::new(std::cell::RefCell::new(String::new()));
@@ -803,6 +903,10 @@ pub struct Table4Args {
     /// GraspCVAE weights (default: the bundled ones).
     #[arg(long)]
     pub cvae: Option<PathBuf>,
+    /// In which of the canonical frame's sign choices the networks see each object, grasp by
+    /// grasp (as `generate --frames`).
+    #[arg(long, value_enum, default_value_t = Frames::PerGrasp)]
+    pub frames: Frames,
     /// ContactNet weights for every mode (default: the bundled ones; for noise the noise-trained ones).
     #[arg(long)]
     pub contactnet: Option<PathBuf>,
@@ -848,6 +952,7 @@ pub fn run_table4(args: Table4Args) -> Result<()> {
         seed: args.seed,
         tile: 160,
         measure_before: true,
+        frames: args.frames,
     };
     for mode in modes {
         let pipeline = Pipeline::load(None, args.cvae.as_deref(), args.contactnet.as_deref(), mode, None)?;
@@ -928,5 +1033,50 @@ mod tests {
         );
         let unique: std::collections::HashSet<_> = names.iter().collect();
         assert_eq!(unique.len(), files.len());
+    }
+
+    #[test]
+    fn per_grasp_frames_are_balanced_seeded_and_only_for_canonical_weights() {
+        let count = |t: &[HalfTurn], h: HalfTurn| t.iter().filter(|&&x| x == h).count();
+        let turns = Frames::PerGrasp.turns(ObjectFrame::Canonical, 10, 3);
+        for h in HalfTurn::ALL {
+            assert!((2..=3).contains(&count(&turns, h)), "{turns:?}");
+        }
+        assert_eq!(turns, Frames::PerGrasp.turns(ObjectFrame::Canonical, 10, 3));
+        assert_ne!(turns, Frames::PerGrasp.turns(ObjectFrame::Canonical, 10, 4));
+        for (frames, frame) in [
+            (Frames::Fixed, ObjectFrame::Canonical),
+            (Frames::PerGrasp, ObjectFrame::Centred),
+        ] {
+            assert_eq!(frames.turns(frame, 5, 3), vec![HalfTurn::None; 5]);
+        }
+    }
+
+    #[test]
+    fn each_grasps_points_go_back_to_the_same_samples_of_the_mesh() {
+        let mesh = grasptta_geometry::shapes::uv_sphere([0.3, -0.1, 0.2], 0.04, 8, 16);
+        let placed = ObjectFrame::Canonical
+            .place(&mesh, 32, 1, DType::F32, &Device::Cpu)
+            .unwrap();
+        let turns = [HalfTurn::Z, HalfTurn::None, HalfTurn::Z, HalfTurn::X];
+        let frames = GraspFrames::new(&placed, &turns).unwrap();
+        assert_eq!(frames.frames.len(), 3);
+        let points: Vec<Vec<Vec<f32>>> = frames.points().unwrap().xyz().to_vec3().unwrap();
+        let samples: Vec<Vec<f32>> = placed.points.xyz().squeeze(0).unwrap().to_vec2().unwrap();
+        let base_back = placed.motion.inverse();
+        for (i, back) in frames.backs().iter().enumerate() {
+            // Row i is turned as grasp i's turn says (x and y negated by a half-turn about z).
+            let sign = turns[i].motion().rotation;
+            for (p, q) in points[i].iter().zip(&samples) {
+                assert!((0..3).all(|k| p[k] == sign[4 * k] as f32 * q[k]), "grasp {i}");
+                let (a, b) = (
+                    back.apply_f32([p[0], p[1], p[2]]),
+                    base_back.apply_f32([q[0], q[1], q[2]]),
+                );
+                assert!((0..3).all(|k| (a[k] - b[k]).abs() < 1e-6), "grasp {i}: {a:?} vs {b:?}");
+            }
+        }
+        let one = GraspFrames::new(&placed, &[HalfTurn::None; 3]).unwrap();
+        assert_eq!(one.points().unwrap().batch(), 1);
     }
 }

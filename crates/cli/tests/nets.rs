@@ -288,7 +288,11 @@ fn canonical_weights_give_grasps_that_move_with_the_object() {
     write_mesh(&a, &mesh, None).unwrap();
     write_mesh(&b, &moved, None).unwrap();
     let cvae = weights.join("weights.safetensors");
-    for (object, out) in [(&a, "out_a"), (&b, "out_b")] {
+    for (object, out, frames) in [
+        (&a, "out_a", "per-grasp"),
+        (&b, "out_b", "per-grasp"),
+        (&a, "out_fixed", "fixed"),
+    ] {
         ok(&grasptta(&[
             "generate",
             "--object",
@@ -298,14 +302,46 @@ fn canonical_weights_give_grasps_that_move_with_the_object() {
             "--tta",
             "none",
             "--grasps",
-            "2",
+            "4",
+            "--frames",
+            frames,
             "--quiet",
             "--out",
             dir.join(out).to_str().unwrap(),
         ]));
     }
+    let names: Vec<String> = (0..4).map(|i| format!("grasp_{i:03}.ply")).collect();
+    // Per grasp, the four sign choices of the frame once each: the grasp left unturned is the
+    // fixed frame's grasp of the same latent, the turned ones are elsewhere.
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("out_a/a/grasps.json")).unwrap()).unwrap();
+    let turns: Vec<&str> = report["tta"]["turns"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_str().unwrap())
+        .collect();
+    let mut sorted = turns.clone();
+    sorted.sort();
+    assert_eq!(sorted, ["none", "x", "y", "z"]);
+    for (g, turn) in names.iter().zip(&turns) {
+        let (turned, fixed) = (
+            read_mesh(&dir.join("out_a/a").join(g)).unwrap(),
+            read_mesh(&dir.join("out_fixed/a").join(g)).unwrap(),
+        );
+        let farthest = turned
+            .vertices
+            .iter()
+            .zip(&fixed.vertices)
+            .map(|(p, q)| (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f32>().sqrt())
+            .fold(0f32, f32::max);
+        match *turn {
+            "none" => assert!(farthest < 1e-5, "{g}: {farthest} m from the fixed frame's grasp"),
+            _ => assert!(farthest > 5e-3, "{g}, turned {turn}: the fixed frame's grasp"),
+        }
+    }
     // The grasps of the moved object are the grasps of the object, moved.
-    for g in ["grasp_000.ply", "grasp_001.ply"] {
+    for g in &names {
         let ha = read_mesh(&dir.join("out_a/a").join(g)).unwrap();
         let hb = read_mesh(&dir.join("out_b/b").join(g)).unwrap();
         let worst = ha

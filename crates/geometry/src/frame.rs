@@ -73,6 +73,43 @@ impl RigidMotion {
     }
 }
 
+/// The four rotations that keep the axes of a frame as its axes: the identity and the half-turns
+/// about x, y and z, each of which flips the sign of the other two axes. [`canonical_frame`]
+/// picks the axes' signs by the points' third moments; where those are near zero (a box, a
+/// cylinder, anything nearly symmetric) the pick is decided by which points were sampled, and
+/// each of the four frames is as canonical as the one picked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HalfTurn {
+    /// No turn.
+    None,
+    /// Half a turn about x: y and z change sign.
+    X,
+    /// Half a turn about y: x and z change sign.
+    Y,
+    /// Half a turn about z: x and y change sign.
+    Z,
+}
+
+impl HalfTurn {
+    /// All four, the identity first.
+    pub const ALL: [HalfTurn; 4] = [HalfTurn::None, HalfTurn::X, HalfTurn::Y, HalfTurn::Z];
+
+    /// The turn as a motion (a diagonal rotation, no translation).
+    pub fn motion(self) -> RigidMotion {
+        let [a, b, c] = match self {
+            HalfTurn::None => [1.0, 1.0, 1.0],
+            HalfTurn::X => [1.0, -1.0, -1.0],
+            HalfTurn::Y => [-1.0, 1.0, -1.0],
+            HalfTurn::Z => [-1.0, -1.0, 1.0],
+        };
+        RigidMotion {
+            rotation: [a, 0.0, 0.0, 0.0, b, 0.0, 0.0, 0.0, c],
+            translation: [0.0; 3],
+        }
+    }
+}
+
 /// Eigen-decomposition of a symmetric 3×3 matrix by cyclic Jacobi rotations: eigenvalues in
 /// descending order and the matching unit eigenvectors (as rows).
 fn symmetric_eigen(mut a: [[f64; 3]; 3]) -> ([f64; 3], [[f64; 3]; 3]) {
@@ -226,6 +263,25 @@ mod tests {
                 [0, 1, 2].map(|k| (p[k] * half[k] + [0.2, -0.1, 0.05][k]) as f32)
             })
             .collect()
+    }
+
+    #[test]
+    fn half_turns_are_the_axis_rotations_by_pi() {
+        // Against Rodrigues' formula at angle π about each axis; each is its own inverse and
+        // keeps a centred box centred.
+        for (turn, axis) in [
+            (HalfTurn::X, [1.0, 0.0, 0.0]),
+            (HalfTurn::Y, [0.0, 1.0, 0.0]),
+            (HalfTurn::Z, [0.0, 0.0, 1.0]),
+        ] {
+            let want = rotation(axis, std::f64::consts::PI);
+            let got = turn.motion().rotation;
+            for k in 0..9 {
+                assert!((got[k] - want[k]).abs() < 1e-12, "{turn:?}: {got:?} vs {want:?}");
+            }
+            assert_eq!(turn.motion().after(&turn.motion()), RigidMotion::identity());
+        }
+        assert_eq!(HalfTurn::None.motion(), RigidMotion::identity());
     }
 
     #[test]

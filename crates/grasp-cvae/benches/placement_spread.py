@@ -10,7 +10,11 @@ object's frame), the spread and the mean simulation displacement, then the mean 
 
 OUT/none is one mode's folder of `grasptta table4` (one folder per object with grasp_*.ply
 and all.json beside them). With --set, a grasp set's stored hands, per object with at least
-two grasps. Needs numpy.
+two grasps. With --by-turn, also per object the mean displacement and surface penetration
+volume of the grasps in each of the canonical frame's sign choices (`tta.turns` of
+`generate --frames per-grasp`), before TTA (`tta.before`) and after. Needs numpy.
+
+    python3 crates/grasp-cvae/benches/placement_spread.py --by-turn OUT/s0/offline OUT/s1/offline
 """
 import argparse
 import glob
@@ -52,6 +56,37 @@ def synthesised(root, split):
     return rows
 
 
+TURNS = ["none", "x", "y", "z"]
+
+
+def by_turn(folders):
+    """Per object and turn, (displacement cm, surface volume cm³) of every grasp of `folders`
+    (the same objects at other seeds pool), before TTA and after."""
+    pooled = {}
+    for folder in folders:
+        for o in json.load(open(os.path.join(folder, "all.json")))["objects"]:
+            name = os.path.splitext(os.path.basename(o["object"]))[0]
+            turns = o["tta"].get("turns", [])
+            for stage, grasps in (("before", o["tta"]["before"]), ("after", o["grasps"])):
+                for g, turn in zip(grasps, turns):
+                    metrics = (g["simulation_displacement_cm"], g["penetration_volume_cm3"]["surface"])
+                    pooled.setdefault((stage, name, turn), []).append(metrics)
+    for stage in ("before", "after"):
+        names = sorted({k[1] for k in pooled if k[0] == stage})
+        if not names:
+            continue
+        print(f"{stage} TTA, per turn {' / '.join(TURNS)}: displacement cm; surface volume cm³")
+        for name in names + ["all"]:
+            cells = []
+            for turn in TURNS:
+                keys = [(stage, n, turn) for n in (names if name == "all" else [name])]
+                m = np.array([x for k in keys for x in pooled.get(k, [])]).reshape(-1, 2)
+                cells.append(m.mean(0) if len(m) else np.full(2, np.nan))
+            disp = " / ".join(f"{c[0]:.2f}" for c in cells)
+            vol = " / ".join(f"{c[1]:.2f}" for c in cells)
+            print(f"   {name:24s} {disp}; {vol}")
+
+
 def report(label, rows, per_object):
     if per_object:
         for name, centre, spread, disp in rows:
@@ -64,7 +99,11 @@ def main():
     ap.add_argument("folders", nargs="*")
     ap.add_argument("--set")
     ap.add_argument("--split", default="train")
+    ap.add_argument("--by-turn", action="store_true")
     args = ap.parse_args()
+    if args.by_turn:
+        by_turn(args.folders)
+        return
     if args.set:
         report(f"{args.set} {args.split}", synthesised(args.set, args.split), per_object=False)
     for folder in args.folders:

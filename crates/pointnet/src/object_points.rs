@@ -6,7 +6,7 @@
 use std::collections::HashMap;
 
 use candle_core::{DType, Device, Result, Tensor};
-use grasptta_geometry::frame::{canonical_frame, RigidMotion};
+use grasptta_geometry::frame::{canonical_frame, HalfTurn, RigidMotion};
 use grasptta_geometry::sampling::sample_surface;
 use grasptta_geometry::Mesh;
 use serde::{Deserialize, Serialize};
@@ -106,6 +106,28 @@ pub struct PlacedObject {
     pub motion: RigidMotion,
 }
 
+impl PlacedObject {
+    /// The same object and points after `turn` (one of the canonical frame's other sign
+    /// choices, [`HalfTurn`]): mesh and points rotated, the scale unchanged, the motion from the
+    /// mesh's own frame followed by the turn.
+    pub fn turned(&self, turn: HalfTurn) -> Result<PlacedObject> {
+        let r = turn.motion();
+        let mesh = Mesh {
+            vertices: self.mesh.vertices.iter().map(|v| r.apply_f32(*v)).collect(),
+            triangles: self.mesh.triangles.clone(),
+        };
+        let xyz = self.points.xyz();
+        let diagonal: Vec<f64> = [0, 4, 8].map(|k| r.rotation[k]).to_vec();
+        let signs = Tensor::new(diagonal, xyz.device())?.to_dtype(xyz.dtype())?;
+        let points = ObjectPoints::new(xyz.broadcast_mul(&signs)?, self.points.scale().clone())?;
+        Ok(PlacedObject {
+            mesh,
+            points,
+            motion: r.after(&self.motion),
+        })
+    }
+}
+
 /// Object point clouds: xyz [B, N, 3] in metres in the frame the networks see, and each
 /// object's scale `[B]` (its bounding-box diagonal, metres), the object encoder's 4th channel.
 #[derive(Debug, Clone)]
@@ -197,6 +219,27 @@ impl ObjectPoints {
         Self::new(xyz, scale)
     }
 
+    /// The clouds at `rows` in that order (a row may repeat): [rows.len(), N, 3].
+    pub fn rows(&self, rows: &[usize]) -> Result<Self> {
+        let b = self.batch();
+        if let Some(&r) = rows.iter().find(|&&r| r >= b) {
+            candle_core::bail!("row {r} of a batch of {b} clouds");
+        }
+        let ids = Tensor::from_vec(
+            rows.iter().map(|&r| r as u32).collect::<Vec<_>>(),
+            rows.len(),
+            self.xyz.device(),
+        )?;
+        Self::new(self.xyz.index_select(&ids, 0)?, self.scale.index_select(&ids, 0)?)
+    }
+
+    /// The batches of `clouds` one after another (same N, dtype and device).
+    pub fn cat(clouds: &[&ObjectPoints]) -> Result<Self> {
+        let xyz: Vec<&Tensor> = clouds.iter().map(|c| &c.xyz).collect();
+        let scale: Vec<&Tensor> = clouds.iter().map(|c| &c.scale).collect();
+        Self::new(Tensor::cat(&xyz, 0)?, Tensor::cat(&scale, 0)?)
+    }
+
     /// Every cloud moved by its own offset `t` [B, 3] (metres); the scale is unchanged.
     pub fn translated(&self, t: &Tensor) -> Result<Self> {
         let b = self.batch();
@@ -264,7 +307,46 @@ mod tests {
         assert_eq!(moved.xyz().to_vec3::<f32>().unwrap()[1][1], vec![1.0, 1.0, 1.0]);
         let rep = obj.repeat(2).unwrap();
         assert_eq!(rep.scale().to_vec1::<f32>().unwrap(), vec![0.5, 0.5, 1.0, 1.0]);
+        let picked = ObjectPoints::cat(&[&obj, &obj]).unwrap().rows(&[3, 0, 0]).unwrap();
+        assert_eq!(picked.scale().to_vec1::<f32>().unwrap(), vec![1.0, 0.5, 0.5]);
+        assert_eq!(picked.xyz().to_vec3::<f32>().unwrap()[0][1], vec![1.0, 1.0, 2.0]);
+        assert!(obj.rows(&[2]).is_err());
         assert!(ObjectPoints::new(Tensor::zeros((2, 4, 4), DType::F32, &dev).unwrap(), obj.scale().clone()).is_err());
+    }
+
+    #[test]
+    fn a_turned_object_keeps_its_samples_and_its_motion_says_where_they_came_from() {
+        let dev = Device::Cpu;
+        let mesh = Mesh {
+            vertices: vec![[0.1, 0.0, 0.0], [0.2, 0.05, 0.0], [0.1, 0.0, 0.03], [0.15, 0.1, 0.02]],
+            triangles: vec![[0, 1, 2], [0, 3, 1], [1, 3, 2], [0, 2, 3]],
+        };
+        let placed = ObjectFrame::Canonical.place(&mesh, 64, 3, DType::F32, &dev).unwrap();
+        for turn in HalfTurn::ALL {
+            let t = placed.turned(turn).unwrap();
+            assert_eq!(
+                t.points.scale().to_vec1::<f32>().unwrap(),
+                placed.points.scale().to_vec1::<f32>().unwrap()
+            );
+            // Each turned point is the motion of the point the first placement drew, taken
+            // back to the mesh's own frame: the turned frame's motion maps it there.
+            let (a, b): (Vec<Vec<f32>>, Vec<Vec<f32>>) = (
+                placed.points.xyz().squeeze(0).unwrap().to_vec2().unwrap(),
+                t.points.xyz().squeeze(0).unwrap().to_vec2().unwrap(),
+            );
+            let (back, back_turned) = (placed.motion.inverse(), t.motion.inverse());
+            for (p, q) in a.iter().zip(&b) {
+                let (p, q) = (
+                    back.apply_f32([p[0], p[1], p[2]]),
+                    back_turned.apply_f32([q[0], q[1], q[2]]),
+                );
+                assert!((0..3).all(|k| (p[k] - q[k]).abs() < 1e-6), "{turn:?}: {p:?} vs {q:?}");
+            }
+            for (v, w) in mesh.vertices.iter().zip(&t.mesh.vertices) {
+                let w = back_turned.apply_f32(*w);
+                assert!((0..3).all(|k| (v[k] - w[k]).abs() < 1e-6), "{turn:?}: {v:?} vs {w:?}");
+            }
+        }
     }
 
     #[test]

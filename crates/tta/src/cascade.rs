@@ -372,35 +372,41 @@ impl<'a> Adapter<'a> {
             .vertices)
     }
 
-    /// K = `k` grasps of `object` (a batch of one, in the networks' frame), before and after adaptation, all
-    /// randomness (latents, translations) drawn from `seed`: [`Adapter::prior`] then [`Adapter::refine`].
+    /// K = `k` grasps of one object, before and after adaptation, all randomness (latents,
+    /// translations) drawn from `seed`: [`Adapter::prior`] then [`Adapter::refine`]. `object` is
+    /// the object in the networks' frame as every grasp sees it (a batch of one), or as each
+    /// sees it (a batch of K: the same object in frames that differ per grasp); `surfaces`
+    /// likewise, one mesh or one per grasp.
     pub fn adapt(
         &mut self,
         object: &ObjectPoints,
-        surface: Option<&MeshQuery>,
+        surfaces: Option<&[&MeshQuery]>,
         k: usize,
         seed: u64,
     ) -> Result<Adapted> {
         let prior = self.prior(object, k, seed)?;
-        self.refine(object, surface, prior)
+        self.refine(object, surfaces, prior)
     }
 
-    /// The K = `k` prior grasps of `object` (the "before" of [`Adapter::adapt`]), with the
-    /// latents and random state the adaptation goes on from. Separate so that a caller can work
-    /// on the prior grasps (measure them) while [`Adapter::refine`] runs.
+    /// The K = `k` prior grasps of `object` (the "before" of [`Adapter::adapt`], which says
+    /// what `object` is), with the latents and random state the adaptation goes on from.
+    /// Separate so that a caller can work on the prior grasps (measure them) while
+    /// [`Adapter::refine`] runs.
     pub fn prior(&mut self, object: &ObjectPoints, k: usize, seed: u64) -> Result<Prior> {
-        if object.batch() != 1 {
-            candle_core::bail!("adapt takes one object at a time, got a batch of {}", object.batch());
-        }
         if k == 0 {
             candle_core::bail!("ask for at least one grasp");
+        }
+        if object.batch() != 1 && object.batch() != k {
+            candle_core::bail!(
+                "adapt takes one object, as all {k} grasps see it or as each does: a batch of 1 or {k}, not {}",
+                object.batch()
+            );
         }
         let (dtype, dev) = (object.xyz().dtype(), object.xyz().device().clone());
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let latent = self.nets.cvae.config().latent;
         let z = normal(&mut rng, (k, latent), dtype, &dev)?;
-        // One encoder pass: BatchNorm is in evaluation mode, so the K copies' features are equal.
-        let f_o = self.nets.cvae.object_feature(object, false)?.detach().repeat((k, 1))?;
+        let f_o = self.grasp_features(object, k)?;
         let cvae = self.nets.cvae;
         let decode =
             |z: &Tensor, f_o: &Tensor| -> Result<ManoParams> { cvae.hand_params(&cvae.decode(z, f_o)?.detach()) };
@@ -427,19 +433,40 @@ impl<'a> Adapter<'a> {
         Ok(Prior { before, z, rng })
     }
 
-    /// Adapts the prior grasps of `object` that [`Adapter::prior`] drew. `surface` is the
-    /// object's mesh in the networks' frame, where the points were sampled: L_depth's inside
-    /// test and closest points, needed when λ_depth > 0.
-    pub fn refine(&mut self, object: &ObjectPoints, surface: Option<&MeshQuery>, prior: Prior) -> Result<Adapted> {
+    /// The GraspCVAE's object features of K grasps [K, F], from `object` as all see it (one
+    /// encoder pass: BatchNorm is in evaluation mode, so the copies' features are equal) or as
+    /// each does.
+    fn grasp_features(&self, object: &ObjectPoints, k: usize) -> Result<Tensor> {
+        let f_o = self.nets.cvae.object_feature(object, false)?.detach();
+        match object.batch() {
+            1 => f_o.repeat((k, 1)),
+            _ => Ok(f_o),
+        }
+    }
+
+    /// Adapts the prior grasps of `object` that [`Adapter::prior`] drew (the same `object`).
+    /// `surfaces` are the object's mesh in the networks' frame where the points were sampled
+    /// (one, or one per grasp, as `object`): L_depth's inside test and closest points, needed
+    /// when λ_depth > 0.
+    pub fn refine(&mut self, object: &ObjectPoints, surfaces: Option<&[&MeshQuery]>, prior: Prior) -> Result<Adapted> {
         let Prior { before, z, mut rng } = prior;
         let k = before.batch();
-        if self.config.needs_surface() && surface.is_none() {
-            candle_core::bail!("λ_depth > 0 needs the object's mesh: pass its surface, or set λ_depth to 0");
+        if object.batch() != 1 && object.batch() != k {
+            candle_core::bail!("{k} prior grasps, and an object batch of {}", object.batch());
+        }
+        match surfaces {
+            None if self.config.needs_surface() => {
+                candle_core::bail!("λ_depth > 0 needs the object's mesh: pass its surface, or set λ_depth to 0")
+            }
+            Some(s) if s.len() != object.batch() => {
+                candle_core::bail!("{} surfaces for an object batch of {}", s.len(), object.batch())
+            }
+            _ => {}
         }
         let (after, losses, chosen) = match self.config.mode {
             Mode::None => (before.clone(), Vec::new(), vec![0; k]),
-            Mode::Offline | Mode::Noise | Mode::Online => self.learn(object, surface, &z, &mut rng)?,
-            Mode::Optm | Mode::Released => self.optimise(&object.repeat(k)?, surface, &before)?,
+            Mode::Offline | Mode::Noise | Mode::Online => self.learn(object, surfaces, &z, &mut rng)?,
+            Mode::Optm | Mode::Released => self.optimise(&cycled(object, k)?, surfaces, &before)?,
         };
         Ok(Adapted {
             before,
@@ -452,12 +479,13 @@ impl<'a> Adapter<'a> {
     /// The learning modes: the object under random translations, the decoder updated by SGD on
     /// L_TTA for `iterations` steps. The batch is the grasps asked for (latents `z` [K, latent])
     /// and, up to `batch` copies, grasps of fresh latents: the grasps returned are among those
-    /// adapted. Object features and ContactNet's object branch do not change across iterations
-    /// (the encoders are frozen), so they are computed once.
+    /// adapted. Where each grasp sees the object in its own frame, the fresh copies take those
+    /// frames in turn. Object features and ContactNet's object branch do not change across
+    /// iterations (the encoders are frozen), so they are computed once.
     fn learn(
         &mut self,
         object: &ObjectPoints,
-        surface: Option<&MeshQuery>,
+        surfaces: Option<&[&MeshQuery]>,
         z: &Tensor,
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> Result<Outcome> {
@@ -482,7 +510,8 @@ impl<'a> Adapter<'a> {
             0 => z.clone(),
             fresh => Tensor::cat(&[z, &normal(rng, (fresh, latent), dtype, &dev)?], 0)?,
         };
-        let batch = object.repeat(size)?.translated(&t)?;
+        let batch = cycled(object, size)?.translated(&t)?;
+        let surfaces: Option<Vec<&MeshQuery>> = surfaces.map(|s| (0..size).map(|j| s[j % s.len()]).collect());
         let f_o = self.nets.cvae.object_feature(&batch, false)?.detach();
         let branch = self.nets.contactnet.object_branch(&batch)?;
         let mut opt = match (c.mode, self.online.take()) {
@@ -494,7 +523,14 @@ impl<'a> Adapter<'a> {
         for i in 0..=c.iterations {
             let vector = self.nets.cvae.decode(&z, &f_o)?;
             let params = self.nets.cvae.hand_params(&vector)?;
-            let loss = self.loss(&batch, surface, Some(&shifts), &branch, &self.hands(&params)?, i)?;
+            let loss = self.loss(
+                &batch,
+                surfaces.as_deref(),
+                Some(&shifts),
+                &branch,
+                &self.hands(&params)?,
+                i,
+            )?;
             best.offer(i, &loss.per_sample, &vector)?;
             losses.push(Terms::of(&loss)?);
             if i < c.iterations {
@@ -508,7 +544,7 @@ impl<'a> Adapter<'a> {
             Selection::Best => best.finish(dtype, &dev)?,
             // The decoder as the last step left it, on the object itself.
             Selection::Last => {
-                let f_o = self.nets.cvae.object_feature(object, false)?.detach().repeat((k, 1))?;
+                let f_o = self.grasp_features(object, k)?;
                 let vector = self.nets.cvae.decode(&z.narrow(0, 0, k)?, &f_o)?.detach();
                 (vector, vec![c.iterations; k])
             }
@@ -518,7 +554,7 @@ impl<'a> Adapter<'a> {
 
     /// The direct modes: optm optimises each grasp's 45 pose coefficients, released its whole
     /// 61-D vector, on the object itself (no augmentation: each grasp is its own variable).
-    fn optimise(&self, objects: &ObjectPoints, surface: Option<&MeshQuery>, start: &ManoParams) -> Result<Outcome> {
+    fn optimise(&self, objects: &ObjectPoints, surfaces: Option<&[&MeshQuery]>, start: &ManoParams) -> Result<Outcome> {
         let c = self.config;
         let branch = self.nets.contactnet.object_branch(objects)?;
         let var = match c.mode {
@@ -545,7 +581,7 @@ impl<'a> Adapter<'a> {
         let mut losses = Vec::with_capacity(c.iterations + 1);
         for i in 0..=c.iterations {
             let params = params_of(var.as_tensor())?;
-            let loss = self.loss(objects, surface, None, &branch, &self.hands(&params)?, i)?;
+            let loss = self.loss(objects, surfaces, None, &branch, &self.hands(&params)?, i)?;
             let vector = params.to_reference_vector().map_err(candle_core::Error::wrap)?;
             best.offer(i, &loss.per_sample, &vector)?;
             losses.push(Terms::of(&loss)?);
@@ -567,12 +603,13 @@ impl<'a> Adapter<'a> {
     }
 
     /// L_TTA of `hand` [B, V, 3] against `objects` (same batch, row b moved by `shifts[b]` from
-    /// where `surface` lies): the target is ContactNet's map of the current hands, normalised
-    /// per sample, without gradient. A loss that is not finite stops the run.
+    /// where its surface lies; one surface for all rows or one per row): the target is
+    /// ContactNet's map of the current hands, normalised per sample, without gradient. A loss
+    /// that is not finite stops the run.
     fn loss(
         &self,
         objects: &ObjectPoints,
-        surface: Option<&MeshQuery>,
+        surfaces: Option<&[&MeshQuery]>,
         shifts: Option<&[[f32; 3]]>,
         branch: &ObjectBranch,
         hand: &Tensor,
@@ -583,7 +620,7 @@ impl<'a> Adapter<'a> {
             .contactnet
             .contact_map_with(branch, &hand.detach())?
             .normalised()?;
-        let depth = match surface {
+        let depth = match surfaces {
             Some(s) if self.config.needs_surface() => {
                 Some(DepthTargets::new(s, hand, self.nets.layer.faces(), shifts)?)
             }
@@ -616,6 +653,12 @@ impl<'a> Adapter<'a> {
         }
         Ok(())
     }
+}
+
+/// `size` rows of `object`'s clouds taken in turn (a batch of one repeated).
+fn cycled(object: &ObjectPoints, size: usize) -> Result<ObjectPoints> {
+    let b = object.batch();
+    object.rows(&(0..size).map(|j| j % b).collect::<Vec<_>>())
 }
 
 /// A mode's result: the grasps after TTA, the loss at each iterate, each grasp's chosen iterate.

@@ -105,12 +105,20 @@ pub struct DepthTargets {
 }
 
 impl DepthTargets {
-    /// The targets of hand vertices `hand` [B, V, 3] (metres) against `surface`, the object's
-    /// mesh in the same frame, with row b's object moved by `shifts[b]` (metres; none: not
-    /// moved). `faces` are the hand's triangles: the winding-number inside test is carried
-    /// along their edges.
-    pub fn new(surface: &MeshQuery, hand: &Tensor, faces: &[[u32; 3]], shifts: Option<&[[f32; 3]]>) -> Result<Self> {
+    /// The targets of hand vertices `hand` [B, V, 3] (metres) against `surfaces`, the object's
+    /// mesh in the same frame (one for every row, or one per row), with row b's object moved
+    /// by `shifts[b]` (metres; none: not moved). `faces` are the hand's triangles: the
+    /// winding-number inside test is carried along their edges.
+    pub fn new(
+        surfaces: &[&MeshQuery],
+        hand: &Tensor,
+        faces: &[[u32; 3]],
+        shifts: Option<&[[f32; 3]]>,
+    ) -> Result<Self> {
         let (b, v, _) = hand.dims3()?;
+        if surfaces.len() != 1 && surfaces.len() != b {
+            candle_core::bail!("one surface, or one per hand: {b} hands, {} surfaces", surfaces.len());
+        }
         if shifts.is_some_and(|s| s.len() != b) {
             candle_core::bail!(
                 "one shift per hand: {b} hands, {} shifts",
@@ -127,7 +135,7 @@ impl DepthTargets {
             .map(|(i, row)| {
                 let s = shifts.map_or([0.0; 3], |s| s[i]);
                 let local: Vec<[f32; 3]> = row.iter().map(|p| [0, 1, 2].map(|k| p[k] - s[k])).collect();
-                surface
+                surfaces[i % surfaces.len()]
                     .closest_points_inside(&local, &edges)
                     .into_iter()
                     .zip(row)
@@ -241,7 +249,7 @@ mod tests {
         let mesh = shell(outer, wall);
         for test in [InsideTest::PseudoNormal, InsideTest::WindingNumber] {
             let surface = MeshQuery::with_inside_test(&mesh, test).unwrap();
-            let t = DepthTargets::new(&surface, &hand, &faces, Some(&[[0.0; 3], s])).unwrap();
+            let t = DepthTargets::new(&[&surface], &hand, &faces, Some(&[[0.0; 3], s])).unwrap();
             let inside: Vec<Vec<f32>> = t.inside.to_vec2().unwrap();
             let closest: Vec<Vec<Vec<f32>>> = t.closest.to_vec3().unwrap();
             for (b, d) in dirs.iter().enumerate() {
@@ -271,7 +279,7 @@ mod tests {
             }
             // L_depth: the inside vertices' squared distances to those points; gradient 2(v − c).
             let var = Var::from_tensor(&hand.to_dtype(DType::F64).unwrap()).unwrap();
-            let t = DepthTargets::new(&surface, var.as_tensor(), &faces, Some(&[[0.0; 3], s])).unwrap();
+            let t = DepthTargets::new(&[&surface], var.as_tensor(), &faces, Some(&[[0.0; 3], s])).unwrap();
             let loss = t.per_sample(var.as_tensor()).unwrap().sum_all().unwrap();
             let g: Vec<Vec<Vec<f64>>> = loss
                 .backward()
@@ -298,5 +306,21 @@ mod tests {
                 "{test:?}: {got} vs {expected}"
             );
         }
+    }
+
+    #[test]
+    fn each_row_is_tested_against_its_own_surface() {
+        // The same two vertices in both rows: 0.3 mm inside a 5 cm shell's 1.2 mm wall, and in
+        // the cavity of a 5.5 cm shell; row 0 is given the first, row 1 the second.
+        let row: Vec<f32> = [0.0497f32, 0.0495].iter().flat_map(|&r| [0.0, 0.0, r]).collect();
+        let hand = Tensor::from_vec([row.clone(), row].concat(), (2, 2, 3), &Device::Cpu).unwrap();
+        let faces = [[0u32, 1, 1]];
+        let (small, large) = (
+            MeshQuery::new(&shell(0.05, 0.0012)).unwrap(),
+            MeshQuery::new(&shell(0.055, 0.0012)).unwrap(),
+        );
+        let t = DepthTargets::new(&[&small, &large], &hand, &faces, None).unwrap();
+        assert_eq!(t.inside.to_vec2::<f32>().unwrap(), vec![vec![1.0, 1.0], vec![0.0, 0.0]]);
+        assert!(DepthTargets::new(&[&small, &large, &small], &hand, &faces, None).is_err());
     }
 }
