@@ -76,6 +76,26 @@ fn tiny(dtype: DType) -> Tiny {
     }
 }
 
+impl Tiny {
+    /// The cascade's networks: these two with the hand's `layer` and contact-prior `prior`.
+    fn networks<'a>(&'a self, layer: &'a ManoLayer, prior: &'a [u32]) -> Networks<'a> {
+        Networks {
+            cvae: &self.cvae,
+            cvae_vars: &self.cvae_vars,
+            contactnet: &self.contactnet,
+            layer,
+            prior,
+        }
+    }
+}
+
+/// The bundled hand's layer in `dtype` and its contact-prior vertex ids.
+fn hand_layer(dtype: DType) -> (ManoLayer, Vec<u32>) {
+    let model = hand();
+    let layer = ManoLayer::new(&model, LayerOptions::reference(), dtype, &Device::Cpu).unwrap();
+    (layer, model.contact_prior_vertices())
+}
+
 fn hand() -> ManoModel {
     format::load_hand(None).unwrap()
 }
@@ -162,9 +182,7 @@ fn momentum_sgd_follows_torch_optim_sgd() {
 #[test]
 fn tta_loss_gradients_match_central_differences() {
     let nets = tiny(DType::F64);
-    let model = hand();
-    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F64, &Device::Cpu).unwrap();
-    let prior = model.contact_prior_vertices();
+    let (layer, prior) = hand_layer(DType::F64);
     let lemon = placed("lemon.obj", 128, 3, DType::F64);
     let surface = MeshQuery::new(&lemon.mesh).unwrap();
     let obj = lemon.points.repeat(2).unwrap();
@@ -317,21 +335,9 @@ fn tta_loss_gradients_match_central_differences() {
 #[test]
 fn optm_leaves_every_network_weight_bit_identical() {
     let nets = tiny(DType::F32);
-    let model = hand();
-    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &Device::Cpu).unwrap();
-    let prior = model.contact_prior_vertices();
+    let (layer, prior) = hand_layer(DType::F32);
     let (cvae_before, cn_before) = (snapshot(&nets.cvae_vars), snapshot(&nets.contactnet_vars));
-    let mut adapter = Adapter::new(
-        Networks {
-            cvae: &nets.cvae,
-            cvae_vars: &nets.cvae_vars,
-            contactnet: &nets.contactnet,
-            layer: &layer,
-            prior: &prior,
-        },
-        small_config(Mode::Optm),
-    )
-    .unwrap();
+    let mut adapter = Adapter::new(nets.networks(&layer, &prior), small_config(Mode::Optm)).unwrap();
     let out = adapter
         .adapt(&object("lemon.obj", 128, 0, DType::F32), None, 3, 5)
         .unwrap();
@@ -347,16 +353,8 @@ fn optm_leaves_every_network_weight_bit_identical() {
 #[test]
 fn offline_is_order_free_online_is_not_and_seeds_repeat() {
     let nets = tiny(DType::F32);
-    let model = hand();
-    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &Device::Cpu).unwrap();
-    let prior = model.contact_prior_vertices();
-    let networks = || Networks {
-        cvae: &nets.cvae,
-        cvae_vars: &nets.cvae_vars,
-        contactnet: &nets.contactnet,
-        layer: &layer,
-        prior: &prior,
-    };
+    let (layer, prior) = hand_layer(DType::F32);
+    let networks = || nets.networks(&layer, &prior);
     let (lemon, can) = (
         object("lemon.obj", 128, 0, DType::F32),
         object("soda_can.obj", 128, 0, DType::F32),
@@ -412,26 +410,14 @@ fn each_grasp_sees_its_own_row_of_a_per_grasp_object_batch() {
     // the can alone, before adaptation and after optm (each grasp its own variable; no gradient
     // limit to couple them).
     let nets = tiny(DType::F32);
-    let model = hand();
-    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &Device::Cpu).unwrap();
-    let prior = model.contact_prior_vertices();
+    let (layer, prior) = hand_layer(DType::F32);
     let (lemon, can) = (
         object("lemon.obj", 128, 0, DType::F32),
         object("soda_can.obj", 128, 0, DType::F32),
     );
     let both = ObjectPoints::cat(&[&lemon, &can]).unwrap();
     for mode in [Mode::None, Mode::Optm] {
-        let mut adapter = Adapter::new(
-            Networks {
-                cvae: &nets.cvae,
-                cvae_vars: &nets.cvae_vars,
-                contactnet: &nets.contactnet,
-                layer: &layer,
-                prior: &prior,
-            },
-            small_config(mode),
-        )
-        .unwrap();
+        let mut adapter = Adapter::new(nets.networks(&layer, &prior), small_config(mode)).unwrap();
         let mut run = |object: &ObjectPoints| {
             let out = adapter.adapt(object, None, 2, 7).unwrap();
             (params_bytes(&out.before), params_bytes(&out.after))
@@ -456,22 +442,14 @@ fn each_grasp_sees_its_own_row_of_a_per_grasp_object_batch() {
 #[test]
 fn the_gradient_limit_reaches_the_decoder_steps() {
     let nets = tiny(DType::F32);
-    let model = hand();
-    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &Device::Cpu).unwrap();
-    let prior = model.contact_prior_vertices();
+    let (layer, prior) = hand_layer(DType::F32);
     let lemon = object("lemon.obj", 128, 0, DType::F32);
     let run = |max_grad_norm: Option<f64>| {
         let config = TtaConfig {
             max_grad_norm,
             ..small_config(Mode::Offline)
         };
-        let networks = Networks {
-            cvae: &nets.cvae,
-            cvae_vars: &nets.cvae_vars,
-            contactnet: &nets.contactnet,
-            layer: &layer,
-            prior: &prior,
-        };
+        let networks = nets.networks(&layer, &prior);
         let out = Adapter::new(networks, config)
             .unwrap()
             .adapt(&lemon, None, 2, 11)
@@ -504,9 +482,7 @@ fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
         &dev,
     )
     .unwrap();
-    let model = hand();
-    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &dev).unwrap();
-    let prior = model.contact_prior_vertices();
+    let (layer, prior) = hand_layer(DType::F32);
     let config = TtaConfig {
         batch: 8,
         ..TtaConfig::measured(Mode::Offline)
