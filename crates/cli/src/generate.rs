@@ -127,7 +127,7 @@ pub struct TtaArgs {
     /// grasps; docs/tta.md) or `paper` (§ 4.1: λ_O = 5, λ_H = 1, λ_p = 5, ±5 cm copies).
     #[arg(long, default_value = "measured", value_parser = ["measured", "paper"])]
     pub preset: String,
-    /// λ_O, weight of the consistency L_refine (measured 5e-5; paper 5; released 1e-4).
+    /// λ_O, weight of the consistency L_refine (measured 1.5e-3; paper 5; released 1e-4).
     #[arg(long)]
     pub lambda_refine: Option<f64>,
     /// λ_H, weight of the hand-centric L_H (paper 1; released 2.5).

@@ -137,8 +137,8 @@ pub enum Selection {
 impl TtaConfig {
     /// The settings `generate` uses unless told otherwise: the paper's optimiser, batch and
     /// iterations with the loss weights measured to improve the shipped networks' grasps
-    /// (docs/tta.md): λ_O = 5e-5 on L_refine (the paper's 5 throws the hand metres away in one
-    /// step on this sum over points), λ_p = 20, λ_H = 1, and no translation of the copies (the
+    /// (docs/tta.md): λ_O = [`REFINE_WEIGHT`] on L_refine (the paper's 5 throws the hand metres
+    /// away in one step on this sum over points), λ_p = 20, λ_H = 1, and no translation of the copies (the
     /// networks were trained on centred objects only; ±5 cm made the adapted grasps worse).
     /// TTA-optm steps its pose coefficients with lr 1: at the decoder's 6.25e-6 they do not
     /// move at all. Not in the paper: each grasp is returned at its best iterate
@@ -150,7 +150,7 @@ impl TtaConfig {
         if mode == Mode::Released {
             return c;
         }
-        c.weights.lambda_refine = 5e-5;
+        c.weights.lambda_refine = REFINE_WEIGHT;
         c.weights.lambda_p = 20.0;
         c.translation_m = 0.0;
         c.select = Selection::Best;
@@ -229,6 +229,11 @@ impl TtaConfig {
         Ok(())
     }
 }
+
+/// λ_O of the `measured` preset: the stablest weight on 43 validation objects of a synthesised
+/// set (held out from training, not a judged set) that leaves TTA's penetration volume and
+/// depth there at or under the prior's (docs/tta.md "Re-scanned with per-grasp frames").
+pub const REFINE_WEIGHT: f64 = 1.5e-3;
 
 /// λ_touch of the `measured` preset (chosen on the bundled set's training split, docs/tta.md).
 pub const TOUCH_WEIGHT: f64 = 1e5;

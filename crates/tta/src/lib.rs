@@ -11,7 +11,7 @@ pub mod sgd;
 
 pub use cascade::{
     Adapted, Adapter, KeepFilter, Mode, Networks, Prior, Selection, Terms, TtaConfig, DEPTH_WEIGHT, MAX_GRAD_NORM,
-    TOUCH_WEIGHT,
+    REFINE_WEIGHT, TOUCH_WEIGHT,
 };
 pub use loss::{tta_loss, DepthTargets, TtaLoss, TtaWeights};
 pub use sgd::SgdMomentum;
