@@ -115,6 +115,11 @@ pub struct TrainArgs {
     /// through a finger, cost this many times their weight on the posterior's grasps.
     #[arg(long)]
     prior_penetr_factor: Option<f64>,
+    /// GraspCVAE: λ_prior_cover, the weight of the squared distance from the ground truth's
+    /// hand centroid to the nearest of 8 prior grasps of its object, m² (ours; default 0): it
+    /// keeps the prior terms from sending every latent to one placement.
+    #[arg(long)]
+    lambda_prior_cover: Option<f64>,
     /// GraspCVAE: the decoder's global rotation, `axis-angle` (the reference's 61 outputs) or
     /// `6d` (64 outputs: the continuous 6-D form, which has no jump at π).
     #[arg(long, value_parser = ["axis-angle", "6d"])]
@@ -167,6 +172,7 @@ fn run_options(args: &TrainArgs, model: &ManoModel) -> Result<RunOptions> {
             lambda_prior_depth: args.lambda_prior_depth.unwrap_or(d.lambda_prior_depth),
             lambda_prior_touch: args.lambda_prior_touch.unwrap_or(d.lambda_prior_touch),
             prior_penetr_factor: args.prior_penetr_factor.unwrap_or(d.prior_penetr_factor),
+            lambda_prior_cover: args.lambda_prior_cover.unwrap_or(d.lambda_prior_cover),
             losses,
             lh_gt: args.lh == "gt",
             lo_dist: args.lo == "dist",

@@ -210,9 +210,60 @@ pub fn touch_per_sample(sq: &Tensor, allowed_m: f64) -> Result<Tensor> {
     near.sqr()? + (far * (2.0 * TOUCH_QUADRATIC_M))?
 }
 
+/// The coverage term of each ground truth from `centroids` [M, B, 3] (the hand centroids of M
+/// prior grasps of each item's object, metres) and `gt` [B, 3] (the ground truth's) → `[B]`,
+/// m²: min_m |c_mb − g_b|². Only the nearest sample gets a gradient, so the ground truths of an
+/// object, each pulling its own nearest sample, spread the prior's samples over their
+/// placements; a prior that sends every latent to one place pays the data's spread.
+pub fn cover_per_sample(centroids: &Tensor, gt: &Tensor) -> Result<Tensor> {
+    centroids.broadcast_sub(&gt.unsqueeze(0)?)?.sqr()?.sum(2)?.min(0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cover_takes_the_nearest_sample_and_only_it_learns() {
+        let dev = Device::Cpu;
+        // Two items, three samples each; item 0's nearest is sample 2, item 1's sample 0.
+        let c = [
+            [[0.1, 0.0, 0.0], [0.0, 0.3, 0.0]],
+            [[0.0, 0.2, 0.0], [0.0, 0.0, 0.5]],
+            [[0.02, 0.01, 0.0], [0.4, 0.0, 0.0]],
+        ];
+        let flat: Vec<f64> = c.iter().flatten().flatten().copied().collect();
+        let var = Var::from_vec(flat.clone(), (3, 2, 3), &dev).unwrap();
+        let gt = Tensor::new(&[[0.0f64, 0.0, 0.0], [0.0, 0.25, 0.0]], &dev).unwrap();
+        let got: Vec<f64> = cover_per_sample(var.as_tensor(), &gt).unwrap().to_vec1().unwrap();
+        let sq = |a: [f64; 3], b: [f64; 3]| (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>();
+        let g = [[0.0, 0.0, 0.0], [0.0, 0.25, 0.0]];
+        for b in 0..2 {
+            let want = (0..3).map(|m| sq(c[m][b], g[b])).fold(f64::INFINITY, f64::min);
+            assert!((got[b] - want).abs() < 1e-15, "item {b}: {} against {want}", got[b]);
+        }
+        let grads = cover_per_sample(var.as_tensor(), &gt)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let grad: Vec<f64> = grads.get(&var).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        for (m, sample) in c.iter().enumerate() {
+            for (b, (centroid, truth)) in sample.iter().zip(&g).enumerate() {
+                let nearest = (m, b) == (2, 0) || (m, b) == (0, 1);
+                for k in 0..3 {
+                    let i = (m * 2 + b) * 3 + k;
+                    let want = if nearest { 2.0 * (centroid[k] - truth[k]) } else { 0.0 };
+                    assert!(
+                        (grad[i] - want).abs() < 1e-12,
+                        "sample {m}, item {b}, axis {k}: {}",
+                        grad[i]
+                    );
+                }
+            }
+        }
+    }
     use candle_core::{Device, Var};
     use grasptta_geometry::shapes::uv_sphere;
     use rand::{Rng, SeedableRng};

@@ -9,8 +9,9 @@ use grasptta_pointnet::training::GraspBatch;
 use serde::{Deserialize, Serialize};
 
 use crate::losses::{
-    depth_per_sample, hand_centric_gt_loss, hand_centric_loss, kld, object_centric_loss, object_distance_loss,
-    param_loss, penetration_loss, touch_per_sample, vertex_loss, HandCentric, HandObjectDistances, Penetration,
+    cover_per_sample, depth_per_sample, hand_centric_gt_loss, hand_centric_loss, kld, object_centric_loss,
+    object_distance_loss, param_loss, penetration_loss, touch_per_sample, vertex_loss, HandCentric,
+    HandObjectDistances, Penetration,
 };
 use crate::model::{prior_latents, GraspCvae, RotationOutput};
 
@@ -97,6 +98,37 @@ pub struct CvaeObjective {
     /// objective, and fingers close through thin walls (docs/quality.md "Thin parts through
     /// the hand"), where the wall's points inside a finger are what L_penetr charges.
     pub prior_penetr_factor: f64,
+    /// λ_prior_cover (ours; 0 in the paper): of [`PRIOR_COVER_SAMPLES`] prior grasps of each
+    /// item's object ([`cover_latents`]), the one whose hand centroid lies nearest the ground
+    /// truth's pays λ_prior_cover·d² ([`crate::losses::cover_per_sample`]), m². The prior terms
+    /// above score each prior grasp alone, and a decoder meets them most cheaply by sending
+    /// every latent to one placement (docs/quality.md "The prior stage collapses the
+    /// placement"); here each ground truth pulls its own nearest sample, so the ground truths
+    /// of an object keep the prior's samples spread over their placements.
+    pub lambda_prior_cover: f64,
+}
+
+/// Prior grasps per item in the coverage term: [`cover_latents`].
+pub const PRIOR_COVER_SAMPLES: usize = 8;
+
+/// The latents of the coverage term from the prior noise `eps` [B, latent] →
+/// [[`PRIOR_COVER_SAMPLES`]·B, latent], sample-major: for k = 0…3, the rows of `eps` rolled by
+/// k (item b takes item (b + k) mod B's latent, independent of its own for k > 0), then their
+/// negations. Deterministic given `eps`, and each row still N(0, I).
+pub fn cover_latents(eps: &Tensor) -> Result<Tensor> {
+    let b = eps.dim(0)?;
+    let mut rows = Vec::with_capacity(PRIOR_COVER_SAMPLES);
+    for k in 0..PRIOR_COVER_SAMPLES / 2 {
+        let k = k % b;
+        let rolled = if k == 0 {
+            eps.clone()
+        } else {
+            Tensor::cat(&[eps.narrow(0, k, b - k)?, eps.narrow(0, 0, k)?], 0)?
+        };
+        rows.push(rolled.neg()?);
+        rows.push(rolled);
+    }
+    Tensor::cat(&rows, 0)
 }
 
 /// The gap the prior touch term allows, metres (as TTA's `measured` preset).
@@ -121,6 +153,7 @@ impl Default for CvaeObjective {
             lambda_prior_depth: 0.0,
             lambda_prior_touch: 0.0,
             prior_penetr_factor: 1.0,
+            lambda_prior_cover: 0.0,
         }
     }
 }
@@ -287,6 +320,15 @@ impl CvaeTrainer<'_> {
                 total = (total + (depth * o.lambda_prior_depth)?)?;
             }
         }
+        if o.lambda_prior_cover > 0.0 {
+            let (m, b) = (PRIOR_COVER_SAMPLES, batch.len());
+            let features = Tensor::cat(&vec![&out.object_feature; m], 0)?;
+            let hands = self.hand_of(&self.net.decode(&cover_latents(eps)?, &features)?)?;
+            let centroids = hands.mean(1)?.reshape((m, b, 3))?;
+            let cover = cover_per_sample(&centroids, &batch.hand.mean(1)?)?.mean_all()?;
+            terms.push(("prior_cover", value(&cover)?));
+            total = (total + (cover * o.lambda_prior_cover)?)?;
+        }
         if !train {
             // What a reader can picture: per-vertex RMS distance and the hand's placement.
             let v = hand.dims()[1] as f64;
@@ -448,6 +490,74 @@ mod tests {
     /// The value of the term `name` in `l`, if it was computed.
     fn term(l: &Losses, name: &str) -> Option<f64> {
         l.terms.iter().find(|(n, _)| *n == name).map(|(_, v)| *v)
+    }
+
+    /// λ_prior_cover adds λ·(the mean over items of the squared distance from the ground
+    /// truth's hand centroid to the nearest of the 8 prior hands' centroids), and that value is
+    /// what decoding each of the 8 latents of every item one by one and taking the nearest
+    /// gives: item b's latents are ±ε of items b, b + 1, b + 2 and b + 3 (mod B).
+    #[test]
+    fn the_prior_cover_term_is_the_nearest_prior_hands_squared_distance() {
+        let dev = Device::Cpu;
+        let (model, layer, config, _vars, net) = untrained();
+        let (b, n, r) = (5usize, 200usize, 0.06f32);
+        let dirs = sphere_directions(n);
+        let points: Vec<[f32; 3]> = dirs.iter().map(|d| d.map(|c| c * r)).collect();
+        let mut batch = batch_of(&layer, &points, None, b, r);
+        // Ground truths spread apart, so that different samples are the nearest.
+        let shift: Vec<f32> = (0..b).flat_map(|i| [0.03 * i as f32, -0.02 * i as f32, 0.01]).collect();
+        let shift = Tensor::from_vec(shift, (b, 1, 3), &dev).unwrap();
+        batch.hand = batch.hand.broadcast_add(&shift).unwrap();
+        let eps = prior_latents(b, config.latent, 3, &dev).unwrap();
+        let prior = model.contact_prior_vertices();
+        let total = |lambda: f64| {
+            let objective = CvaeObjective {
+                lambda_prior_cover: lambda,
+                ..CvaeObjective::default()
+            };
+            losses_of(&net, &layer, &prior, &objective, &batch, &eps, false).unwrap()
+        };
+        let (off, on) = (total(0.0), total(1e4));
+        assert_eq!(term(&off, "prior_cover"), None, "off at λ 0");
+        let cover = term(&on, "prior_cover").unwrap();
+        let (t_off, t_on) = (term(&off, "loss").unwrap(), term(&on, "loss").unwrap());
+        assert!(
+            ((t_on - t_off) - 1e4 * cover).abs() < 1e-3 * t_on.abs(),
+            "{t_on} − {t_off} vs {cover}"
+        );
+
+        let f_o = net.object_feature(&batch.object_points().unwrap(), false).unwrap();
+        let eps_rows: Vec<Vec<f32>> = eps.to_vec2().unwrap();
+        let gt: Vec<Vec<f32>> = batch.hand.mean(1).unwrap().to_vec2().unwrap();
+        let mut expected = 0.0f64;
+        for item in 0..b {
+            let mut best = f64::INFINITY;
+            for k in 0..4 {
+                for sign in [-1.0f32, 1.0] {
+                    let z: Vec<f32> = eps_rows[(item + k) % b].iter().map(|x| sign * x).collect();
+                    let z = Tensor::from_vec(z, (1, config.latent), &dev).unwrap();
+                    let f = f_o.narrow(0, item, 1).unwrap();
+                    let params = ManoParams::from_reference_vector(&net.decode(&z, &f).unwrap()).unwrap();
+                    let c: Vec<f32> = layer
+                        .forward(&params)
+                        .unwrap()
+                        .vertices
+                        .mean(1)
+                        .unwrap()
+                        .to_vec2()
+                        .unwrap()[0]
+                        .clone();
+                    let d: f64 = (0..3).map(|a| ((c[a] - gt[item][a]) as f64).powi(2)).sum();
+                    best = best.min(d);
+                }
+            }
+            expected += best / b as f64;
+        }
+        assert!(
+            expected > 1e-4,
+            "the ground truths should lie away from the prior: {expected}"
+        );
+        assert!((cover - expected).abs() < 1e-4 * expected, "{cover} vs {expected}");
     }
 
     /// λ_prior_depth adds λ·L_depth of the prior grasps (z = ε) to the objective, and that
