@@ -222,48 +222,6 @@ pub fn cover_per_sample(centroids: &Tensor, gt: &Tensor) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn cover_takes_the_nearest_sample_and_only_it_learns() {
-        let dev = Device::Cpu;
-        // Two items, three samples each; item 0's nearest is sample 2, item 1's sample 0.
-        let c = [
-            [[0.1, 0.0, 0.0], [0.0, 0.3, 0.0]],
-            [[0.0, 0.2, 0.0], [0.0, 0.0, 0.5]],
-            [[0.02, 0.01, 0.0], [0.4, 0.0, 0.0]],
-        ];
-        let flat: Vec<f64> = c.iter().flatten().flatten().copied().collect();
-        let var = Var::from_vec(flat.clone(), (3, 2, 3), &dev).unwrap();
-        let gt = Tensor::new(&[[0.0f64, 0.0, 0.0], [0.0, 0.25, 0.0]], &dev).unwrap();
-        let got: Vec<f64> = cover_per_sample(var.as_tensor(), &gt).unwrap().to_vec1().unwrap();
-        let sq = |a: [f64; 3], b: [f64; 3]| (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>();
-        let g = [[0.0, 0.0, 0.0], [0.0, 0.25, 0.0]];
-        for b in 0..2 {
-            let want = (0..3).map(|m| sq(c[m][b], g[b])).fold(f64::INFINITY, f64::min);
-            assert!((got[b] - want).abs() < 1e-15, "item {b}: {} against {want}", got[b]);
-        }
-        let grads = cover_per_sample(var.as_tensor(), &gt)
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap();
-        let grad: Vec<f64> = grads.get(&var).unwrap().flatten_all().unwrap().to_vec1().unwrap();
-        for (m, sample) in c.iter().enumerate() {
-            for (b, (centroid, truth)) in sample.iter().zip(&g).enumerate() {
-                let nearest = (m, b) == (2, 0) || (m, b) == (0, 1);
-                for k in 0..3 {
-                    let i = (m * 2 + b) * 3 + k;
-                    let want = if nearest { 2.0 * (centroid[k] - truth[k]) } else { 0.0 };
-                    assert!(
-                        (grad[i] - want).abs() < 1e-12,
-                        "sample {m}, item {b}, axis {k}: {}",
-                        grad[i]
-                    );
-                }
-            }
-        }
-    }
     use candle_core::{Device, Var};
     use grasptta_geometry::shapes::uv_sphere;
     use rand::{Rng, SeedableRng};
@@ -588,5 +546,47 @@ mod tests {
             }
         }
         assert!(values[0] > 0.0 && values[1] == 0.0 && values[2] == 0.0 && values[3] > 0.0);
+    }
+
+    #[test]
+    fn cover_takes_the_nearest_sample_and_only_it_learns() {
+        let dev = Device::Cpu;
+        // Two items, three samples each; item 0's nearest is sample 2, item 1's sample 0.
+        let c = [
+            [[0.1, 0.0, 0.0], [0.0, 0.3, 0.0]],
+            [[0.0, 0.2, 0.0], [0.0, 0.0, 0.5]],
+            [[0.02, 0.01, 0.0], [0.4, 0.0, 0.0]],
+        ];
+        let flat: Vec<f64> = c.iter().flatten().flatten().copied().collect();
+        let g = [[0.0, 0.0, 0.0], [0.0, 0.25, 0.0]];
+        let var = Var::from_vec(flat, (3, 2, 3), &dev).unwrap();
+        let gt = Tensor::new(&g, &dev).unwrap();
+        let got: Vec<f64> = cover_per_sample(var.as_tensor(), &gt).unwrap().to_vec1().unwrap();
+        let sq = |a: [f64; 3], b: [f64; 3]| (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>();
+        for b in 0..2 {
+            let want = (0..3).map(|m| sq(c[m][b], g[b])).fold(f64::INFINITY, f64::min);
+            assert!((got[b] - want).abs() < 1e-15, "item {b}: {} against {want}", got[b]);
+        }
+        let grads = cover_per_sample(var.as_tensor(), &gt)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let grad: Vec<f64> = grads.get(&var).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        for (m, sample) in c.iter().enumerate() {
+            for (b, (centroid, truth)) in sample.iter().zip(&g).enumerate() {
+                let nearest = (m, b) == (2, 0) || (m, b) == (0, 1);
+                for k in 0..3 {
+                    let i = (m * 2 + b) * 3 + k;
+                    let want = if nearest { 2.0 * (centroid[k] - truth[k]) } else { 0.0 };
+                    assert!(
+                        (grad[i] - want).abs() < 1e-12,
+                        "sample {m}, item {b}, axis {k}: {}",
+                        grad[i]
+                    );
+                }
+            }
+        }
     }
 }

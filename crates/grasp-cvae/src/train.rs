@@ -322,7 +322,7 @@ impl CvaeTrainer<'_> {
         }
         if o.lambda_prior_cover > 0.0 {
             let (m, b) = (PRIOR_COVER_SAMPLES, batch.len());
-            let features = Tensor::cat(&vec![&out.object_feature; m], 0)?;
+            let features = out.object_feature.repeat((m, 1))?;
             let hands = self.hand_of(&self.net.decode(&cover_latents(eps)?, &features)?)?;
             let centroids = hands.mean(1)?.reshape((m, b, 3))?;
             let cover = cover_per_sample(&centroids, &batch.hand.mean(1)?)?.mean_all()?;
@@ -492,6 +492,19 @@ mod tests {
         l.terms.iter().find(|(n, _)| *n == name).map(|(_, v)| *v)
     }
 
+    /// The term `name` of `on` (its weight `lambda`), checked to be absent from `off` (weight 0)
+    /// and to make the whole difference between the two totals.
+    fn added_term(off: &Losses, on: &Losses, name: &str, lambda: f64) -> f64 {
+        assert_eq!(term(off, name), None, "{name} is off at weight 0");
+        let value = term(on, name).unwrap();
+        let (t_off, t_on) = (term(off, "loss").unwrap(), term(on, "loss").unwrap());
+        assert!(
+            ((t_on - t_off) - lambda * value).abs() < 1e-3 * t_on.abs(),
+            "{name}: {t_on} − {t_off} vs {value}"
+        );
+        value
+    }
+
     /// λ_prior_cover adds λ·(the mean over items of the squared distance from the ground
     /// truth's hand centroid to the nearest of the 8 prior hands' centroids), and that value is
     /// what decoding each of the 8 latents of every item one by one and taking the nearest
@@ -517,14 +530,7 @@ mod tests {
             };
             losses_of(&net, &layer, &prior, &objective, &batch, &eps, false).unwrap()
         };
-        let (off, on) = (total(0.0), total(1e4));
-        assert_eq!(term(&off, "prior_cover"), None, "off at λ 0");
-        let cover = term(&on, "prior_cover").unwrap();
-        let (t_off, t_on) = (term(&off, "loss").unwrap(), term(&on, "loss").unwrap());
-        assert!(
-            ((t_on - t_off) - 1e4 * cover).abs() < 1e-3 * t_on.abs(),
-            "{t_on} − {t_off} vs {cover}"
-        );
+        let cover = added_term(&total(0.0), &total(1e4), "prior_cover", 1e4);
 
         let f_o = net.object_feature(&batch.object_points().unwrap(), false).unwrap();
         let eps_rows: Vec<Vec<f32>> = eps.to_vec2().unwrap();
@@ -649,14 +655,7 @@ mod tests {
             };
             losses_of(&net, &layer, &prior, &objective, &batch, &eps, false).unwrap()
         };
-        let (off, on) = (run(0.0), run(1e3));
-        assert_eq!(term(&off, "prior_touch_loss"), None, "off at weight 0");
-        let touch = term(&on, "prior_touch_loss").unwrap();
-        let (t_off, t_on) = (term(&off, "loss").unwrap(), term(&on, "loss").unwrap());
-        assert!(
-            ((t_on - t_off) - 1e3 * touch).abs() < 1e-3 * t_on.abs(),
-            "{t_on} − {t_off} vs {touch}"
-        );
+        let touch = added_term(&run(0.0), &run(1e3), "prior_touch_loss", 1e3);
 
         let f_o = net.object_feature(&batch.object_points().unwrap(), false).unwrap();
         let hands: Vec<Vec<Vec<f32>>> = layer

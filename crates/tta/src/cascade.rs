@@ -138,8 +138,9 @@ impl TtaConfig {
     /// The settings `generate` uses unless told otherwise: the paper's optimiser, batch and
     /// iterations with the loss weights measured to improve the shipped networks' grasps
     /// (docs/tta.md): λ_O = [`REFINE_WEIGHT`] on L_refine (the paper's 5 throws the hand metres
-    /// away in one step on this sum over points), λ_p = 20, λ_H = 1, and no translation of the copies (the
-    /// networks were trained on centred objects only; ±5 cm made the adapted grasps worse).
+    /// away in one step on this sum over points), λ_p = 20, λ_H = 1, and no translation of the
+    /// copies (the networks were trained on centred objects only; ±5 cm made the adapted grasps
+    /// worse).
     /// TTA-optm steps its pose coefficients with lr 1: at the decoder's 6.25e-6 they do not
     /// move at all. Not in the paper: each grasp is returned at its best iterate
     /// ([`Selection::Best`]) and, in the decoder modes, λ_touch = TOUCH_WEIGHT pulls hands
@@ -230,7 +231,7 @@ impl TtaConfig {
     }
 }
 
-/// λ_O of the `measured` preset: the stablest weight on 43 validation objects of a synthesised
+/// λ_O of the `measured` preset: the stablest weight on 42 validation objects of a synthesised
 /// set (held out from training, not a judged set) that leaves TTA's penetration volume and
 /// depth there at or under the prior's (docs/tta.md "Re-scanned with per-grasp frames").
 pub const REFINE_WEIGHT: f64 = 1.5e-3;
