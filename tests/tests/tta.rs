@@ -7,11 +7,13 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 use grasptta_contactnet::{ContactNet, ContactNetConfig};
 use grasptta_geometry::query::MeshQuery;
-use grasptta_grasp_cvae::{CvaeConfig, GraspCvae};
+use grasptta_grasp_cvae::{object_extents, prior_latents, CvaeConfig, GraspCvae, LatentCodes};
 use grasptta_mano::{format, LayerOptions, ManoLayer, ManoModel, ManoParams, PoseSpace};
 use grasptta_pointnet::training::seeded_init;
 use grasptta_pointnet::{Checkpoint, ObjectFrame, ObjectPoints, PlacedObject, PointNetConfig};
-use grasptta_tta::{tta_loss, Adapter, DepthTargets, Mode, Networks, SgdMomentum, TtaConfig, TtaWeights};
+use grasptta_tta::{
+    tta_loss, Adapter, DepthTargets, Latents, Mode, Networks, SgdMomentum, TtaConfig, TtaWeights, CODE_NEIGHBOURS,
+};
 
 fn fixture(path: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(path)
@@ -569,4 +571,79 @@ fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
         }
     }
     assert!(out.chosen.iter().any(|&i| i > 0), "no grasp moved: {:?}", out.chosen);
+}
+
+#[test]
+fn latents_from_codes_give_the_hands_of_the_codes_of_objects_of_its_size() {
+    // With Latents::Codes every prior grasp is the decoder's hand of one of the weights'
+    // codes whose objects are nearest the object's size, decoded alone here: of CODE_NEIGHBOURS
+    // codes of objects of the lemon's size and as many of objects ten times as large, only the
+    // former are drawn. N(0, I) latents give hands of none of them. Weights without codes are
+    // refused before anything runs.
+    let mut nets = tiny(DType::F32);
+    let (layer, prior) = hand_layer(DType::F32);
+    let lemon = object("lemon.obj", 128, 0, DType::F32);
+    let config = TtaConfig {
+        latents: Latents::Codes,
+        ..small_config(Mode::None)
+    };
+    assert!(
+        Adapter::new(nets.networks(&layer, &prior), config).is_err(),
+        "codes asked of weights that carry none"
+    );
+    let (latent, near, far) = (nets.cvae.config().latent, CODE_NEIGHBOURS, CODE_NEIGHBOURS);
+    let n = near + far;
+    let codes = prior_latents(n, latent, 9, &Device::Cpu).unwrap();
+    let size = object_extents(lemon.xyz()).unwrap();
+    // The far codes first, so that their rows come before the near ones.
+    let extents = Tensor::cat(
+        &[
+            (&size * 10.0).unwrap().repeat((far, 1)).unwrap(),
+            size.repeat((near, 1)).unwrap(),
+        ],
+        0,
+    )
+    .unwrap();
+    let carried = LatentCodes {
+        codes: codes.clone(),
+        extents: extents.clone(),
+    };
+    nets.cvae = nets.cvae.clone().with_latent_codes(carried).unwrap();
+    let hands: Vec<Vec<f32>> = (0..n)
+        .map(|j| params_bytes(&nets.cvae.sample(&lemon, &codes.narrow(0, j, 1).unwrap()).unwrap()))
+        .collect();
+    let which = |grasp: &[f32]| {
+        hands.iter().position(|h| {
+            h.iter()
+                .zip(grasp)
+                .all(|(a, b)| (a - b).abs() <= 1e-5 * (1.0 + a.abs()))
+        })
+    };
+    let k = 16;
+    let run = |config: TtaConfig| {
+        let out = Adapter::new(nets.networks(&layer, &prior), config)
+            .unwrap()
+            .adapt(&lemon, None, k, 5)
+            .unwrap();
+        params_bytes(&out.before)
+    };
+    let used: Vec<usize> = run(config)
+        .chunks(61)
+        .map(|g| which(g).expect("a grasp that is no code's hand"))
+        .collect();
+    assert!(
+        used.iter().all(|&j| j >= far),
+        "a code of a larger object was drawn: {used:?}"
+    );
+    assert!(used.iter().any(|&j| j != used[0]), "16 draws took one code: {used:?}");
+    let standard = run(small_config(Mode::None));
+    assert!(standard.chunks(61).all(|g| which(g).is_none()), "N(0, I) drew a code");
+    let narrow = LatentCodes {
+        codes: codes.narrow(1, 0, latent - 1).unwrap(),
+        extents,
+    };
+    assert!(
+        nets.cvae.clone().with_latent_codes(narrow).is_err(),
+        "codes of the wrong width"
+    );
 }

@@ -1,4 +1,5 @@
-//! Argument helpers the commands share: JSON settings, folders of inputs, `--shard I/N`.
+//! Argument helpers the commands share: JSON settings, folders of inputs, `--shard I/N`, how
+//! grasp sets are read.
 
 use std::path::{Path, PathBuf};
 
@@ -75,4 +76,37 @@ pub fn device(name: &str) -> Result<candle_core::Device> {
         }
         other => anyhow::bail!("unknown device '{other}': use cpu or cuda"),
     }
+}
+
+/// How `score` and `codes` read grasp sets and run the network on them.
+#[derive(clap::Args)]
+pub struct SetReading {
+    /// Object points per grasp, the first N of each stored cloud (the default preset's 1024).
+    #[arg(long, default_value_t = 1024)]
+    pub points: usize,
+    /// Grasps per forward pass (the results do not depend on it).
+    #[arg(long, default_value_t = 32)]
+    pub batch: usize,
+    /// Hand model the sets were made with (default: the bundled procedural hand).
+    #[arg(long)]
+    pub hand: Option<PathBuf>,
+    /// `cpu` or `cuda` (build with `--features cuda`).
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+}
+
+impl SetReading {
+    /// The device and the hand model these options name.
+    pub fn open(&self) -> Result<(candle_core::Device, grasptta_mano::ManoModel)> {
+        Ok((
+            device(&self.device)?,
+            grasptta_mano::format::load_hand(self.hand.as_deref())?,
+        ))
+    }
+}
+
+/// A grasp set's split by name.
+pub fn split(name: &str) -> Result<grasptta_dataset::objects::Split> {
+    serde_json::from_value(serde_json::Value::String(name.to_string()))
+        .with_context(|| format!("--split '{name}': use train, val, test or out_of_domain"))
 }

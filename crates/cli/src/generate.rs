@@ -23,7 +23,7 @@ use grasptta_metrics::report;
 use grasptta_metrics::summary::{summarize, Summary};
 use grasptta_metrics::{GraspMetrics, MetricsConfig, ObjectContext};
 use grasptta_pointnet::{ObjectFrame, ObjectPoints, PlacedObject};
-use grasptta_tta::{Adapter, KeepFilter, Mode, Networks, Selection, Terms, TtaConfig, TtaWeights};
+use grasptta_tta::{Adapter, KeepFilter, Latents, Mode, Networks, Selection, Terms, TtaConfig, TtaWeights};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rayon::prelude::*;
@@ -176,12 +176,28 @@ pub struct TtaArgs {
     /// in the decoder modes; `inf`: no limit, the paper).
     #[arg(long)]
     pub max_grad_norm: Option<f64>,
+    /// Where the GraspCVAE's latents come from: `standard` (N(0, I), the paper's) or `codes`
+    /// (one of the 100 posterior codes the weights carry, `grasptta codes`, whose training
+    /// objects are nearest the object's size: placements spread as the data's; docs/quality.md
+    /// "Latents from the training grasps' codes").
+    #[arg(long, value_enum, default_value_t = LatentsArg::Standard)]
+    pub latents: LatentsArg,
     /// Released mode: largest penetration volume kept, cm³ (4).
     #[arg(long)]
     pub keep_volume: Option<f64>,
     /// Released mode: largest simulation displacement kept, cm (3).
     #[arg(long)]
     pub keep_displacement: Option<f64>,
+}
+
+/// `--latents`, [`Latents`] as a flag.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum LatentsArg {
+    /// N(0, I).
+    #[default]
+    Standard,
+    /// The weights' posterior codes of objects of about the object's size.
+    Codes,
 }
 
 impl TtaArgs {
@@ -225,6 +241,10 @@ impl TtaArgs {
             Some("best") => Selection::Best,
             Some("last") => Selection::Last,
             _ => c.select,
+        };
+        c.latents = match self.latents {
+            LatentsArg::Standard => Latents::Standard,
+            LatentsArg::Codes => Latents::Codes,
         };
         if let Some(m) = self.max_grad_norm {
             c.max_grad_norm = (m != f64::INFINITY).then_some(m);

@@ -12,6 +12,7 @@ macro_rules! say {
 
 mod args;
 mod bench;
+mod codes;
 mod convert;
 mod demo;
 mod evaluate;
@@ -62,6 +63,9 @@ enum Command {
     Train(Box<train::TrainArgs>),
     /// Trained weights on one split of grasp sets: the validation numbers of training, on any split.
     Score(Box<score::ScoreArgs>),
+    /// Stores in GraspCVAE weights the posterior codes of their training grasps, for
+    /// `generate --latents codes`.
+    Codes(Box<codes::CodesArgs>),
     /// Timings of the networks (`bench nets`), to compare with the PyTorch reference.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -106,6 +110,7 @@ fn main() {
         Command::Forward(args) => forward::run(*args),
         Command::Train(args) => train::run(*args),
         Command::Score(args) => score::run(*args),
+        Command::Codes(args) => codes::run(*args),
         Command::Bench(cmd) => bench::run(cmd),
     };
     if let Err(e) = result {

@@ -3,7 +3,9 @@
 Per object, the centroid of each grasp's 778 hand vertices, and the RMS distance of those
 centroids from their mean (cm): a prior that ignores its latent puts every hand in one place
 and scores about 0, whatever its fingers do. Prints the per-object mean centroid (cm, the
-object's frame), the spread and the mean simulation displacement, then the mean spread.
+object's frame), the spread and the mean simulation displacement, then the mean spread; for
+`generate --frames per-grasp` output also the spread within each of the canonical frame's sign
+choices (`tta.turns`), averaged over the turns with two grasps or more.
 
     python3 crates/grasp-cvae/benches/placement_spread.py OUT/none [OUT2/offline ...]
     python3 crates/grasp-cvae/benches/placement_spread.py --set set600s3 --split train
@@ -32,13 +34,22 @@ def spread_cm(centroids):
     return 100.0 * np.sqrt(((c - c.mean(0)) ** 2).sum(1).mean())
 
 
+def within_turns_cm(centroids, turns):
+    """The mean over turns with two grasps or more of the spread of their centroids (None
+    without turns)."""
+    groups = [[c for c, u in zip(centroids, turns) if u == t] for t in sorted(set(turns))]
+    spreads = [spread_cm(g) for g in groups if len(g) >= 2]
+    return np.mean(spreads) if spreads else None
+
+
 def generated(folder):
     rows = []
     for o in json.load(open(os.path.join(folder, "all.json")))["objects"]:
         name = os.path.splitext(os.path.basename(o["object"]))[0]
         c = [read_ply(os.path.join(folder, name, os.path.basename(g["file"])))[0].mean(0) for g in o["grasps"]]
         disp = np.mean([g["simulation_displacement_cm"] for g in o["grasps"]])
-        rows.append((name, 100.0 * np.mean(c, 0), spread_cm(c), disp))
+        within = within_turns_cm(c, o["tta"].get("turns", []))
+        rows.append((name, 100.0 * np.mean(c, 0), spread_cm(c), disp, within))
     return rows
 
 
@@ -52,7 +63,7 @@ def synthesised(root, split):
     for oid, grasps in sorted(by_object.items()):
         if len(grasps) >= 2:
             c = [g[0] for g in grasps]
-            rows.append((f"object {oid}", 100.0 * np.mean(c, 0), spread_cm(c), np.mean([g[1] for g in grasps])))
+            rows.append((f"object {oid}", 100.0 * np.mean(c, 0), spread_cm(c), np.mean([g[1] for g in grasps]), None))
     return rows
 
 
@@ -89,9 +100,12 @@ def by_turn(folders):
 
 def report(label, rows, per_object):
     if per_object:
-        for name, centre, spread, disp in rows:
-            print(f"   {name:24s} centroid {np.round(centre, 1)} cm, spread {spread:.2f} cm, displacement {disp:.2f} cm")
-    print(f"{label}: {len(rows)} objects, spread {np.mean([r[2] for r in rows]):.2f} cm")
+        for name, centre, spread, disp, within in rows:
+            turns = "" if within is None else f" (within a turn {within:.2f})"
+            print(f"   {name:24s} centroid {np.round(centre, 1)} cm, spread {spread:.2f} cm{turns}, displacement {disp:.2f} cm")
+    within = [r[4] for r in rows if r[4] is not None]
+    turns = f", within a turn {np.mean(within):.2f} cm" if within else ""
+    print(f"{label}: {len(rows)} objects, spread {np.mean([r[2] for r in rows]):.2f} cm{turns}")
 
 
 def main():

@@ -41,6 +41,32 @@ const HAND_VERTICES: usize = 778;
 /// hand encoder reads beside each posed vertex. Stored with the weights, not trained.
 pub const VERTEX_TEMPLATE: &str = "hand_encoder.vertex_template";
 
+/// The weights' tensor of posterior codes, [N, latent]: the posterior means of the training
+/// grasps ([`LatentCodes`]). Not a variable of the network: training leaves it alone and
+/// `grasptta codes` writes it.
+pub const LATENT_CODES: &str = "grasptta.latent_codes";
+
+/// The weights' tensor of the extents of each code's object, [N, 3] ([`LatentCodes`]).
+pub const LATENT_CODE_EXTENTS: &str = "grasptta.latent_code_extents";
+
+/// Posterior codes a GraspCVAE's weights carry: the latents of the grasps it was trained on,
+/// with the size of each grasp's object, to draw latents the decoder learnt from for objects
+/// of about that size (docs/quality.md "Latents from the training grasps' codes").
+#[derive(Debug, Clone)]
+pub struct LatentCodes {
+    /// Posterior means μ, [N, latent] f32.
+    pub codes: Tensor,
+    /// [`object_extents`] of each code's object as the network saw it, [N, 3] f32, metres.
+    pub extents: Tensor,
+}
+
+/// The extents of each object cloud `xyz` [B, N, 3] (metres): max − min of its points along
+/// each axis, largest first, [B, 3]. In the canonical frame these are the object's sizes along
+/// its principal axes, the same in each of the frame's sign choices.
+pub fn object_extents(xyz: &Tensor) -> Result<Tensor> {
+    Ok((xyz.max(1)? - xyz.min(1)?)?.sort_last_dim(false)?.0)
+}
+
 /// How the decoder's output gives the hand's global rotation, read from its width.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RotationOutput {
@@ -155,6 +181,8 @@ pub struct GraspCvae {
     decoder: Vec<Dense>,
     /// [V, 3] rest positions for a 6-channel hand encoder ([`VERTEX_TEMPLATE`]).
     vertex_template: Option<Tensor>,
+    /// The posterior codes the weights carry.
+    latent_codes: Option<LatentCodes>,
 }
 
 /// An MLP's dense layers `{prefix}.L{i}` from `input` through `widths`.
@@ -196,6 +224,7 @@ impl GraspCvae {
             vertex_template: (config.hand.channels == 6)
                 .then(|| vb.get((HAND_VERTICES, 3), VERTEX_TEMPLATE))
                 .transpose()?,
+            latent_codes: None,
         })
     }
 
@@ -209,7 +238,65 @@ impl GraspCvae {
             file: checkpoint.path.clone(),
             reason: "not a GraspCVAE checkpoint (no obj_encoder.*, hand_encoder.* and cvae.* tensors)".into(),
         })?;
-        grasptta_pointnet::checkpoint::build(checkpoint, device, |vb| GraspCvae::new(vb, &config))
+        let mut network = checkpoint.clone();
+        let codes = network.tensors.remove(LATENT_CODES);
+        let extents = network.tensors.remove(LATENT_CODE_EXTENTS);
+        let (net, vars) = grasptta_pointnet::checkpoint::build(&network, device, |vb| GraspCvae::new(vb, &config))?;
+        let mismatch = |reason: String| CheckpointError::Mismatch {
+            file: checkpoint.path.clone(),
+            reason,
+        };
+        let net = match (codes, extents) {
+            (None, None) => net,
+            (Some(codes), Some(extents)) => net
+                .with_latent_codes(LatentCodes {
+                    codes: codes.to_device(device)?,
+                    extents: extents.to_device(device)?,
+                })
+                .map_err(|e| mismatch(e.to_string()))?,
+            _ => {
+                return Err(mismatch(format!(
+                    "{LATENT_CODES} and {LATENT_CODE_EXTENTS} come together (write them with `grasptta codes`)"
+                )))
+            }
+        };
+        Ok((net, vars))
+    }
+
+    /// The same network carrying `codes` (as f32, on their device: the network's). Fails
+    /// unless they are N ≥ 1 finite codes of the latent's width with N positive extents each.
+    pub fn with_latent_codes(mut self, codes: LatentCodes) -> Result<Self> {
+        let latent = self.config.latent;
+        let n = codes.codes.dim(0)?;
+        if n == 0 || codes.codes.dims() != [n, latent] || codes.extents.dims() != [n, 3] {
+            candle_core::bail!(
+                "posterior codes must be [N ≥ 1, {latent}] with extents [N, 3], got {:?} and {:?}",
+                codes.codes.dims(),
+                codes.extents.dims()
+            );
+        }
+        let codes = LatentCodes {
+            codes: codes.codes.to_dtype(DType::F32)?,
+            extents: codes.extents.to_dtype(DType::F32)?,
+        };
+        let values = |t: &Tensor| -> Result<Vec<f32>> { t.flatten_all()?.to_vec1::<f32>() };
+        if !values(&codes.codes)?.iter().all(|x| x.is_finite()) {
+            candle_core::bail!("posterior codes must be finite");
+        }
+        if !values(&codes.extents)?.iter().all(|x| x.is_finite() && *x > 0.0) {
+            candle_core::bail!("the codes' object extents must be positive lengths");
+        }
+        self.latent_codes = Some(codes);
+        Ok(self)
+    }
+
+    /// The posterior codes the weights carry: the posterior means of the grasps it was trained
+    /// on (`grasptta codes`), None for weights without them. Drawing latents among them instead
+    /// of from N(0, I) gives the decoder the latents it learnt from: the training grasps' codes
+    /// spread over a thin, curved part of the latent space that N(0, I) mostly misses
+    /// (docs/quality.md "Latents from the training grasps' codes").
+    pub fn latent_codes(&self) -> Option<&LatentCodes> {
+        self.latent_codes.as_ref()
     }
 
     /// Sets the rest positions a 6-channel hand encoder reads (`template` [V, 3], metres: the

@@ -203,6 +203,16 @@ pub fn save_safetensors(
         let data = varmap.data().lock().expect("VarMap lock");
         data.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect()
     };
+    save_tensors(tensors, path, metadata)
+}
+
+/// Writes named `tensors` (as f32) as safetensors to `path` atomically, with the string
+/// `metadata` in the header.
+pub fn save_tensors(
+    tensors: Vec<(String, Tensor)>,
+    path: &Path,
+    metadata: &HashMap<String, String>,
+) -> Result<(), CheckpointError> {
     let cpu = tensors
         .into_iter()
         .map(|(k, t)| Ok((k, t.to_device(&Device::Cpu)?.to_dtype(DType::F32)?.contiguous()?)))

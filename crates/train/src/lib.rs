@@ -18,10 +18,12 @@ use grasptta_dataset::batches::{epoch_batches, place_grasps, to_batch};
 use grasptta_dataset::objects::Split;
 use grasptta_dataset::shards::{DataError, Grasp, GraspSet, HandRef};
 use grasptta_grasp_cvae::train::{CvaeObjective, CvaeTrainer};
-use grasptta_grasp_cvae::{axis_angle_to_six_d, prior_latents, CvaeConfig, GraspCvae, RotationOutput};
+use grasptta_grasp_cvae::{
+    axis_angle_to_six_d, object_extents, prior_latents, CvaeConfig, GraspCvae, LatentCodes, RotationOutput,
+};
 use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams};
 use grasptta_metrics::report::{write_curves_png, Curve};
-use grasptta_pointnet::checkpoint::{save_safetensors, write_atomic, CheckpointError};
+use grasptta_pointnet::checkpoint::{save_safetensors, save_tensors, write_atomic, CheckpointError};
 use grasptta_pointnet::training::{
     load_training_checkpoint, save_training_checkpoint, seeded_init, Adam, GraspBatch, Schedule,
 };
@@ -367,6 +369,9 @@ pub fn train(
     }
     if let Some(path) = &options.init {
         let mut ckpt = Checkpoint::read(path)?;
+        // Codes are those of the weights they came with; this run's need their own.
+        ckpt.tensors.remove(grasptta_grasp_cvae::model::LATENT_CODES);
+        ckpt.tensors.remove(grasptta_grasp_cvae::model::LATENT_CODE_EXTENTS);
         if let Trainee::Cvae(net) = &net {
             let given = CvaeConfig::infer(&ckpt.tensors).and_then(|c| c.rotation());
             if net.config().rotation() == Some(RotationOutput::SixD) && given == Some(RotationOutput::AxisAngle) {
@@ -565,20 +570,8 @@ pub fn score(
     } else {
         Trainee::Contact(ContactNet::from_checkpoint(&ckpt, device)?.0)
     };
-    let hand = HandRef::of(model)?;
-    let mut grasps = Vec::new();
-    for dir in data {
-        let set = open_checked(dir, &hand, points)?;
-        let mut g = set.read_split(split)?;
-        if let Trainee::Cvae(_) = net {
-            set.attach_normals(&mut g, points)?;
-        }
-        grasps.extend(g);
-    }
-    if grasps.is_empty() {
-        return invalid(format!("no {split:?} grasps in {data:?}"));
-    }
-    place_grasps(&mut grasps, model, frame, points);
+    let normals = matches!(net, Trainee::Cvae(_));
+    let grasps = placed_split(data, split, model, frame, points, normals)?;
     let layer =
         ManoLayer::new(model, LayerOptions::reference(), DType::F32, device).map_err(candle_core::Error::wrap)?;
     let objective = CvaeObjective::default();
@@ -611,6 +604,93 @@ pub fn score(
         grasps: grasps.len(),
         values,
     })
+}
+
+/// One split's grasps of the sets in `data`, placed in `frame` with N = `points` (with the
+/// objects' normals where `normals`); at least one.
+fn placed_split(
+    data: &[PathBuf],
+    split: Split,
+    model: &ManoModel,
+    frame: ObjectFrame,
+    points: usize,
+    normals: bool,
+) -> Result<Vec<Grasp>> {
+    let hand = HandRef::of(model)?;
+    let mut grasps = Vec::new();
+    for dir in data {
+        let set = open_checked(dir, &hand, points)?;
+        let mut g = set.read_split(split)?;
+        if normals {
+            set.attach_normals(&mut g, points)?;
+        }
+        grasps.extend(g);
+    }
+    if grasps.is_empty() {
+        return invalid(format!("no {split:?} grasps in {data:?}"));
+    }
+    place_grasps(&mut grasps, model, frame, points);
+    Ok(grasps)
+}
+
+/// The posterior codes of one split's grasps (normally the training split the weights learnt
+/// from) under the GraspCVAE `weights`, in evaluation mode, each grasp's object with N =
+/// `points` in the weights' frame: the posterior means μ [grasps, latent] and the extents of
+/// each grasp's object cloud [grasps, 3] (`grasptta_grasp_cvae::object_extents`), in the order
+/// of `data` and of each set's split. [`write_latent_codes`] stores them, for drawing latents
+/// the decoder has seen instead of N(0, I) (`grasptta_tta::Latents::Codes`).
+pub fn posterior_codes(
+    weights: &Path,
+    data: &[PathBuf],
+    split: Split,
+    model: &ManoModel,
+    points: usize,
+    batch: usize,
+    device: &Device,
+) -> Result<LatentCodes> {
+    let ckpt = Checkpoint::read(weights)?;
+    let frame = ObjectFrame::of_checkpoint(&ckpt)?;
+    let net = GraspCvae::from_checkpoint(&ckpt, device)?.0;
+    let grasps = placed_split(data, split, model, frame, points, false)?;
+    let ids: Vec<usize> = (0..grasps.len()).collect();
+    let (mut codes, mut extents) = (Vec::new(), Vec::new());
+    for chunk in ids.chunks(batch.max(1)) {
+        let b = to_batch(&grasps, chunk, points, device)?;
+        let object = b.object_points()?;
+        let f_o = net.object_feature(&object, false)?;
+        codes.push(net.encode(&b.hand, &f_o, false)?.0);
+        extents.push(object_extents(object.xyz())?);
+    }
+    Ok(LatentCodes {
+        codes: Tensor::cat(&codes, 0)?,
+        extents: Tensor::cat(&extents, 0)?,
+    })
+}
+
+/// Writes the GraspCVAE `weights` with `codes` as their posterior codes
+/// (`grasptta_grasp_cvae::model::LATENT_CODES` and `LATENT_CODE_EXTENTS`, replacing any there)
+/// to `out`, atomically; every other tensor and the metadata are kept. Fails if the codes do
+/// not fit the network.
+pub fn write_latent_codes(weights: &Path, codes: &LatentCodes, out: &Path) -> Result<()> {
+    use grasptta_grasp_cvae::model::{LATENT_CODES, LATENT_CODE_EXTENTS};
+    let ckpt = Checkpoint::read(weights)?;
+    let cpu = LatentCodes {
+        codes: codes.codes.to_device(&Device::Cpu)?,
+        extents: codes.extents.to_device(&Device::Cpu)?,
+    };
+    // Refuses codes of another width, or non-finite ones, before anything is written.
+    GraspCvae::from_checkpoint(&ckpt, &Device::Cpu)?
+        .0
+        .with_latent_codes(cpu.clone())?;
+    let mut tensors: Vec<(String, Tensor)> = ckpt
+        .tensors
+        .into_iter()
+        .filter(|(k, _)| k != LATENT_CODES && k != LATENT_CODE_EXTENTS)
+        .collect();
+    tensors.push((LATENT_CODES.to_string(), cpu.codes));
+    tensors.push((LATENT_CODE_EXTENTS.to_string(), cpu.extents));
+    save_tensors(tensors, out, &ckpt.metadata)?;
+    Ok(())
 }
 
 /// weights.safetensors, config.json, log.csv and loss.png of the state so far.

@@ -8,7 +8,7 @@ use candle_core::{DType, Device, Result, Tensor, Var};
 use candle_nn::VarMap;
 use grasptta_contactnet::{ContactNet, ObjectBranch};
 use grasptta_geometry::query::MeshQuery;
-use grasptta_grasp_cvae::GraspCvae;
+use grasptta_grasp_cvae::{object_extents, GraspCvae};
 use grasptta_mano::{reference_layout as layout, ManoLayer, ManoParams, PoseSpace};
 use grasptta_pointnet::ObjectPoints;
 use rand::{Rng, SeedableRng};
@@ -117,6 +117,22 @@ pub struct TtaConfig {
     /// scaled down to it ([`SgdMomentum::max_grad_norm`]).
     #[serde(default)]
     pub max_grad_norm: Option<f64>,
+    /// Where the latents come from, the prior grasps' and the fresh ones of a batch.
+    #[serde(default)]
+    pub latents: Latents,
+}
+
+/// Where the GraspCVAE's latents are drawn from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Latents {
+    /// N(0, I), the paper's prior.
+    #[default]
+    Standard,
+    /// A uniformly drawn one of the [`CODE_NEIGHBOURS`] posterior codes of the weights
+    /// (`GraspCvae::latent_codes`) whose objects are nearest the object's size: the latents of
+    /// grasps the network was trained on, of objects about as large.
+    Codes,
 }
 
 /// Which of a grasp's iterates TTA returns.
@@ -185,6 +201,7 @@ impl TtaConfig {
             keep: released.then(KeepFilter::released),
             select: Selection::Last,
             max_grad_norm: None,
+            latents: Latents::Standard,
         }
     }
 
@@ -310,6 +327,48 @@ fn normal(rng: &mut rand_chacha::ChaCha8Rng, shape: (usize, usize), dtype: DType
     Tensor::from_vec(v, shape, dev)?.to_dtype(dtype)
 }
 
+/// Why [`Latents::Codes`] cannot run.
+const NO_CODES: &str =
+    "latents from codes: these GraspCVAE weights carry no posterior codes (write them with `grasptta codes`)";
+
+/// How many codes, those of the objects nearest in size, [`Latents::Codes`] draws among.
+pub const CODE_NEIGHBOURS: usize = 100;
+
+/// `k` latents of `cvae` [k, latent] for `object` drawn from `rng` as `latents` says.
+fn draw_latents(
+    cvae: &GraspCvae,
+    latents: Latents,
+    object: &ObjectPoints,
+    rng: &mut rand_chacha::ChaCha8Rng,
+    k: usize,
+) -> Result<Tensor> {
+    let (dtype, dev) = (object.xyz().dtype(), object.xyz().device().clone());
+    match latents {
+        Latents::Standard => normal(rng, (k, cvae.config().latent), dtype, &dev),
+        Latents::Codes => {
+            let Some(codes) = cvae.latent_codes() else {
+                candle_core::bail!("{NO_CODES}");
+            };
+            // Sizes compare by ratio: the squared differences of the log extents.
+            let size = object_extents(&object.xyz().narrow(0, 0, 1)?.to_dtype(DType::F32)?)?
+                .to_device(codes.extents.device())?;
+            let distance: Vec<f32> = codes
+                .extents
+                .log()?
+                .broadcast_sub(&size.log()?)?
+                .sqr()?
+                .sum(1)?
+                .to_vec1()?;
+            let mut nearest: Vec<u32> = (0..distance.len() as u32).collect();
+            nearest.sort_by(|&a, &b| distance[a as usize].total_cmp(&distance[b as usize]));
+            nearest.truncate(CODE_NEIGHBOURS);
+            let rows: Vec<u32> = (0..k).map(|_| nearest[rng.random_range(0..nearest.len())]).collect();
+            let rows = Tensor::from_vec(rows, k, codes.codes.device())?;
+            codes.codes.index_select(&rows, 0)?.to_device(&dev)?.to_dtype(dtype)
+        }
+    }
+}
+
 /// Test-time adaptation over a sequence of objects. Holds the decoder's weights before any
 /// adaptation (to reset to) and, in online mode, the optimiser that carries over.
 pub struct Adapter<'a> {
@@ -325,6 +384,9 @@ impl<'a> Adapter<'a> {
     /// Keeps a copy of the decoder's weights as they are now.
     pub fn new(nets: Networks<'a>, config: TtaConfig) -> Result<Self> {
         config.check().map_err(candle_core::Error::Msg)?;
+        if config.latents == Latents::Codes && nets.cvae.latent_codes().is_none() {
+            candle_core::bail!("{NO_CODES}");
+        }
         let decoder: Vec<Var> = GraspCvae::decoder_vars(nets.cvae_vars)
             .into_iter()
             .map(|(_, v)| v)
@@ -408,10 +470,8 @@ impl<'a> Adapter<'a> {
                 object.batch()
             );
         }
-        let (dtype, dev) = (object.xyz().dtype(), object.xyz().device().clone());
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let latent = self.nets.cvae.config().latent;
-        let z = normal(&mut rng, (k, latent), dtype, &dev)?;
+        let z = draw_latents(self.nets.cvae, self.config.latents, object, &mut rng, k)?;
         let f_o = self.grasp_features(object, k)?;
         let cvae = self.nets.cvae;
         let decode =
@@ -497,7 +557,7 @@ impl<'a> Adapter<'a> {
     ) -> Result<Outcome> {
         let c = self.config;
         let (dtype, dev) = (object.xyz().dtype(), object.xyz().device().clone());
-        let (k, latent) = z.dims2()?;
+        let k = z.dim(0)?;
         let size = c.batch.max(k);
         // Drawn for every copy whatever the selection, so that both see the same fresh latents.
         let t: Vec<f32> = (0..size * 3)
@@ -514,7 +574,10 @@ impl<'a> Adapter<'a> {
         let t = Tensor::from_vec(t, (size, 3), &dev)?.to_dtype(dtype)?;
         let z = match size - k {
             0 => z.clone(),
-            fresh => Tensor::cat(&[z, &normal(rng, (fresh, latent), dtype, &dev)?], 0)?,
+            fresh => {
+                let more = draw_latents(self.nets.cvae, c.latents, object, rng, fresh)?;
+                Tensor::cat(&[z, &more], 0)?
+            }
         };
         let batch = cycled(object, size)?.translated(&t)?;
         let surfaces: Option<Vec<&MeshQuery>> = surfaces.map(|s| (0..size).map(|j| s[j % s.len()]).collect());

@@ -10,8 +10,8 @@ pub mod loss;
 pub mod sgd;
 
 pub use cascade::{
-    Adapted, Adapter, KeepFilter, Mode, Networks, Prior, Selection, Terms, TtaConfig, DEPTH_WEIGHT, MAX_GRAD_NORM,
-    REFINE_WEIGHT, TOUCH_WEIGHT,
+    Adapted, Adapter, KeepFilter, Latents, Mode, Networks, Prior, Selection, Terms, TtaConfig, CODE_NEIGHBOURS,
+    DEPTH_WEIGHT, MAX_GRAD_NORM, REFINE_WEIGHT, TOUCH_WEIGHT,
 };
 pub use loss::{tta_loss, DepthTargets, TtaLoss, TtaWeights};
 pub use sgd::SgdMomentum;
