@@ -229,7 +229,8 @@ impl GraspCvae {
     }
 
     /// The network stored in `checkpoint` (architecture read from its tensors), on `device`,
-    /// with the `VarMap` holding its weights.
+    /// with the `VarMap` holding its weights, and the posterior codes the checkpoint may carry
+    /// ([`LATENT_CODES`], [`LATENT_CODE_EXTENTS`]), which are not variables.
     pub fn from_checkpoint(
         checkpoint: &Checkpoint,
         device: &Device,
