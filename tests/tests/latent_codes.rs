@@ -1,12 +1,12 @@
 //! Posterior codes (`grasptta codes`: `grasptta_train::posterior_codes` and
 //! `write_latent_codes`) with the bundled GraspCVAE on the bundled set's validation grasps:
 //! each code is its own grasp's (decoded on that grasp's object it gives back the hand that
-//! `grasptta score` reconstructs; another grasp's code does not), and a weights file carries
-//! them without changing the network.
+//! `grasptta score` reconstructs; another grasp's code does not; its object feature is its
+//! object's), and a weights file carries them without changing the network.
 
 use std::path::{Path, PathBuf};
 
-use candle_core::{Device, Tensor};
+use candle_core::{DType, Device, Tensor};
 use grasptta_dataset::batches::{place_grasps, to_batch};
 use grasptta_dataset::objects::Split;
 use grasptta_dataset::shards::GraspSet;
@@ -32,7 +32,7 @@ fn each_posterior_code_gives_back_its_own_grasp_and_the_weights_file_keeps_them(
     let mut grasps = GraspSet::open(&data).unwrap().read_split(Split::Val).unwrap();
     place_grasps(&mut grasps, &model, ObjectFrame::of_checkpoint(&ckpt).unwrap(), n);
     assert_eq!(codes.codes.dims(), [grasps.len(), net.config().latent]);
-    let layer = ManoLayer::new(&model, LayerOptions::reference(), candle_core::DType::F32, &dev).unwrap();
+    let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &dev).unwrap();
     let rms_cm = |net: &GraspCvae, shift: usize| -> f64 {
         let mut sum = 0.0;
         for i in 0..grasps.len() {
@@ -54,26 +54,23 @@ fn each_posterior_code_gives_back_its_own_grasp_and_the_weights_file_keeps_them(
         }
         100.0 * (sum / grasps.len() as f64).sqrt()
     };
-    // Each code's extents are its object cloud's sorted max − min, computed here point by point.
-    let extents: Vec<Vec<f32>> = codes.extents.to_vec2().unwrap();
-    for (i, got) in extents.iter().enumerate() {
-        let points: Vec<Vec<f32>> = to_batch(&grasps, &[i], n, &dev)
+    // Each code's object feature is its grasp's object encoded alone.
+    for i in 0..grasps.len() {
+        let object = to_batch(&grasps, &[i], n, &dev).unwrap().object_points().unwrap();
+        let want: Vec<f32> = net
+            .object_feature(&object, false)
             .unwrap()
-            .object
-            .squeeze(0)
+            .flatten_all()
             .unwrap()
-            .to_vec2()
+            .to_vec1()
             .unwrap();
-        let mut want: Vec<f32> = (0..3)
-            .map(|a| {
-                let (lo, hi) = points
-                    .iter()
-                    .fold((f32::MAX, f32::MIN), |(lo, hi), p| (lo.min(p[a]), hi.max(p[a])));
-                hi - lo
-            })
-            .collect();
-        want.sort_by(|a, b| b.total_cmp(a));
-        assert_eq!(got, &want, "grasp {i}'s object extents");
+        let got: Vec<f32> = codes.features.get(i).unwrap().to_vec1().unwrap();
+        assert!(
+            got.iter()
+                .zip(&want)
+                .all(|(g, w)| (g - w).abs() <= 1e-5 * (1.0 + w.abs())),
+            "grasp {i}'s object feature"
+        );
     }
     let own = rms_cm(&net, 0);
     let other = rms_cm(&net, 1);
@@ -102,32 +99,47 @@ fn each_posterior_code_gives_back_its_own_grasp_and_the_weights_file_keeps_them(
     let same = |a: &Tensor, b: &Tensor| {
         a.flatten_all().unwrap().to_vec1::<f32>().unwrap() == b.flatten_all().unwrap().to_vec1::<f32>().unwrap()
     };
+    // Features are stored as f16 (half the file), codes as they are.
+    let f16 = codes
+        .features
+        .to_dtype(DType::F16)
+        .unwrap()
+        .to_dtype(DType::F32)
+        .unwrap();
     assert!(
-        same(&back.codes, &codes.codes) && same(&back.extents, &codes.extents),
+        same(&back.codes, &codes.codes) && same(&back.features, &f16),
         "the codes came back changed"
     );
     // The bundled weights carry their own training grasps' codes (docs/training.md).
     let bundled = net.latent_codes().expect("the bundled weights carry codes");
     assert_eq!(bundled.codes.dims(), [5796, net.config().latent]);
     assert_eq!(rms_cm(&carried, 0), own, "the network changed with its codes");
-    let bad = |codes: Tensor, extents: Tensor| {
-        grasptta_train::write_latent_codes(&weights, &LatentCodes { codes, extents }, &out).is_err()
+    let bad = |codes: Tensor, features: Tensor| {
+        grasptta_train::write_latent_codes(&weights, &LatentCodes { codes, features }, &out).is_err()
     };
     let latent = net.config().latent;
     assert!(
-        bad(codes.codes.narrow(1, 1, latent - 1).unwrap(), codes.extents.clone()),
+        bad(codes.codes.narrow(1, 1, latent - 1).unwrap(), codes.features.clone()),
         "codes of the wrong width"
+    );
+    let feature = net.config().object.global();
+    assert!(
+        bad(codes.codes.clone(), codes.features.narrow(1, 1, feature - 1).unwrap()),
+        "features of the wrong width"
     );
     assert!(
         bad(
             Tensor::full(f32::NAN, codes.codes.dims(), &dev).unwrap(),
-            codes.extents.clone()
+            codes.features.clone()
         ),
         "codes that are not numbers"
     );
     assert!(
-        bad(codes.codes.clone(), codes.extents.zeros_like().unwrap()),
-        "objects without extent"
+        bad(
+            codes.codes.clone(),
+            Tensor::full(f32::INFINITY, codes.features.dims(), &dev).unwrap()
+        ),
+        "features that are not numbers"
     );
     std::fs::remove_file(&out).unwrap();
 }

@@ -7,7 +7,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 use grasptta_contactnet::{ContactNet, ContactNetConfig};
 use grasptta_geometry::query::MeshQuery;
-use grasptta_grasp_cvae::{object_extents, prior_latents, CvaeConfig, GraspCvae, LatentCodes};
+use grasptta_grasp_cvae::{prior_latents, CvaeConfig, GraspCvae, LatentCodes};
 use grasptta_mano::{format, LayerOptions, ManoLayer, ManoModel, ManoParams, PoseSpace};
 use grasptta_pointnet::training::seeded_init;
 use grasptta_pointnet::{Checkpoint, ObjectFrame, ObjectPoints, PlacedObject, PointNetConfig};
@@ -574,15 +574,19 @@ fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
 }
 
 #[test]
-fn latents_from_codes_give_the_hands_of_the_codes_of_objects_of_its_size() {
-    // With Latents::Codes every prior grasp is the decoder's hand of one of the weights'
-    // codes whose objects are nearest the object's size, decoded alone here: of CODE_NEIGHBOURS
-    // codes of objects of the lemon's size and as many of objects ten times as large, only the
-    // former are drawn. N(0, I) latents give hands of none of them. Weights without codes are
-    // refused before anything runs.
+fn latents_from_codes_give_the_hands_of_the_codes_of_objects_that_look_alike() {
+    // With Latents::Codes every prior grasp is the decoder's hand of one of the weights' codes
+    // whose object features are nearest the features of the object as that grasp sees it,
+    // decoded alone here. Of CODE_NEIGHBOURS codes with the lemon's features and as many with
+    // the can's, a [lemon, can, lemon, …] batch draws the lemon's codes for the lemon's grasps
+    // and the can's for the can's. N(0, I) latents give hands of none of them. Weights without
+    // codes are refused before anything runs.
     let mut nets = tiny(DType::F32);
     let (layer, prior) = hand_layer(DType::F32);
-    let lemon = object("lemon.obj", 128, 0, DType::F32);
+    let (lemon, can) = (
+        object("lemon.obj", 128, 0, DType::F32),
+        object("soda_can.obj", 128, 0, DType::F32),
+    );
     let config = TtaConfig {
         latents: Latents::Codes,
         ..small_config(Mode::None)
@@ -591,28 +595,36 @@ fn latents_from_codes_give_the_hands_of_the_codes_of_objects_of_its_size() {
         Adapter::new(nets.networks(&layer, &prior), config).is_err(),
         "codes asked of weights that carry none"
     );
-    let (latent, near, far) = (nets.cvae.config().latent, CODE_NEIGHBOURS, CODE_NEIGHBOURS);
-    let n = near + far;
-    let codes = prior_latents(n, latent, 9, &Device::Cpu).unwrap();
-    let size = object_extents(lemon.xyz()).unwrap();
-    // The far codes first, so that their rows come before the near ones.
-    let extents = Tensor::cat(
-        &[
-            (&size * 10.0).unwrap().repeat((far, 1)).unwrap(),
-            size.repeat((near, 1)).unwrap(),
-        ],
-        0,
-    )
-    .unwrap();
+    let (latent, m) = (nets.cvae.config().latent, CODE_NEIGHBOURS);
+    let codes = prior_latents(2 * m, latent, 9, &Device::Cpu).unwrap();
+    let feature = |o: &ObjectPoints| nets.cvae.object_feature(o, false).unwrap();
+    let (f_lemon, f_can) = (feature(&lemon), feature(&can));
+    assert!(
+        (&f_lemon - &f_can)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+            > 1e-3,
+        "the two objects look the same to the network"
+    );
+    // The can's codes first, so that the rows of the two sets are not in the order of the batch.
+    let features = Tensor::cat(&[f_can.repeat((m, 1)).unwrap(), f_lemon.repeat((m, 1)).unwrap()], 0).unwrap();
     let carried = LatentCodes {
         codes: codes.clone(),
-        extents: extents.clone(),
+        features: features.clone(),
     };
     nets.cvae = nets.cvae.clone().with_latent_codes(carried).unwrap();
-    let hands: Vec<Vec<f32>> = (0..n)
-        .map(|j| params_bytes(&nets.cvae.sample(&lemon, &codes.narrow(0, j, 1).unwrap()).unwrap()))
-        .collect();
-    let which = |grasp: &[f32]| {
+    let hands = |o: &ObjectPoints| -> Vec<Vec<f32>> {
+        (0..2 * m)
+            .map(|j| params_bytes(&nets.cvae.sample(o, &codes.narrow(0, j, 1).unwrap()).unwrap()))
+            .collect()
+    };
+    let (of_lemon, of_can) = (hands(&lemon), hands(&can));
+    let which = |hands: &[Vec<f32>], grasp: &[f32]| {
         hands.iter().position(|h| {
             h.iter()
                 .zip(grasp)
@@ -620,30 +632,63 @@ fn latents_from_codes_give_the_hands_of_the_codes_of_objects_of_its_size() {
         })
     };
     let k = 16;
+    let batch = ObjectPoints::cat(
+        &(0..k)
+            .map(|i| if i % 2 == 0 { &lemon } else { &can })
+            .collect::<Vec<_>>(),
+    )
+    .unwrap();
     let run = |config: TtaConfig| {
         let out = Adapter::new(nets.networks(&layer, &prior), config)
             .unwrap()
-            .adapt(&lemon, None, k, 5)
+            .adapt(&batch, None, k, 5)
             .unwrap();
         params_bytes(&out.before)
     };
-    let used: Vec<usize> = run(config)
+    let drawn = run(config);
+    let used: Vec<usize> = drawn
         .chunks(61)
-        .map(|g| which(g).expect("a grasp that is no code's hand"))
+        .enumerate()
+        .map(|(i, g)| {
+            let own = if i % 2 == 0 { &of_lemon } else { &of_can };
+            which(own, g).expect("a grasp that is no code's hand")
+        })
         .collect();
+    for (i, &j) in used.iter().enumerate() {
+        let lemons_code = j >= m;
+        assert_eq!(
+            lemons_code,
+            i % 2 == 0,
+            "grasp {i} (of the {}) drew code {j}: {used:?}",
+            ["lemon", "can"][i % 2]
+        );
+    }
     assert!(
-        used.iter().all(|&j| j >= far),
-        "a code of a larger object was drawn: {used:?}"
+        used.iter().any(|&j| j != used[0] && j != used[1]),
+        "16 draws took two codes: {used:?}"
     );
-    assert!(used.iter().any(|&j| j != used[0]), "16 draws took one code: {used:?}");
     let standard = run(small_config(Mode::None));
-    assert!(standard.chunks(61).all(|g| which(g).is_none()), "N(0, I) drew a code");
+    assert!(
+        standard
+            .chunks(61)
+            .enumerate()
+            .all(|(i, g)| which([&of_lemon, &of_can][i % 2], g).is_none()),
+        "N(0, I) drew a code"
+    );
     let narrow = LatentCodes {
         codes: codes.narrow(1, 0, latent - 1).unwrap(),
-        extents,
+        features: features.clone(),
     };
     assert!(
         nets.cvae.clone().with_latent_codes(narrow).is_err(),
         "codes of the wrong width"
+    );
+    let short = LatentCodes {
+        codes: codes.clone(),
+        features: features.narrow(1, 1, features.dim(1).unwrap() - 1).unwrap(),
+    };
+    assert!(
+        nets.cvae.clone().with_latent_codes(short).is_err(),
+        "features of the wrong width"
     );
 }

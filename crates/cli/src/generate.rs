@@ -178,8 +178,8 @@ pub struct TtaArgs {
     pub max_grad_norm: Option<f64>,
     /// Where the GraspCVAE's latents come from: `standard` (N(0, I), the paper's) or `codes`
     /// (one of the 100 posterior codes the weights carry, `grasptta codes`, whose training
-    /// objects are nearest the object's size: placements spread as the data's; docs/quality.md
-    /// "Latents from the training grasps' codes").
+    /// objects' features are nearest the object's: placements spread as the data's;
+    /// docs/quality.md "Latents from the training grasps' codes").
     #[arg(long, value_enum, default_value_t = LatentsArg::Standard)]
     pub latents: LatentsArg,
     /// Released mode: largest penetration volume kept, cm³ (4).
@@ -196,7 +196,7 @@ pub enum LatentsArg {
     /// N(0, I).
     #[default]
     Standard,
-    /// The weights' posterior codes of objects of about the object's size.
+    /// The weights' posterior codes of the objects that look most like the object.
     Codes,
 }
 

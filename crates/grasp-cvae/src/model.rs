@@ -46,25 +46,20 @@ pub const VERTEX_TEMPLATE: &str = "hand_encoder.vertex_template";
 /// `grasptta codes` writes it.
 pub const LATENT_CODES: &str = "grasptta.latent_codes";
 
-/// The weights' tensor of the extents of each code's object, [N, 3] ([`LatentCodes`]).
-pub const LATENT_CODE_EXTENTS: &str = "grasptta.latent_code_extents";
+/// The weights' tensor of the object feature F_o each code was encoded with, [N, F]
+/// ([`LatentCodes`]).
+pub const LATENT_CODE_FEATURES: &str = "grasptta.latent_code_features";
 
 /// Posterior codes a GraspCVAE's weights carry: the latents of the grasps it was trained on,
-/// with the size of each grasp's object, to draw latents the decoder learnt from for objects
-/// of about that size (docs/quality.md "Latents from the training grasps' codes").
+/// with the object feature each was encoded with, to draw latents the decoder learnt from for
+/// objects that look alike to it (docs/quality.md "Latents from the training grasps' codes").
 #[derive(Debug, Clone)]
 pub struct LatentCodes {
     /// Posterior means μ, [N, latent] f32.
     pub codes: Tensor,
-    /// [`object_extents`] of each code's object as the network saw it, [N, 3] f32, metres.
-    pub extents: Tensor,
-}
-
-/// The extents of each object cloud `xyz` [B, N, 3] (metres): max − min of its points along
-/// each axis, largest first, [B, 3]. In the canonical frame these are the object's sizes along
-/// its principal axes, the same in each of the frame's sign choices.
-pub fn object_extents(xyz: &Tensor) -> Result<Tensor> {
-    Ok((xyz.max(1)? - xyz.min(1)?)?.sort_last_dim(false)?.0)
+    /// The object feature F_o of each code's grasp ([`GraspCvae::object_feature`], evaluation
+    /// mode, the object in the frame the grasp was trained in), [N, F] f32.
+    pub features: Tensor,
 }
 
 /// How the decoder's output gives the hand's global rotation, read from its width.
@@ -230,7 +225,7 @@ impl GraspCvae {
 
     /// The network stored in `checkpoint` (architecture read from its tensors), on `device`,
     /// with the `VarMap` holding its weights, and the posterior codes the checkpoint may carry
-    /// ([`LATENT_CODES`], [`LATENT_CODE_EXTENTS`]), which are not variables.
+    /// ([`LATENT_CODES`], [`LATENT_CODE_FEATURES`]), which are not variables.
     pub fn from_checkpoint(
         checkpoint: &Checkpoint,
         device: &Device,
@@ -241,23 +236,23 @@ impl GraspCvae {
         })?;
         let mut network = checkpoint.clone();
         let codes = network.tensors.remove(LATENT_CODES);
-        let extents = network.tensors.remove(LATENT_CODE_EXTENTS);
+        let features = network.tensors.remove(LATENT_CODE_FEATURES);
         let (net, vars) = grasptta_pointnet::checkpoint::build(&network, device, |vb| GraspCvae::new(vb, &config))?;
         let mismatch = |reason: String| CheckpointError::Mismatch {
             file: checkpoint.path.clone(),
             reason,
         };
-        let net = match (codes, extents) {
+        let net = match (codes, features) {
             (None, None) => net,
-            (Some(codes), Some(extents)) => net
+            (Some(codes), Some(features)) => net
                 .with_latent_codes(LatentCodes {
                     codes: codes.to_device(device)?,
-                    extents: extents.to_device(device)?,
+                    features: features.to_device(device)?,
                 })
                 .map_err(|e| mismatch(e.to_string()))?,
             _ => {
                 return Err(mismatch(format!(
-                    "{LATENT_CODES} and {LATENT_CODE_EXTENTS} come together (write them with `grasptta codes`)"
+                    "{LATENT_CODES} and {LATENT_CODE_FEATURES} come together (write them with `grasptta codes`)"
                 )))
             }
         };
@@ -265,27 +260,28 @@ impl GraspCvae {
     }
 
     /// The same network carrying `codes` (as f32, on their device: the network's). Fails
-    /// unless they are N ≥ 1 finite codes of the latent's width with N positive extents each.
+    /// unless they are N ≥ 1 finite codes of the latent's width with N finite object features
+    /// of the object encoder's width.
     pub fn with_latent_codes(mut self, codes: LatentCodes) -> Result<Self> {
-        let latent = self.config.latent;
+        let (latent, feature) = (self.config.latent, self.config.object.global());
         let n = codes.codes.dim(0)?;
-        if n == 0 || codes.codes.dims() != [n, latent] || codes.extents.dims() != [n, 3] {
+        if n == 0 || codes.codes.dims() != [n, latent] || codes.features.dims() != [n, feature] {
             candle_core::bail!(
-                "posterior codes must be [N ≥ 1, {latent}] with extents [N, 3], got {:?} and {:?}",
+                "posterior codes must be [N ≥ 1, {latent}] with object features [N, {feature}], got {:?} and {:?}",
                 codes.codes.dims(),
-                codes.extents.dims()
+                codes.features.dims()
             );
         }
         let codes = LatentCodes {
             codes: codes.codes.to_dtype(DType::F32)?,
-            extents: codes.extents.to_dtype(DType::F32)?,
+            features: codes.features.to_dtype(DType::F32)?,
         };
         let values = |t: &Tensor| -> Result<Vec<f32>> { t.flatten_all()?.to_vec1::<f32>() };
         if !values(&codes.codes)?.iter().all(|x| x.is_finite()) {
             candle_core::bail!("posterior codes must be finite");
         }
-        if !values(&codes.extents)?.iter().all(|x| x.is_finite() && *x > 0.0) {
-            candle_core::bail!("the codes' object extents must be positive lengths");
+        if !values(&codes.features)?.iter().all(|x| x.is_finite()) {
+            candle_core::bail!("the codes' object features must be finite");
         }
         self.latent_codes = Some(codes);
         Ok(self)

@@ -192,7 +192,7 @@ impl Checkpoint {
     }
 }
 
-/// Writes the variables of `varmap` (the network's weights) as safetensors to `path`
+/// Writes the variables of `varmap` (the network's weights) as f32 safetensors to `path`
 /// atomically, with the string `metadata` in the header.
 pub fn save_safetensors(
     varmap: &VarMap,
@@ -201,13 +201,15 @@ pub fn save_safetensors(
 ) -> Result<(), CheckpointError> {
     let tensors: Vec<(String, Tensor)> = {
         let data = varmap.data().lock().expect("VarMap lock");
-        data.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect()
+        data.iter()
+            .map(|(k, v)| Ok((k.clone(), v.as_tensor().to_dtype(DType::F32)?)))
+            .collect::<candle_core::Result<_>>()?
     };
     save_tensors(tensors, path, metadata)
 }
 
-/// Writes named `tensors` (as f32) as safetensors to `path` atomically, with the string
-/// `metadata` in the header.
+/// Writes named `tensors` (each in its own dtype) as safetensors to `path` atomically, with
+/// the string `metadata` in the header.
 pub fn save_tensors(
     tensors: Vec<(String, Tensor)>,
     path: &Path,
@@ -215,7 +217,7 @@ pub fn save_tensors(
 ) -> Result<(), CheckpointError> {
     let cpu = tensors
         .into_iter()
-        .map(|(k, t)| Ok((k, t.to_device(&Device::Cpu)?.to_dtype(DType::F32)?.contiguous()?)))
+        .map(|(k, t)| Ok((k, t.to_device(&Device::Cpu)?.contiguous()?)))
         .collect::<candle_core::Result<Vec<_>>>()?;
     let bytes =
         safetensors::serialize(cpu.iter().map(|(k, t)| (k.as_str(), t)), Some(metadata.clone())).map_err(|e| {

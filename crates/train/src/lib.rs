@@ -18,9 +18,7 @@ use grasptta_dataset::batches::{epoch_batches, place_grasps, to_batch};
 use grasptta_dataset::objects::Split;
 use grasptta_dataset::shards::{DataError, Grasp, GraspSet, HandRef};
 use grasptta_grasp_cvae::train::{CvaeObjective, CvaeTrainer};
-use grasptta_grasp_cvae::{
-    axis_angle_to_six_d, object_extents, prior_latents, CvaeConfig, GraspCvae, LatentCodes, RotationOutput,
-};
+use grasptta_grasp_cvae::{axis_angle_to_six_d, prior_latents, CvaeConfig, GraspCvae, LatentCodes, RotationOutput};
 use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams};
 use grasptta_metrics::report::{write_curves_png, Curve};
 use grasptta_pointnet::checkpoint::{save_safetensors, save_tensors, write_atomic, CheckpointError};
@@ -371,7 +369,7 @@ pub fn train(
         let mut ckpt = Checkpoint::read(path)?;
         // Codes are those of the weights they came with; this run's need their own.
         ckpt.tensors.remove(grasptta_grasp_cvae::model::LATENT_CODES);
-        ckpt.tensors.remove(grasptta_grasp_cvae::model::LATENT_CODE_EXTENTS);
+        ckpt.tensors.remove(grasptta_grasp_cvae::model::LATENT_CODE_FEATURES);
         if let Trainee::Cvae(net) = &net {
             let given = CvaeConfig::infer(&ckpt.tensors).and_then(|c| c.rotation());
             if net.config().rotation() == Some(RotationOutput::SixD) && given == Some(RotationOutput::AxisAngle) {
@@ -635,8 +633,8 @@ fn placed_split(
 
 /// The posterior codes of one split's grasps (normally the training split the weights learnt
 /// from) under the GraspCVAE `weights`, in evaluation mode, each grasp's object with N =
-/// `points` in the weights' frame: the posterior means μ [grasps, latent] and the extents of
-/// each grasp's object cloud [grasps, 3] (`grasptta_grasp_cvae::object_extents`), in the order
+/// `points` in the weights' frame: the posterior means μ [grasps, latent] and the object
+/// feature each was encoded with [grasps, F] (`GraspCvae::object_feature`), in the order
 /// of `data` and of each set's split. [`write_latent_codes`] stores them, for drawing latents
 /// the decoder has seen instead of N(0, I) (`grasptta_tta::Latents::Codes`).
 pub fn posterior_codes(
@@ -653,30 +651,30 @@ pub fn posterior_codes(
     let net = GraspCvae::from_checkpoint(&ckpt, device)?.0;
     let grasps = placed_split(data, split, model, frame, points, false)?;
     let ids: Vec<usize> = (0..grasps.len()).collect();
-    let (mut codes, mut extents) = (Vec::new(), Vec::new());
+    let (mut codes, mut features) = (Vec::new(), Vec::new());
     for chunk in ids.chunks(batch.max(1)) {
         let b = to_batch(&grasps, chunk, points, device)?;
-        let object = b.object_points()?;
-        let f_o = net.object_feature(&object, false)?;
-        codes.push(net.encode(&b.hand, &f_o, false)?.0);
-        extents.push(object_extents(object.xyz())?);
+        // Detached: a kept output would keep its whole graph (every activation) alive.
+        let f_o = net.object_feature(&b.object_points()?, false)?.detach();
+        codes.push(net.encode(&b.hand, &f_o, false)?.0.detach());
+        features.push(f_o);
     }
     Ok(LatentCodes {
         codes: Tensor::cat(&codes, 0)?,
-        extents: Tensor::cat(&extents, 0)?,
+        features: Tensor::cat(&features, 0)?,
     })
 }
 
 /// Writes the GraspCVAE `weights` with `codes` as their posterior codes
-/// (`grasptta_grasp_cvae::model::LATENT_CODES` and `LATENT_CODE_EXTENTS`, replacing any there)
-/// to `out`, atomically; every other tensor and the metadata are kept. Fails if the codes do
-/// not fit the network.
+/// (`grasptta_grasp_cvae::model::LATENT_CODES`, and `LATENT_CODE_FEATURES` as f16, replacing
+/// any there) to `out`, atomically; every other tensor and the metadata are kept. Fails if the
+/// codes do not fit the network.
 pub fn write_latent_codes(weights: &Path, codes: &LatentCodes, out: &Path) -> Result<()> {
-    use grasptta_grasp_cvae::model::{LATENT_CODES, LATENT_CODE_EXTENTS};
+    use grasptta_grasp_cvae::model::{LATENT_CODES, LATENT_CODE_FEATURES};
     let ckpt = Checkpoint::read(weights)?;
     let cpu = LatentCodes {
         codes: codes.codes.to_device(&Device::Cpu)?,
-        extents: codes.extents.to_device(&Device::Cpu)?,
+        features: codes.features.to_device(&Device::Cpu)?,
     };
     // Refuses codes of another width, or non-finite ones, before anything is written.
     GraspCvae::from_checkpoint(&ckpt, &Device::Cpu)?
@@ -685,10 +683,12 @@ pub fn write_latent_codes(weights: &Path, codes: &LatentCodes, out: &Path) -> Re
     let mut tensors: Vec<(String, Tensor)> = ckpt
         .tensors
         .into_iter()
-        .filter(|(k, _)| k != LATENT_CODES && k != LATENT_CODE_EXTENTS)
+        .filter(|(k, _)| k != LATENT_CODES && k != LATENT_CODE_FEATURES)
         .collect();
     tensors.push((LATENT_CODES.to_string(), cpu.codes));
-    tensors.push((LATENT_CODE_EXTENTS.to_string(), cpu.extents));
+    // f16 halves the features' share of the file (5,796 × 512 of them for the bundled
+    // weights); the neighbours they pick barely depend on the rounding (docs/quality.md).
+    tensors.push((LATENT_CODE_FEATURES.to_string(), cpu.features.to_dtype(DType::F16)?));
     save_tensors(tensors, out, &ckpt.metadata)?;
     Ok(())
 }

@@ -8,7 +8,7 @@ use candle_core::{DType, Device, Result, Tensor, Var};
 use candle_nn::VarMap;
 use grasptta_contactnet::{ContactNet, ObjectBranch};
 use grasptta_geometry::query::MeshQuery;
-use grasptta_grasp_cvae::{object_extents, GraspCvae};
+use grasptta_grasp_cvae::GraspCvae;
 use grasptta_mano::{reference_layout as layout, ManoLayer, ManoParams, PoseSpace};
 use grasptta_pointnet::ObjectPoints;
 use rand::{Rng, SeedableRng};
@@ -130,8 +130,9 @@ pub enum Latents {
     #[default]
     Standard,
     /// A uniformly drawn one of the [`CODE_NEIGHBOURS`] posterior codes of the weights
-    /// (`GraspCvae::latent_codes`) whose objects are nearest the object's size: the latents of
-    /// grasps the network was trained on, of objects about as large.
+    /// (`GraspCvae::latent_codes`) whose object features are nearest the object's (as the grasp
+    /// sees it, in its frame): the latents of grasps the network was trained on, of objects it
+    /// sees as alike.
     Codes,
 }
 
@@ -331,38 +332,37 @@ fn normal(rng: &mut rand_chacha::ChaCha8Rng, shape: (usize, usize), dtype: DType
 const NO_CODES: &str =
     "latents from codes: these GraspCVAE weights carry no posterior codes (write them with `grasptta codes`)";
 
-/// How many codes, those of the objects nearest in size, [`Latents::Codes`] draws among.
+/// How many codes, those whose objects' features are nearest, [`Latents::Codes`] draws among.
 pub const CODE_NEIGHBOURS: usize = 100;
 
-/// `k` latents of `cvae` [k, latent] for `object` drawn from `rng` as `latents` says.
-fn draw_latents(
-    cvae: &GraspCvae,
-    latents: Latents,
-    object: &ObjectPoints,
-    rng: &mut rand_chacha::ChaCha8Rng,
-    k: usize,
-) -> Result<Tensor> {
-    let (dtype, dev) = (object.xyz().dtype(), object.xyz().device().clone());
+/// Latents of `cvae` drawn from `rng` as `latents` says, one for each row of `f_o` [K, F]: the
+/// object features of the objects (as the grasps see them) that they will be decoded with.
+fn draw_latents(cvae: &GraspCvae, latents: Latents, f_o: &Tensor, rng: &mut rand_chacha::ChaCha8Rng) -> Result<Tensor> {
+    let (k, dtype, dev) = (f_o.dim(0)?, f_o.dtype(), f_o.device().clone());
     match latents {
         Latents::Standard => normal(rng, (k, cvae.config().latent), dtype, &dev),
         Latents::Codes => {
             let Some(codes) = cvae.latent_codes() else {
                 candle_core::bail!("{NO_CODES}");
             };
-            // Sizes compare by ratio: the squared differences of the log extents.
-            let size = object_extents(&object.xyz().narrow(0, 0, 1)?.to_dtype(DType::F32)?)?
-                .to_device(codes.extents.device())?;
-            let distance: Vec<f32> = codes
-                .extents
-                .log()?
-                .broadcast_sub(&size.log()?)?
+            // Squared distances [K, N] = |f|² + |c|² − 2 f·c.
+            let f = f_o.to_dtype(DType::F32)?.to_device(codes.features.device())?;
+            let c = &codes.features;
+            let distance: Vec<Vec<f32>> = f
                 .sqr()?
-                .sum(1)?
-                .to_vec1()?;
-            let mut nearest: Vec<u32> = (0..distance.len() as u32).collect();
-            nearest.sort_by(|&a, &b| distance[a as usize].total_cmp(&distance[b as usize]));
-            nearest.truncate(CODE_NEIGHBOURS);
-            let rows: Vec<u32> = (0..k).map(|_| nearest[rng.random_range(0..nearest.len())]).collect();
+                .sum_keepdim(1)?
+                .broadcast_add(&c.sqr()?.sum_keepdim(1)?.t()?)?
+                .sub(&(f.matmul(&c.t()?)? * 2.0)?)?
+                .to_vec2()?;
+            let rows: Vec<u32> = distance
+                .iter()
+                .map(|d| {
+                    let mut nearest: Vec<u32> = (0..d.len() as u32).collect();
+                    nearest.sort_by(|&a, &b| d[a as usize].total_cmp(&d[b as usize]));
+                    nearest.truncate(CODE_NEIGHBOURS);
+                    nearest[rng.random_range(0..nearest.len())]
+                })
+                .collect();
             let rows = Tensor::from_vec(rows, k, codes.codes.device())?;
             codes.codes.index_select(&rows, 0)?.to_device(&dev)?.to_dtype(dtype)
         }
@@ -471,8 +471,8 @@ impl<'a> Adapter<'a> {
             );
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let z = draw_latents(self.nets.cvae, self.config.latents, object, &mut rng, k)?;
         let f_o = self.grasp_features(object, k)?;
+        let z = draw_latents(self.nets.cvae, self.config.latents, &f_o, &mut rng)?;
         let cvae = self.nets.cvae;
         let decode =
             |z: &Tensor, f_o: &Tensor| -> Result<ManoParams> { cvae.hand_params(&cvae.decode(z, f_o)?.detach()) };
@@ -572,16 +572,16 @@ impl<'a> Adapter<'a> {
             .collect();
         let shifts: Vec<[f32; 3]> = t.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
         let t = Tensor::from_vec(t, (size, 3), &dev)?.to_dtype(dtype)?;
-        let z = match size - k {
-            0 => z.clone(),
-            fresh => {
-                let more = draw_latents(self.nets.cvae, c.latents, object, rng, fresh)?;
-                Tensor::cat(&[z, &more], 0)?
-            }
-        };
         let batch = cycled(object, size)?.translated(&t)?;
         let surfaces: Option<Vec<&MeshQuery>> = surfaces.map(|s| (0..size).map(|j| s[j % s.len()]).collect());
         let f_o = self.nets.cvae.object_feature(&batch, false)?.detach();
+        let z = match size - k {
+            0 => z.clone(),
+            fresh => {
+                let more = draw_latents(self.nets.cvae, c.latents, &f_o.narrow(0, k, fresh)?, rng)?;
+                Tensor::cat(&[z, &more], 0)?
+            }
+        };
         let branch = self.nets.contactnet.object_branch(&batch)?;
         let mut opt = match (c.mode, self.online.take()) {
             (Mode::Online, Some(opt)) => opt,
