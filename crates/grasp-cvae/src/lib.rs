@@ -1,8 +1,9 @@
 //! GraspCVAE (SPEC "Networks"): an object PointNet and a hand PointNet feed the CVAE encoder
 //! (μ, logσ² of the latent z); the decoder maps (z, object feature) to the reference's 61 MANO
 //! parameters (or 64, with a continuous 6-D global rotation). At test time z is drawn from
-//! N(0, I), or among the posterior codes of training grasps whose objects the network sees as
-//! most alike that the weights may carry ([`LatentCodes`]), and only the object is needed.
+//! N(0, I), or among the posterior codes the weights may carry ([`LatentCodes`]): those of the
+//! training grasps whose objects the network sees as most like this one. Only the object is
+//! needed.
 //!
 //! [`model`] holds the network, [`losses`] every training loss of SPEC "Contact quantities"
 //! and "Training" (also what the test-time adaptation minimises).
