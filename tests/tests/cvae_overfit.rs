@@ -10,8 +10,8 @@ use grasptta_dataset::batches::{place_grasps, to_batch};
 use grasptta_dataset::objects::Split;
 use grasptta_dataset::shards::{Grasp, GraspSet};
 use grasptta_grasp_cvae::losses::{hand_centric_loss, penetration_loss, HandCentric, HandObjectDistances};
-use grasptta_grasp_cvae::train::{placement_errors, CvaeObjective, CvaeTrainer, LossSet};
-use grasptta_grasp_cvae::{prior_latents, CvaeConfig, GraspCvae};
+use grasptta_grasp_cvae::train::{placement_errors, CvaeObjective, CvaeTrainer, LossSet, PriorDraw};
+use grasptta_grasp_cvae::{prior_latents, CvaeConfig, GraspCvae, LatentCodes, CODE_NEIGHBOURS};
 use grasptta_mano::{LayerOptions, ManoLayer};
 use grasptta_pointnet::training::{seeded_init, Adam, GraspBatch};
 use grasptta_pointnet::{ObjectFrame, PointNetConfig};
@@ -82,6 +82,7 @@ impl Handful {
             layer: &self.layer,
             prior: &self.prior,
             objective,
+            prior_draw: PriorDraw::Noise,
         }
     }
 }
@@ -173,6 +174,61 @@ fn the_prior_term_is_the_penetration_and_contact_of_the_grasps_the_prior_decodes
         (added - expected).abs() <= 1e-4 * expected,
         "the term added {added}, expected {expected}"
     );
+}
+
+#[test]
+fn with_prior_codes_the_prior_terms_decode_the_code_of_the_nearest_object_features() {
+    // Two groups of CODE_NEIGHBOURS codes, one code each: a group whose features are the
+    // batch's own object features (train mode, as the trainer sees them) and one whose are
+    // 1000 away. In training every item draws the near group's code, so the prior terms are
+    // those of decoding that code from the noise, whichever group is near; in validation
+    // they stay the noise's.
+    let h = handful(ObjectFrame::Canonical, 4);
+    let dev = Device::Cpu;
+    let latent = h.net.config().latent;
+    // With the touch term, which is live for a hand off the object as well.
+    let objective = CvaeObjective {
+        lambda_prior: 1.0,
+        lambda_prior_touch: 1.0,
+        ..CvaeObjective::default()
+    };
+    let eps = prior_latents(4, latent, 3, &dev).unwrap();
+    let own = h.net.object_feature(&h.batch.object_points().unwrap(), true).unwrap();
+    let m = CODE_NEIGHBOURS / 4;
+    let near = own.repeat((m, 1)).unwrap();
+    let far = (&near + 1000.0).unwrap();
+    let (a, b) = (
+        prior_latents(1, latent, 5, &dev).unwrap(),
+        prior_latents(1, latent, 6, &dev).unwrap(),
+    );
+    let group = |z: &Tensor| z.repeat((4 * m, 1)).unwrap();
+    let prior_terms = |draw: PriorDraw, eps: &Tensor, train: bool| -> Vec<(&'static str, f64)> {
+        let trainer = CvaeTrainer {
+            prior_draw: draw,
+            ..h.trainer(&objective)
+        };
+        let l = trainer.losses(&h.batch, eps, train).unwrap();
+        l.terms.into_iter().filter(|(n, _)| n.starts_with("prior_")).collect()
+    };
+    let with_codes = |features: Tensor, train: bool| {
+        let codes = LatentCodes {
+            codes: Tensor::cat(&[group(&a), group(&b)], 0).unwrap(),
+            features,
+        };
+        prior_terms(PriorDraw::Codes { codes: &codes, seed: 1 }, &eps, train)
+    };
+    let a_near = with_codes(Tensor::cat(&[&near, &far], 0).unwrap(), true);
+    let b_near = with_codes(Tensor::cat(&[&far, &near], 0).unwrap(), true);
+    let (of_a, of_b) = (
+        prior_terms(PriorDraw::Noise, &a.repeat((4, 1)).unwrap(), true),
+        prior_terms(PriorDraw::Noise, &b.repeat((4, 1)).unwrap(), true),
+    );
+    assert_eq!(a_near.len(), 3, "{a_near:?}");
+    assert_eq!(a_near, of_a);
+    assert_eq!(b_near, of_b);
+    assert_ne!(of_a, of_b, "the two codes give the same prior terms");
+    let validation = with_codes(Tensor::cat(&[&near, &far], 0).unwrap(), false);
+    assert_eq!(validation, prior_terms(PriorDraw::Noise, &eps, false));
 }
 
 #[test]

@@ -8,7 +8,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use clap::{Args, Subcommand};
 use grasptta_contactnet::{contact_loss, ContactNet};
-use grasptta_grasp_cvae::train::{CvaeObjective, CvaeTrainer};
+use grasptta_grasp_cvae::train::{CvaeObjective, CvaeTrainer, PriorDraw};
 use grasptta_grasp_cvae::{prior_latents, GraspCvae};
 use grasptta_mano::{LayerOptions, ManoLayer};
 use grasptta_pointnet::training::{Adam, GraspBatch};
@@ -135,6 +135,7 @@ fn nets(args: NetsArgs) -> Result<()> {
         layer: &layer,
         prior: &prior,
         objective: &objective,
+        prior_draw: PriorDraw::Noise,
     };
     // BatchNorm cannot train on one sample: the training steps need a batch of two or more.
     let (cvae_train_step_ms, contactnet_train_step_ms) = if args.batch >= 2 {

@@ -142,6 +142,12 @@ pub struct TrainArgs {
     /// anew from the identity; everything else is kept).
     #[arg(long)]
     init: Option<PathBuf>,
+    /// GraspCVAE: the prior terms decode, for each training item, one of the 100 posterior
+    /// codes in these weights (written by `grasptta codes`) whose object features are nearest
+    /// its object's, instead of z ~ N(0, I): they make safe the latents that `generate
+    /// --latents codes` draws.
+    #[arg(long)]
+    prior_codes: Option<PathBuf>,
     /// ContactNet: standard deviation of Gaussian noise added to the 45 PCA pose coefficients
     /// of the input hand (the target map stays the ground truth's), for TTA-noise.
     #[arg(long, default_value_t = 0.0)]
@@ -257,6 +263,7 @@ fn run_options(args: &TrainArgs, model: &ManoModel) -> Result<RunOptions> {
         data: args.data.clone(),
         hand: HandRef::of(model)?,
         init: args.init.clone(),
+        prior_codes: args.prior_codes.clone(),
         frame: ObjectFrame::parse(&args.frame)
             .with_context(|| format!("--frame '{}': use centred or canonical", args.frame))?,
     })

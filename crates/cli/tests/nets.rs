@@ -264,6 +264,43 @@ fn a_run_started_from_weights_begins_where_they_ended_and_records_its_frame() {
 }
 
 #[test]
+fn prior_codes_come_from_weights_that_carry_them_and_need_the_prior_terms() {
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/weights/cvae.safetensors");
+    let shipped = shipped.to_str().unwrap();
+    let first = tmp("prior_codes_first");
+    ok(&train(&first, &["--epochs", "1"]));
+    let bare = first.join("weights.safetensors");
+    let refused = |args: &[&str], wanted: &str| {
+        let r = train(&tmp("prior_codes_refused"), args);
+        let msg = String::from_utf8_lossy(&r.stderr);
+        assert!(
+            !r.status.success() && msg.contains(wanted) && !msg.contains("panicked"),
+            "{msg}"
+        );
+    };
+    refused(
+        &[
+            "--epochs",
+            "1",
+            "--lambda-prior",
+            "1",
+            "--prior-codes",
+            bare.to_str().unwrap(),
+        ],
+        "no posterior codes",
+    );
+    refused(&["--epochs", "1", "--prior-codes", shipped], "--lambda-prior");
+    let run = tmp("prior_codes_run");
+    ok(&train(
+        &run,
+        &["--epochs", "1", "--lambda-prior", "1", "--prior-codes", shipped],
+    ));
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["options"]["prior_codes"], shipped, "{config}");
+}
+
+#[test]
 fn canonical_weights_give_grasps_that_move_with_the_object() {
     use grasptta_geometry::frame::RigidMotion;
     use grasptta_geometry::io::{read_mesh, write_mesh};

@@ -13,5 +13,6 @@ pub mod model;
 pub mod train;
 
 pub use model::{
-    axis_angle_to_six_d, prior_latents, CvaeConfig, CvaeOutput, GraspCvae, LatentCodes, RotationOutput, VERTEX_TEMPLATE,
+    axis_angle_to_six_d, prior_latents, CvaeConfig, CvaeOutput, GraspCvae, LatentCodes, RotationOutput,
+    CODE_NEIGHBOURS, VERTEX_TEMPLATE,
 };

@@ -62,6 +62,40 @@ pub struct LatentCodes {
     pub features: Tensor,
 }
 
+/// How many codes, those whose objects' features are nearest, [`LatentCodes::draw_nearest`]
+/// draws among.
+pub const CODE_NEIGHBOURS: usize = 100;
+
+impl LatentCodes {
+    /// One code for each row of `f_o` [K, F] (object features, as the grasps to be decoded see
+    /// their objects), drawn uniformly from `rng` among the [`CODE_NEIGHBOURS`] codes whose
+    /// features are nearest that row's (squared distance; ties in index order), as [K, latent]
+    /// in `f_o`'s dtype and device. `f_o` is read without its gradient.
+    pub fn draw_nearest(&self, f_o: &Tensor, rng: &mut impl rand::Rng) -> Result<Tensor> {
+        let (k, dtype, dev) = (f_o.dim(0)?, f_o.dtype(), f_o.device().clone());
+        // Squared distances [K, N] = |f|² + |c|² − 2 f·c.
+        let f = f_o.detach().to_dtype(DType::F32)?.to_device(self.features.device())?;
+        let c = &self.features;
+        let distance: Vec<Vec<f32>> = f
+            .sqr()?
+            .sum_keepdim(1)?
+            .broadcast_add(&c.sqr()?.sum_keepdim(1)?.t()?)?
+            .sub(&(f.matmul(&c.t()?)? * 2.0)?)?
+            .to_vec2()?;
+        let rows: Vec<u32> = distance
+            .iter()
+            .map(|d| {
+                let mut nearest: Vec<u32> = (0..d.len() as u32).collect();
+                nearest.sort_by(|&a, &b| d[a as usize].total_cmp(&d[b as usize]));
+                nearest.truncate(CODE_NEIGHBOURS);
+                nearest[rng.random_range(0..nearest.len())]
+            })
+            .collect();
+        let rows = Tensor::from_vec(rows, k, self.codes.device())?;
+        self.codes.index_select(&rows, 0)?.to_device(&dev)?.to_dtype(dtype)
+    }
+}
+
 /// How the decoder's output gives the hand's global rotation, read from its width.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RotationOutput {

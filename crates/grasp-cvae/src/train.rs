@@ -13,7 +13,8 @@ use crate::losses::{
     object_distance_loss, param_loss, penetration_loss, touch_per_sample, vertex_loss, HandCentric,
     HandObjectDistances, Penetration,
 };
-use crate::model::{prior_latents, GraspCvae, RotationOutput};
+use crate::model::{prior_latents, GraspCvae, LatentCodes, RotationOutput};
+use rand::SeedableRng;
 
 /// Which terms beyond the reconstruction, KLD and penetration are on (paper Table 2 rows).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -205,6 +206,27 @@ pub struct CvaeTrainer<'a> {
     pub prior: &'a [u32],
     /// The objective.
     pub objective: &'a CvaeObjective,
+    /// Where the prior terms' latents come from in training.
+    pub prior_draw: PriorDraw<'a>,
+}
+
+/// Where a training batch's prior grasps (the prior terms of [`CvaeObjective`]) take their
+/// latents from. Validation always decodes the batch's noise, so that runs compare.
+#[derive(Debug, Clone, Copy)]
+pub enum PriorDraw<'a> {
+    /// The batch's posterior noise ε, a draw from N(0, I): the paper's prior.
+    Noise,
+    /// For each item, one of `codes`' [`crate::CODE_NEIGHBOURS`] codes nearest its object's
+    /// feature ([`LatentCodes::draw_nearest`], the features of the network being trained),
+    /// drawn with a generator seeded by `seed`: what `generate --latents codes` decodes, so
+    /// that the prior terms make those latents safe (docs/quality.md "The prior stage on the
+    /// codes").
+    Codes {
+        /// Posterior codes with their object features (`grasptta codes`).
+        codes: &'a LatentCodes,
+        /// Seed of the draw (the batch's own, for a run that resumes alike).
+        seed: u64,
+    },
 }
 
 fn value(t: &Tensor) -> Result<f64> {
@@ -289,7 +311,13 @@ impl CvaeTrainer<'_> {
         // Validation reports the prior's depth whenever the normals allow, so that runs compare.
         let depth_wanted = o.lambda_prior_depth > 0.0 || (!train && batch.normals.is_some());
         if o.lambda_prior > 0.0 || o.lambda_prior_touch > 0.0 || depth_wanted {
-            let prior_hand = self.hand_of(&self.net.decode(eps, &out.object_feature)?)?;
+            let prior_z = match self.prior_draw {
+                PriorDraw::Codes { codes, seed } if train => {
+                    codes.draw_nearest(&out.object_feature, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed))?
+                }
+                _ => eps.clone(),
+            };
+            let prior_hand = self.hand_of(&self.net.decode(&prior_z, &out.object_feature)?)?;
             let b = batch.len() as f64;
             let distances = o.lambda_prior > 0.0 || o.lambda_prior_touch > 0.0;
             let dp = distances
@@ -483,6 +511,7 @@ mod tests {
             layer,
             prior,
             objective,
+            prior_draw: PriorDraw::Noise,
         }
         .losses(batch, eps, train)
     }
@@ -758,6 +787,7 @@ mod tests {
             layer: &layer,
             prior: &prior,
             objective: &CvaeObjective::default(),
+            prior_draw: PriorDraw::Noise,
         }
         .prior_check(&batch, seed, 0.005)
         .unwrap();

@@ -17,7 +17,7 @@ use grasptta_contactnet::{contact_loss, noisy_pose, ContactNet, ContactNetConfig
 use grasptta_dataset::batches::{epoch_batches, place_grasps, to_batch};
 use grasptta_dataset::objects::Split;
 use grasptta_dataset::shards::{DataError, Grasp, GraspSet, HandRef};
-use grasptta_grasp_cvae::train::{CvaeObjective, CvaeTrainer};
+use grasptta_grasp_cvae::train::{CvaeObjective, CvaeTrainer, PriorDraw};
 use grasptta_grasp_cvae::{axis_angle_to_six_d, prior_latents, CvaeConfig, GraspCvae, LatentCodes, RotationOutput};
 use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams};
 use grasptta_metrics::report::{write_curves_png, Curve};
@@ -96,6 +96,10 @@ pub struct RunOptions {
     /// GraspCVAE may start a 6-D one ([`axis_angle_to_six_d`]).
     #[serde(default)]
     pub init: Option<PathBuf>,
+    /// GraspCVAE weights carrying posterior codes (`grasptta codes`) among which the prior
+    /// terms draw their latents in training ([`PriorDraw::Codes`]), instead of N(0, I).
+    #[serde(default)]
+    pub prior_codes: Option<PathBuf>,
 }
 
 /// One epoch's log row: epoch, learning rate, seconds, then named training and validation values.
@@ -186,6 +190,45 @@ pub fn read_grasps(options: &RunOptions, model: &ManoModel) -> Result<(Vec<Grasp
     Ok((train, val))
 }
 
+/// The posterior codes in the GraspCVAE weights at `path` for the prior terms of `net`'s run:
+/// of `net`'s latent and feature widths, in its frame, and with prior terms to use them.
+fn read_prior_codes(path: &Path, net: &GraspCvae, options: &RunOptions, device: &Device) -> Result<LatentCodes> {
+    let o = options.objective.as_ref();
+    if !o.is_some_and(|o| o.lambda_prior > 0.0 || o.lambda_prior_depth > 0.0 || o.lambda_prior_touch > 0.0) {
+        return invalid("--prior-codes draws the prior terms' latents: give --lambda-prior, --lambda-prior-depth or --lambda-prior-touch too".into());
+    }
+    let ckpt = Checkpoint::read(path)?;
+    let frame = ObjectFrame::of_checkpoint(&ckpt)?;
+    if frame != options.frame {
+        return invalid(format!(
+            "{}: codes of {} objects, this run is {}",
+            path.display(),
+            frame.name(),
+            options.frame.name()
+        ));
+    }
+    let (source, _) = GraspCvae::from_checkpoint(&ckpt, device)?;
+    let Some(codes) = source.latent_codes() else {
+        return invalid(format!(
+            "{}: carries no posterior codes (write them with `grasptta codes`)",
+            path.display()
+        ));
+    };
+    let widths = (codes.codes.dim(1)?, codes.features.dim(1)?);
+    let wanted = (net.config().latent, net.config().object.global());
+    if widths != wanted {
+        return invalid(format!(
+            "{}: codes of latent {} with features of {}, this network's are {} and {}",
+            path.display(),
+            widths.0,
+            widths.1,
+            wanted.0,
+            wanted.1
+        ));
+    }
+    Ok(codes.clone())
+}
+
 /// The network being trained.
 enum Trainee {
     Cvae(GraspCvae),
@@ -205,7 +248,12 @@ struct Step<'a> {
     layer: &'a ManoLayer,
     /// The hand model's contact-prior vertex ids.
     prior: Vec<u32>,
+    /// The codes the prior terms draw among ([`RunOptions::prior_codes`]).
+    prior_codes: Option<LatentCodes>,
 }
+
+/// Salt of a batch's draw among the prior codes, so that it is independent of its noise.
+const PRIOR_DRAW_SALT: u64 = 0xc0de;
 
 impl Step<'_> {
     /// The loss of one batch and its logged terms; `train` selects training mode (posterior
@@ -227,6 +275,13 @@ impl Step<'_> {
                     layer: self.layer,
                     prior: &self.prior,
                     objective,
+                    prior_draw: match &self.prior_codes {
+                        Some(codes) => PriorDraw::Codes {
+                            codes,
+                            seed: seed ^ PRIOR_DRAW_SALT,
+                        },
+                        None => PriorDraw::Noise,
+                    },
                 };
                 let b = batch.len();
                 let latent = cvae.config().latent;
@@ -387,6 +442,11 @@ pub fn train(
         }
         ckpt.load_into(&varmap)?;
     }
+    let prior_codes = match (&options.prior_codes, &net) {
+        (None, _) => None,
+        (Some(path), Trainee::Cvae(net)) => Some(read_prior_codes(path, net, options, device)?),
+        (Some(_), Trainee::Contact(_)) => return invalid("prior codes are for a GraspCVAE run".into()),
+    };
     let mut adam = Adam::new(&varmap, options.schedule.lr, |_| true)?;
     let ckpt_path = out.join("checkpoint.safetensors");
     let mut state = TrainingState {
@@ -439,6 +499,7 @@ pub fn train(
         pose_noise: options.pose_noise,
         layer: &layer,
         prior: model.contact_prior_vertices(),
+        prior_codes,
     };
     let epochs = options.schedule.epochs;
     progress.start(
@@ -578,6 +639,7 @@ pub fn score(
         pose_noise: 0.0,
         layer: &layer,
         prior: model.contact_prior_vertices(),
+        prior_codes: None,
     };
     let mut values = step.evaluate(&net, &grasps, points, batch.max(1), 0, device)?.get("");
     if let Trainee::Contact(_) = net {

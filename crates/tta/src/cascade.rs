@@ -129,7 +129,7 @@ pub enum Latents {
     /// N(0, I), the paper's prior.
     #[default]
     Standard,
-    /// A uniformly drawn one of the [`CODE_NEIGHBOURS`] posterior codes of the weights
+    /// A uniformly drawn one of the [`CODE_NEIGHBOURS`](crate::CODE_NEIGHBOURS) posterior codes of the weights
     /// (`GraspCvae::latent_codes`) whose object features are nearest the object's (as the grasp
     /// sees it, in its frame): the latents of grasps the network was trained on, of objects it
     /// sees as alike.
@@ -332,40 +332,15 @@ fn normal(rng: &mut rand_chacha::ChaCha8Rng, shape: (usize, usize), dtype: DType
 const NO_CODES: &str =
     "latents from codes: these GraspCVAE weights carry no posterior codes (write them with `grasptta codes`)";
 
-/// How many codes, those whose objects' features are nearest, [`Latents::Codes`] draws among.
-pub const CODE_NEIGHBOURS: usize = 100;
-
 /// Latents of `cvae` drawn from `rng` as `latents` says, one for each row of `f_o` [K, F]: the
 /// object features of the objects (as the grasps see them) that they will be decoded with.
 fn draw_latents(cvae: &GraspCvae, latents: Latents, f_o: &Tensor, rng: &mut rand_chacha::ChaCha8Rng) -> Result<Tensor> {
-    let (k, dtype, dev) = (f_o.dim(0)?, f_o.dtype(), f_o.device().clone());
     match latents {
-        Latents::Standard => normal(rng, (k, cvae.config().latent), dtype, &dev),
-        Latents::Codes => {
-            let Some(codes) = cvae.latent_codes() else {
-                candle_core::bail!("{NO_CODES}");
-            };
-            // Squared distances [K, N] = |f|² + |c|² − 2 f·c.
-            let f = f_o.to_dtype(DType::F32)?.to_device(codes.features.device())?;
-            let c = &codes.features;
-            let distance: Vec<Vec<f32>> = f
-                .sqr()?
-                .sum_keepdim(1)?
-                .broadcast_add(&c.sqr()?.sum_keepdim(1)?.t()?)?
-                .sub(&(f.matmul(&c.t()?)? * 2.0)?)?
-                .to_vec2()?;
-            let rows: Vec<u32> = distance
-                .iter()
-                .map(|d| {
-                    let mut nearest: Vec<u32> = (0..d.len() as u32).collect();
-                    nearest.sort_by(|&a, &b| d[a as usize].total_cmp(&d[b as usize]));
-                    nearest.truncate(CODE_NEIGHBOURS);
-                    nearest[rng.random_range(0..nearest.len())]
-                })
-                .collect();
-            let rows = Tensor::from_vec(rows, k, codes.codes.device())?;
-            codes.codes.index_select(&rows, 0)?.to_device(&dev)?.to_dtype(dtype)
-        }
+        Latents::Standard => normal(rng, (f_o.dim(0)?, cvae.config().latent), f_o.dtype(), f_o.device()),
+        Latents::Codes => match cvae.latent_codes() {
+            Some(codes) => codes.draw_nearest(f_o, rng),
+            None => candle_core::bail!("{NO_CODES}"),
+        },
     }
 }
 
