@@ -190,6 +190,20 @@ pub fn read_grasps(options: &RunOptions, model: &ManoModel) -> Result<(Vec<Grasp
     Ok((train, val))
 }
 
+/// Refuses the weights `ckpt` (read from `path`) for a run in another object frame than `run`.
+fn check_frame(ckpt: &Checkpoint, path: &Path, run: ObjectFrame) -> Result<()> {
+    let frame = ObjectFrame::of_checkpoint(ckpt)?;
+    if frame != run {
+        return invalid(format!(
+            "{}: trained on {} objects, this run is {}; pass the same --frame",
+            path.display(),
+            frame.name(),
+            run.name()
+        ));
+    }
+    Ok(())
+}
+
 /// The posterior codes in the GraspCVAE weights at `path` for the prior terms of `net`'s run:
 /// of `net`'s latent and feature widths, in its frame, and with prior terms to use them.
 fn read_prior_codes(path: &Path, net: &GraspCvae, options: &RunOptions, device: &Device) -> Result<LatentCodes> {
@@ -198,15 +212,7 @@ fn read_prior_codes(path: &Path, net: &GraspCvae, options: &RunOptions, device: 
         return invalid("--prior-codes draws the prior terms' latents: give --lambda-prior, --lambda-prior-depth or --lambda-prior-touch too".into());
     }
     let ckpt = Checkpoint::read(path)?;
-    let frame = ObjectFrame::of_checkpoint(&ckpt)?;
-    if frame != options.frame {
-        return invalid(format!(
-            "{}: codes of {} objects, this run is {}",
-            path.display(),
-            frame.name(),
-            options.frame.name()
-        ));
-    }
+    check_frame(&ckpt, path, options.frame)?;
     let (source, _) = GraspCvae::from_checkpoint(&ckpt, device)?;
     let Some(codes) = source.latent_codes() else {
         return invalid(format!(
@@ -431,15 +437,7 @@ pub fn train(
                 axis_angle_to_six_d(&mut ckpt.tensors)?;
             }
         }
-        let frame = ObjectFrame::of_checkpoint(&ckpt)?;
-        if frame != options.frame {
-            return invalid(format!(
-                "{}: trained on {} objects, this run is {}; pass the same --frame",
-                path.display(),
-                frame.name(),
-                options.frame.name()
-            ));
-        }
+        check_frame(&ckpt, path, options.frame)?;
         ckpt.load_into(&varmap)?;
     }
     let prior_codes = match (&options.prior_codes, &net) {
