@@ -261,3 +261,51 @@ fn winding_numbers_carried_along_a_lattice_of_an_open_mesh_are_exact() {
         assert!(checked > 1000, "{checked}");
     }
 }
+
+/// The bundled real meshes (`data/objects`, `data/objects2`) are the ones their `manifest.tsv`
+/// describes: every mesh listed and every listed mesh there, each with the manifest's
+/// triangle count and bounding-box size (metres), centred at its bounding box's centre.
+#[test]
+fn the_bundled_real_meshes_match_their_manifests() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data");
+    for set in ["objects", "objects2"] {
+        let dir = root.join(set);
+        let manifest = std::fs::read_to_string(dir.join("manifest.tsv")).unwrap();
+        let mut lines = manifest.lines();
+        let head: Vec<&str> = lines.next().unwrap().split('\t').collect();
+        let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+        let mut listed: Vec<String> = Vec::new();
+        for line in lines {
+            let f: Vec<&str> = line.split('\t').collect();
+            let name = f[col("name")];
+            let mesh = read_mesh(&dir.join(format!("{name}.obj"))).unwrap();
+            assert_eq!(
+                mesh.triangles.len(),
+                f[col("triangles")].parse::<usize>().unwrap(),
+                "{set}/{name}"
+            );
+            let (lo, hi) = mesh.bounds();
+            for (k, size) in ["dx", "dy", "dz"].iter().enumerate() {
+                let want: f32 = f[col(size)].parse().unwrap();
+                // The manifest rounds to 0.1 mm.
+                assert!(
+                    (hi[k] - lo[k] - want).abs() < 6e-5,
+                    "{set}/{name} {size}: {} vs {want}",
+                    hi[k] - lo[k]
+                );
+                assert!((hi[k] + lo[k]).abs() < 4e-6, "{set}/{name} is not centred on axis {k}");
+            }
+            listed.push(name.to_string());
+        }
+        let mut files: Vec<String> = std::fs::read_dir(&dir)
+            .unwrap()
+            .filter_map(|e| {
+                let p = e.unwrap().path();
+                (p.extension()? == "obj").then(|| p.file_stem().unwrap().to_string_lossy().into_owned())
+            })
+            .collect();
+        files.sort();
+        listed.sort();
+        assert_eq!(files, listed, "{set}: meshes against the manifest");
+    }
+}
