@@ -1,6 +1,7 @@
 //! The geometry and metrics on real household meshes (`tests/fixtures/objects`): an open mug, a
 //! can whose wall and caps are separate parts, and a closed lemon. Checked against closed forms
-//! and brute-force computations written here.
+//! and brute-force computations written here. Also the bundled real sets (`data/objects`,
+//! `data/objects2`) against their manifests.
 
 use std::path::Path;
 
