@@ -917,6 +917,11 @@ pub struct Table4Args {
     /// Seed (the same latents for every row).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Several seeds, comma-separated: the whole table once per seed (in `OUT/sSEED`), then
+    /// `OUT/table4.md` and `table4.json` with each column's mean over the seeds ± its
+    /// standard error.
+    #[arg(long, value_delimiter = ',', conflicts_with = "seed")]
+    pub seeds: Vec<u64>,
     /// Modes after "w/o TTA", comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "offline,optm,noise,online,released")]
     pub modes: Vec<String>,
@@ -938,7 +943,8 @@ pub struct Table4Args {
 }
 
 /// Runs `grasptta table4`: `generate` over the objects once per mode, and the paper's Table 4
-/// of them (the "w/o TTA" row is the prior grasps of the first mode's run: the same latents).
+/// of them (the "w/o TTA" row is the prior grasps of the first mode's run: the same latents);
+/// with `--seeds`, that once per seed and the table of their means.
 pub fn run_table4(args: Table4Args) -> Result<()> {
     let modes: Vec<Mode> = args
         .modes
@@ -965,16 +971,60 @@ pub fn run_table4(args: Table4Args) -> Result<()> {
         bail!("give --objects DIR or --set DIR");
     }
     let names = output_names(&files);
+    if let Some(seed) = args
+        .seeds
+        .iter()
+        .enumerate()
+        .find_map(|(i, s)| args.seeds[..i].contains(s).then_some(s))
+    {
+        bail!("--seeds: seed {seed} is given twice");
+    }
+    if args.seeds.is_empty() {
+        return table4_at(&args, &modes, &files, &names, args.seed, &args.out).map(|_| ());
+    }
+    let mut tables = Vec::new();
+    for &seed in &args.seeds {
+        say!("seed {seed}");
+        tables.push(table4_at(
+            &args,
+            &modes,
+            &files,
+            &names,
+            seed,
+            &args.out.join(format!("s{seed}")),
+        )?);
+    }
+    let rows = report::table4_over_seeds(&tables).map_err(anyhow::Error::msg)?;
+    let table = report::table4_seeds_markdown(&rows, args.seeds.len());
+    write_atomic(&args.out.join("table4.md"), table.as_bytes())?;
+    let json = serde_json::json!({ "rows": rows, "seeds": args.seeds, "objects": files, "grasps": args.grasps });
+    write_atomic(
+        &args.out.join("table4.json"),
+        serde_json::to_string_pretty(&json)?.as_bytes(),
+    )?;
+    say!("{table}");
+    Ok(())
+}
+
+/// One Table 4 at `seed` into `out` (a folder per mode, `table4.md`, `table4.json`); its rows.
+fn table4_at(
+    args: &Table4Args,
+    modes: &[Mode],
+    files: &[PathBuf],
+    names: &[String],
+    seed: u64,
+    out: &Path,
+) -> Result<Vec<(String, Summary)>> {
     let mut rows: Vec<(String, Summary)> = Vec::new();
     let mut runs = Vec::new();
     let mut settings = RunSettings {
         grasps: args.grasps,
-        seed: args.seed,
+        seed,
         tile: 160,
         measure_before: true,
         frames: args.frames,
     };
-    for mode in modes {
+    for &mode in modes {
         let pipeline = Pipeline::load(None, args.cvae.as_deref(), args.contactnet.as_deref(), mode, None)?;
         let mut adapter = pipeline.adapter(args.settings.config(mode)?)?;
         let bar = indicatif::ProgressBar::new(files.len() as u64);
@@ -984,10 +1034,10 @@ pub fn run_table4(args: Table4Args) -> Result<()> {
         );
         bar.set_prefix(mode.name());
         let mut reports = Vec::new();
-        for (path, name) in files.iter().zip(&names) {
+        for (path, name) in files.iter().zip(names) {
             bar.set_message(name.clone());
             let mesh = read_object(path, None)?;
-            let dir = args.out.join(mode.name()).join(name);
+            let dir = out.join(mode.name()).join(name);
             settings.measure_before = rows.is_empty();
             reports.push(run_object(&pipeline, &mut adapter, path, &mesh, &settings, &dir)?);
             bar.inc(1);
@@ -1003,7 +1053,7 @@ pub fn run_table4(args: Table4Args) -> Result<()> {
             rows.push((format!("TTA-{}", mode.name()), s.clone()));
         }
         write_atomic(
-            &args.out.join(mode.name()).join("all.json"),
+            &out.join(mode.name()).join("all.json"),
             serde_json::to_string_pretty(&run)?.as_bytes(),
         )?;
         runs.push((
@@ -1017,14 +1067,15 @@ pub fn run_table4(args: Table4Args) -> Result<()> {
         say!("{}", report::table4_markdown(&rows));
     }
     let table = report::table4_markdown(&rows);
-    write_atomic(&args.out.join("table4.md"), table.as_bytes())?;
-    let json = serde_json::json!({ "rows": rows, "settings": runs, "objects": files, "grasps": args.grasps, "seed": args.seed });
+    write_atomic(&out.join("table4.md"), table.as_bytes())?;
+    let json =
+        serde_json::json!({ "rows": rows, "settings": runs, "objects": files, "grasps": args.grasps, "seed": seed });
     write_atomic(
-        &args.out.join("table4.json"),
+        &out.join("table4.json"),
         serde_json::to_string_pretty(&json)?.as_bytes(),
     )?;
     say!("{table}");
-    Ok(())
+    Ok(rows)
 }
 
 #[cfg(test)]

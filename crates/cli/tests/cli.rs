@@ -1109,3 +1109,102 @@ fn runs_killed_at_random_moments_restart_or_resume_to_the_same_outputs() {
         }
     }
 }
+
+/// `table4 --seeds 0,1` runs the table once per seed, each run as `--seed` alone makes it, and
+/// its own table holds each column's mean over the two runs and the standard error of that
+/// mean, which for two values is half their difference.
+#[test]
+fn table4_over_seeds_is_the_mean_of_its_seed_runs() {
+    let objects = tmp("t4_objects");
+    std::fs::create_dir_all(&objects).unwrap();
+    let real = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/objects");
+    std::fs::copy(real.join("lemon.obj"), objects.join("lemon.obj")).unwrap();
+    let run = |seed: &[&str], out: &Path| {
+        let mut a = vec![
+            "table4",
+            "--objects",
+            objects.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        a.extend([
+            "--modes",
+            "offline",
+            "--grasps",
+            "2",
+            "--iterations",
+            "2",
+            "--tta-batch",
+            "4",
+        ]);
+        a.extend(seed);
+        let o = grasptta(&a);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let (seeds, single) = (tmp("t4_seeds"), tmp("t4_seed1"));
+    run(&["--seeds", "0,1"], &seeds);
+    run(&["--seed", "1"], &single);
+    let read = |p: PathBuf| -> serde_json::Value { serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap() };
+    let (s0, s1, alone) = (
+        read(seeds.join("s0/table4.json")),
+        read(seeds.join("s1/table4.json")),
+        read(single.join("table4.json")),
+    );
+    assert_eq!(s1["rows"], alone["rows"]);
+    assert_ne!(s0["rows"], s1["rows"], "two seeds, two draws");
+    let over = read(seeds.join("table4.json"));
+    let rows = over["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2, "w/o TTA and TTA-offline");
+    for (r, row) in rows.iter().enumerate() {
+        assert_eq!(row["label"], s0["rows"][r][0]);
+        for name in [
+            "penetration_volume_surface_cm3",
+            "simulation_displacement_cm",
+            "contact_ratio_pct",
+        ] {
+            let value = |t: &serde_json::Value| {
+                let v = &t["rows"][r][1][name];
+                v.get("mean").unwrap_or(v).as_f64().unwrap()
+            };
+            let (a, b) = (value(&s0), value(&s1));
+            let column = row["columns"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|c| c["name"] == name)
+                .unwrap();
+            let got = |k: &str| column[k].as_f64().unwrap();
+            assert!(
+                (got("mean") - (a + b) / 2.0).abs() < 1e-12,
+                "{name}: {} vs {a}, {b}",
+                got("mean")
+            );
+            assert!((got("standard_error") - (a - b).abs() / 2.0).abs() < 1e-12, "{name}");
+        }
+    }
+    let table = std::fs::read_to_string(seeds.join("table4.md")).unwrap();
+    assert!(table.starts_with("Mean over 2 seeds"), "{table}");
+    // --seed and --seeds together are refused, and so is a seed given twice.
+    let o = grasptta(&[
+        "table4",
+        "--objects",
+        objects.to_str().unwrap(),
+        "--seed",
+        "1",
+        "--seeds",
+        "0,1",
+        "--out",
+        "x",
+    ]);
+    assert!(!o.status.success());
+    let o = grasptta(&[
+        "table4",
+        "--objects",
+        objects.to_str().unwrap(),
+        "--seeds",
+        "0,1,0",
+        "--out",
+        "x",
+    ]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("seed 0 is given twice"));
+}

@@ -151,6 +151,106 @@ pub fn table4_markdown(rows: &[(String, Summary)]) -> String {
     out
 }
 
+/// A column's name (the JSON field of [`Summary`]) and its value in a summary (None: not
+/// measured, e.g. fingers without a hand model's topology).
+pub type Table4Column = (&'static str, fn(&Summary) -> Option<f64>);
+
+/// The columns of Table 4 that are a mean over grasps, in its order.
+pub const TABLE4_COLUMNS: [Table4Column; 9] = [
+    ("penetration_depth_cm", |s| Some(s.penetration_depth_cm.mean)),
+    ("penetration_volume_surface_cm3", |s| {
+        Some(s.penetration_volume_surface_cm3.mean)
+    }),
+    ("simulation_displacement_cm", |s| {
+        Some(s.simulation_displacement_cm.mean)
+    }),
+    ("contact_ratio_pct", |s| Some(s.contact_ratio_pct)),
+    ("object_contact_pct", |s| Some(s.object_contact_pct.mean)),
+    ("hand_contact_pct", |s| Some(s.hand_contact_pct.mean)),
+    ("fingers_in_contact", |s| s.fingers_in_contact.map(|f| f.mean)),
+    ("cmap_score", |s| Some(s.cmap_score.mean)),
+    ("penetration_volume_solid_cm3", |s| {
+        Some(s.penetration_volume_solid_cm3.mean)
+    }),
+];
+
+/// One row of Table 4 over several seeds: per column of [`TABLE4_COLUMNS`], each seed's value
+/// and their mean ± its standard error (the seeds' sample standard deviation / √seeds).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct SeedRow {
+    /// The row's label ("w/o TTA", "TTA-offline", …).
+    pub label: String,
+    /// The columns of [`TABLE4_COLUMNS`] that every seed measured, in its order.
+    pub columns: Vec<SeedColumn>,
+}
+
+/// A column of a [`SeedRow`].
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct SeedColumn {
+    /// Its name in [`TABLE4_COLUMNS`] (the JSON field name of [`Summary`]).
+    pub name: String,
+    /// One value per seed, in seed order.
+    pub per_seed: Vec<f64>,
+    /// Their mean.
+    pub mean: f64,
+    /// The standard error of that mean (0 for one seed).
+    pub standard_error: f64,
+}
+
+/// Table 4's rows over the seeds' runs `runs` (one table per seed, as `table4` writes them).
+/// Every run must have the same rows in the same order.
+pub fn table4_over_seeds(runs: &[Vec<(String, Summary)>]) -> Result<Vec<SeedRow>, String> {
+    let first = runs.first().ok_or("no runs")?;
+    let labels: Vec<&String> = first.iter().map(|(l, _)| l).collect();
+    for (i, run) in runs.iter().enumerate() {
+        if run.iter().map(|(l, _)| l).collect::<Vec<_>>() != labels {
+            return Err(format!("run {i} has other rows than the first"));
+        }
+    }
+    Ok(labels
+        .iter()
+        .enumerate()
+        .map(|(r, label)| SeedRow {
+            label: label.to_string(),
+            columns: TABLE4_COLUMNS
+                .iter()
+                .filter_map(|(name, of)| {
+                    let per_seed: Vec<f64> = runs.iter().map(|run| of(&run[r].1)).collect::<Option<_>>()?;
+                    let stat = crate::summary::Stat::of(&per_seed)?;
+                    Some(SeedColumn {
+                        name: name.to_string(),
+                        mean: stat.mean,
+                        standard_error: stat.std / (per_seed.len() as f64).sqrt(),
+                        per_seed,
+                    })
+                })
+                .collect(),
+        })
+        .collect())
+}
+
+/// Table 4 over seeds as Markdown: each cell "mean ± standard error" over the seeds.
+pub fn table4_seeds_markdown(rows: &[SeedRow], seeds: usize) -> String {
+    let mut out = format!(
+        "Mean over {seeds} seeds ± its standard error.\n\n| | Depth (cm) ↓ | Volume (cm³) ↓ | Displacement (cm) ↓ | \
+         Contact ratio (%) ↑ | Obj verts (%) ↑ | Hand verts (%) ↑ | # Finger ↑ | CMap ↑ | Volume, solid (cm³) ↓ |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n"
+    );
+    for row in rows {
+        let _ = write!(out, "| {} |", row.label);
+        for (name, _) in TABLE4_COLUMNS {
+            match row.columns.iter().find(|c| c.name == name) {
+                Some(c) => {
+                    let _ = write!(out, " {:.2} ± {:.2} |", c.mean, c.standard_error);
+                }
+                None => out.push_str(" – |"),
+            }
+        }
+        out.push('\n');
+    }
+    out
+}
+
 /// Table 1 as CSV: a `metric` column, then one column per `(label, summary)`.
 pub fn table1_csv(columns: &[(String, Summary)]) -> String {
     let mut out = String::from("metric");
