@@ -21,6 +21,17 @@ fn tmp(name: &str) -> PathBuf {
     common::scratch("cli").join(name)
 }
 
+/// A scratch folder `name` holding copies of `files` from the bundled `data/objects`.
+fn real_objects(name: &str, files: &[&str]) -> PathBuf {
+    let dir = tmp(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    let real = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/objects");
+    for f in files {
+        std::fs::copy(real.join(f), dir.join(f)).unwrap();
+    }
+    dir
+}
+
 #[test]
 fn import_then_export_matches_the_numpy_reference() {
     let hand = tmp("fixture_right.safetensors");
@@ -721,12 +732,7 @@ fn the_demo_adapts_and_measures_grasps_of_two_real_objects() {
 
 #[test]
 fn generate_skips_bad_objects_says_why_and_its_shards_merge() {
-    let objects = tmp("gen_objects");
-    std::fs::create_dir_all(&objects).unwrap();
-    let real = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/objects");
-    for f in ["lemon.obj", "soda_can.obj"] {
-        std::fs::copy(real.join(f), objects.join(f)).unwrap();
-    }
+    let objects = real_objects("gen_objects", &["lemon.obj", "soda_can.obj"]);
     let fast = ["--grasps", "2", "--iterations", "2", "--tta-batch", "4", "--quiet"];
     let run = |extra: &[&str], out: &Path| {
         let mut a = vec![
@@ -797,7 +803,7 @@ fn generate_skips_bad_objects_says_why_and_its_shards_merge() {
 
     // A broken mesh and one in millimetres: reported by name, skipped, the rest still run.
     std::fs::write(objects.join("broken.obj"), "v 0 0 0\nf 1 2 3\n").unwrap();
-    let mm = grasptta_geometry::io::read_mesh(&real.join("lemon.obj")).unwrap();
+    let mm = grasptta_geometry::io::read_mesh(&objects.join("lemon.obj")).unwrap();
     let scaled = grasptta_geometry::Mesh {
         vertices: mm.vertices.iter().map(|v| v.map(|c| c * 1000.0)).collect(),
         triangles: mm.triangles.clone(),
@@ -991,11 +997,7 @@ struct Killed {
 fn runs_killed_at_random_moments_restart_or_resume_to_the_same_outputs() {
     use rand::{Rng, SeedableRng};
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let objects = tmp("killed_objects");
-    std::fs::create_dir_all(&objects).unwrap();
-    for o in ["lemon.obj", "cereal_box.obj"] {
-        std::fs::copy(root.join("data/objects").join(o), objects.join(o)).unwrap();
-    }
+    let objects = real_objects("killed_objects", &["lemon.obj", "cereal_box.obj"]);
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
     let grasps = root.join("data/grasps");
     let cases: [Killed; 3] = [
@@ -1115,10 +1117,7 @@ fn runs_killed_at_random_moments_restart_or_resume_to_the_same_outputs() {
 /// mean, which for two values is half their difference.
 #[test]
 fn table4_over_seeds_is_the_mean_of_its_seed_runs() {
-    let objects = tmp("t4_objects");
-    std::fs::create_dir_all(&objects).unwrap();
-    let real = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/objects");
-    std::fs::copy(real.join("lemon.obj"), objects.join("lemon.obj")).unwrap();
+    let objects = real_objects("t4_objects", &["lemon.obj"]);
     let run = |seed: &[&str], out: &Path| {
         let mut a = vec![
             "table4",

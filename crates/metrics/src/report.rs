@@ -125,9 +125,9 @@ pub fn table1_markdown(columns: &[(String, Summary)]) -> String {
 /// depth and surface volume, displacement mean ± standard deviation, contact ratio, object and
 /// hand vertices in contact, fingers, CMap score), then our solid volume and the grasp count.
 pub fn table4_markdown(rows: &[(String, Summary)]) -> String {
-    let mut out = String::from(
-        "| | Depth (cm) ↓ | Volume (cm³) ↓ | Displacement (cm) ↓ | Contact ratio (%) ↑ | Obj verts (%) ↑ | \
-         Hand verts (%) ↑ | # Finger ↑ | CMap ↑ | Volume, solid (cm³) ↓ | Grasps |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+    let mut out = format!(
+        "{TABLE4_HEADER} Grasps |\n|---|{}---|\n",
+        "---|".repeat(TABLE4_COLUMNS.len())
     );
     for (label, s) in rows {
         let fingers = s
@@ -150,6 +150,10 @@ pub fn table4_markdown(rows: &[(String, Summary)]) -> String {
     }
     out
 }
+
+/// The header cells of Table 4's columns ([`TABLE4_COLUMNS`], in order) after the row label.
+const TABLE4_HEADER: &str = "| | Depth (cm) ↓ | Volume (cm³) ↓ | Displacement (cm) ↓ | Contact ratio (%) ↑ | \
+     Obj verts (%) ↑ | Hand verts (%) ↑ | # Finger ↑ | CMap ↑ | Volume, solid (cm³) ↓ |";
 
 /// A column's name (the JSON field of [`Summary`]) and its value in a summary (None: not
 /// measured, e.g. fingers without a hand model's topology).
@@ -232,9 +236,8 @@ pub fn table4_over_seeds(runs: &[Vec<(String, Summary)>]) -> Result<Vec<SeedRow>
 /// Table 4 over seeds as Markdown: each cell "mean ± standard error" over the seeds.
 pub fn table4_seeds_markdown(rows: &[SeedRow], seeds: usize) -> String {
     let mut out = format!(
-        "Mean over {seeds} seeds ± its standard error.\n\n| | Depth (cm) ↓ | Volume (cm³) ↓ | Displacement (cm) ↓ | \
-         Contact ratio (%) ↑ | Obj verts (%) ↑ | Hand verts (%) ↑ | # Finger ↑ | CMap ↑ | Volume, solid (cm³) ↓ |\n\
-         |---|---|---|---|---|---|---|---|---|---|\n"
+        "Mean over {seeds} seeds ± its standard error.\n\n{TABLE4_HEADER}\n|---|{}\n",
+        "---|".repeat(TABLE4_COLUMNS.len())
     );
     for row in rows {
         let _ = write!(out, "| {} |", row.label);
