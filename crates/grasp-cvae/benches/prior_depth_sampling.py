@@ -10,6 +10,13 @@ the sampled test takes for inside, per family.
 
     python3 crates/grasp-cvae/benches/prior_depth_sampling.py data/grasps [--split train] [--points 1024]
 
+With --hands the probes are instead the vertices of generated hands: RUN is a `generate` or
+`table4` mode folder (RUN/<object>/object.ply and grasp_*.ply, both in the mesh's frame), and
+per family it reports the hand vertices inside the mesh and, of those the sampled test takes
+for inside, the share that lie outside: the vertices the term pushes that it should not.
+
+    python3 crates/grasp-cvae/benches/prior_depth_sampling.py --hands RUN [RUN ...]
+
 Needs numpy only; reads the set's manifest.json and its binary little-endian PLY objects.
 Seeded; metres throughout.
 """
@@ -75,16 +82,7 @@ def surface_samples(rng, a, b, c, area, count):
 
 
 def misfire(path, rng, points, probes):
-    v, f = read_ply(path)
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    n = np.cross(b - a, c - a)
-    area = np.linalg.norm(n, axis=1) / 2
-    keep = area > 0
-    a, b, c, n, area = a[keep], b[keep], c[keep], n[keep], area[keep]
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    # Outward: a closed mesh whose triangles face inward has a negative signed volume.
-    if np.einsum("ij,ij->i", a, np.cross(b, c)).sum() < 0:
-        n = -n
+    a, b, c, n, area = oriented_faces(*read_ply(path))
     start, face = surface_samples(rng, a, b, c, area, probes)
     q = start + n[face] * (0.0005 + rng.random(probes) * 0.0195)[:, None]
     q = q[winding(q, a, b, c) < 0.5]
@@ -96,15 +94,61 @@ def misfire(path, rng, points, probes):
     return inside.mean(), len(q)
 
 
+def oriented_faces(v, f):
+    """Triangle corners a, b, c, unit outward normals and areas of a closed mesh, degenerate
+    triangles dropped."""
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    n = np.cross(b - a, c - a)
+    area = np.linalg.norm(n, axis=1) / 2
+    keep = area > 0
+    a, b, c, n, area = a[keep], b[keep], c[keep], n[keep], area[keep]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    # Outward: a closed mesh whose triangles face inward has a negative signed volume.
+    if np.einsum("ij,ij->i", a, np.cross(b, c)).sum() < 0:
+        n = -n
+    return a, b, c, n, area
+
+
+def hands_misfire(runs, rng, points):
+    """Per family: grasps, hand vertices inside by the winding number, sampled-test insides that
+    are outside, and insides the sampled test misses (sums over the grasps)."""
+    by_family = defaultdict(lambda: np.zeros(4))
+    for run in runs:
+        for name in sorted(os.listdir(run)):
+            folder = os.path.join(run, name)
+            if not os.path.isfile(os.path.join(folder, "object.ply")):
+                continue
+            a, b, c, n, area = oriented_faces(*read_ply(os.path.join(folder, "object.ply")))
+            p, face = surface_samples(rng, a, b, c, area, points)
+            family = name.rsplit("_", 1)[0] if name.rsplit("_", 1)[-1].isdigit() else name
+            for g in sorted(x for x in os.listdir(folder) if x.startswith("grasp_") and x.endswith(".ply")):
+                q, _ = read_ply(os.path.join(folder, g))
+                truth = winding(q, a, b, c) > 0.5
+                nearest = ((q[:, None, :] - p[None]) ** 2).sum(-1).argmin(1)
+                sampled = np.einsum("ij,ij->i", q - p[nearest], n[face][nearest]) < 0
+                by_family[family] += [1, truth.sum(), (sampled & ~truth).sum(), (~sampled & truth).sum()]
+    return by_family
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("set")
+    ap.add_argument("set", nargs="?")
     ap.add_argument("--split", default="train")
     ap.add_argument("--points", type=int, default=1024)
     ap.add_argument("--probes", type=int, default=4000)
+    ap.add_argument("--hands", nargs="+", metavar="RUN")
     args = ap.parse_args()
-    manifest = json.load(open(os.path.join(args.set, "manifest.json")))
     rng = np.random.default_rng(0)
+    if args.hands:
+        print(f"{'family':18s} grasps  inside per grasp  sampled-inside but outside  missed insides")
+        for family, (g, truth, false_in, missed) in sorted(hands_misfire(args.hands, rng, args.points).items()):
+            flagged = truth - missed + false_in
+            share = 100 * false_in / flagged if flagged else 0.0
+            print(f"{family:18s} {int(g):5d}  {truth / g:10.1f}  {false_in / g:10.1f} ({share:4.1f} % of flagged)  {missed / g:8.1f}")
+        return
+    if args.set is None:
+        ap.error("give a grasp set, or --hands RUN")
+    manifest = json.load(open(os.path.join(args.set, "manifest.json")))
     by_family = defaultdict(list)
     for o in manifest["objects"]:
         if o.get("split") != args.split:
