@@ -147,7 +147,7 @@ fn the_default_contactnet_explains_held_out_contact_maps_better_than_a_constant(
         &[root().join("data/grasps")],
         Split::Test,
         &format::load_hand(None).unwrap(),
-        n,
+        grasptta_train::PointCounts::network(n),
         8,
         &Device::Cpu,
     )

@@ -74,7 +74,16 @@ fn each_posterior_code_gives_back_its_own_grasp_and_the_weights_file_keeps_them(
     }
     let own = rms_cm(&net, 0);
     let other = rms_cm(&net, 1);
-    let score = grasptta_train::score(&weights, &[data], Split::Val, &model, n, 8, &dev).unwrap();
+    let score = grasptta_train::score(
+        &weights,
+        &[data],
+        Split::Val,
+        &model,
+        grasptta_train::PointCounts::network(n),
+        8,
+        &dev,
+    )
+    .unwrap();
     let recon = score.values.iter().find(|(k, _)| k == "recon_cm").unwrap().1;
     eprintln!(
         "{} codes: own {own:.3} cm (score's recon {recon:.3}), the next grasp's {other:.3} cm",

@@ -94,7 +94,7 @@ fn random_batch(layer: &ManoLayer, b: usize, n: usize, dev: &Device) -> Result<G
         hand,
         params,
         contact,
-        normals: None,
+        surface: None,
     })
 }
 

@@ -20,6 +20,10 @@ pub struct ScoreArgs {
     split: String,
     #[command(flatten)]
     reading: crate::args::SetReading,
+    /// GraspCVAE: the prior depth it reports tests against the first M stored points of each
+    /// object instead of N (`train --prior-depth-points`); default N.
+    #[arg(long)]
+    prior_depth_points: Option<usize>,
     /// Print the result as JSON.
     #[arg(long)]
     json: bool,
@@ -34,7 +38,10 @@ pub fn run(args: ScoreArgs) -> Result<()> {
         &args.data,
         split,
         &model,
-        args.reading.points,
+        grasptta_train::PointCounts {
+            network: args.reading.points,
+            depth: args.prior_depth_points.unwrap_or(0),
+        },
         args.reading.batch,
         &dev,
     )

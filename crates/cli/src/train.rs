@@ -106,6 +106,11 @@ pub struct TrainArgs {
     /// their normals.
     #[arg(long)]
     lambda_prior_depth: Option<f64>,
+    /// GraspCVAE: the prior depth term tests against the first M stored points of each object
+    /// (with their normals) instead of the network's N (ours; default N). Denser samples
+    /// misfire less next to thin walls; at most the sets' stored points (3000 for `synth`'s).
+    #[arg(long)]
+    prior_depth_points: Option<usize>,
     /// GraspCVAE: λ_prior_touch, the weight of the pull on prior grasps whose gap to the
     /// object exceeds 2 mm (ours; default 0): it keeps the depth term from lifting them off.
     #[arg(long)]
@@ -176,6 +181,7 @@ fn run_options(args: &TrainArgs, model: &ManoModel) -> Result<RunOptions> {
             lambda_o: args.lambda_o.unwrap_or(d.lambda_o),
             lambda_prior: args.lambda_prior.unwrap_or(d.lambda_prior),
             lambda_prior_depth: args.lambda_prior_depth.unwrap_or(d.lambda_prior_depth),
+            prior_depth_points: args.prior_depth_points.unwrap_or(d.prior_depth_points),
             lambda_prior_touch: args.lambda_prior_touch.unwrap_or(d.lambda_prior_touch),
             prior_penetr_factor: args.prior_penetr_factor.unwrap_or(d.prior_penetr_factor),
             lambda_prior_cover: args.lambda_prior_cover.unwrap_or(d.lambda_prior_cover),
@@ -189,6 +195,9 @@ fn run_options(args: &TrainArgs, model: &ManoModel) -> Result<RunOptions> {
             },
             ..d
         };
+        if args.prior_depth_points == Some(0) {
+            bail!("--prior-depth-points must be at least 1");
+        }
         if let Some(f) = args.prior_penetr_factor {
             if !(f.is_finite() && f >= 0.0) {
                 bail!("--prior-penetr-factor must be a non-negative number, got {f}");

@@ -301,6 +301,46 @@ fn prior_codes_come_from_weights_that_carry_them_and_need_the_prior_terms() {
 }
 
 #[test]
+fn prior_depth_points_are_recorded_and_refused_beyond_the_stored_points() {
+    let refused = |args: &[&str], wanted: &str| {
+        let r = train(&tmp("prior_depth_points_refused"), args);
+        let msg = String::from_utf8_lossy(&r.stderr);
+        assert!(
+            !r.status.success() && msg.contains(wanted) && !msg.contains("panicked"),
+            "{msg}"
+        );
+    };
+    // The bundled set stores 3000 points per object.
+    refused(
+        &[
+            "--epochs",
+            "1",
+            "--lambda-prior-depth",
+            "1",
+            "--prior-depth-points",
+            "3001",
+        ],
+        "fewer than the prior depth term's 3001",
+    );
+    refused(&["--epochs", "1", "--prior-depth-points", "0"], "at least 1");
+    let run = tmp("prior_depth_points_run");
+    ok(&train(
+        &run,
+        &[
+            "--epochs",
+            "1",
+            "--lambda-prior-depth",
+            "1",
+            "--prior-depth-points",
+            "3000",
+        ],
+    ));
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["options"]["objective"]["prior_depth_points"], 3000, "{config}");
+}
+
+#[test]
 fn canonical_weights_give_grasps_that_move_with_the_object() {
     use grasptta_geometry::frame::RigidMotion;
     use grasptta_geometry::io::{read_mesh, write_mesh};

@@ -7,7 +7,7 @@ use grasptta_geometry::mesh::point_bounds;
 use grasptta_mano::reference_layout::moved;
 use grasptta_mano::rodrigues::axis_angle_to_matrix;
 use grasptta_mano::ManoModel;
-use grasptta_pointnet::training::GraspBatch;
+use grasptta_pointnet::training::{GraspBatch, SurfaceSamples};
 use grasptta_pointnet::ObjectFrame;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -16,8 +16,9 @@ use rand_chacha::ChaCha8Rng;
 use crate::shards::Grasp;
 
 /// Stacks grasps `ids` of `grasps` into a [`GraspBatch`] on `device`, keeping the first `n`
-/// object points of each (the stored clouds are random surface samples, so any prefix is one),
-/// with their normals when every grasp has them ([`crate::shards::GraspSet::attach_normals`]).
+/// object points of each (the stored clouds are random surface samples, so any prefix is one).
+/// When every grasp has normals ([`crate::shards::GraspSet::attach_normals`]), the batch's
+/// surface samples are the first M points with theirs, M the fewest any grasp of the batch has.
 pub fn to_batch(grasps: &[Grasp], ids: &[usize], n: usize, device: &Device) -> candle_core::Result<GraspBatch> {
     let b = ids.len();
     let Some(&first) = ids.first() else {
@@ -32,8 +33,9 @@ pub fn to_batch(grasps: &[Grasp], ids: &[usize], n: usize, device: &Device) -> c
     let mut params = Vec::with_capacity(b * crate::shards::PARAMS);
     let mut contact = Vec::with_capacity(b * n);
     let mut scale = Vec::with_capacity(b);
-    let with_normals = ids.iter().all(|&i| grasps[i].object_normals.len() >= n);
-    let mut normals: Vec<f32> = Vec::with_capacity(if with_normals { b * n * 3 } else { 0 });
+    let m = ids.iter().map(|&i| grasps[i].object_normals.len()).min().unwrap_or(0);
+    let mut surface: Vec<f32> = Vec::with_capacity(b * m * 3);
+    let mut normals: Vec<f32> = Vec::with_capacity(b * m * 3);
     for &i in ids {
         let g = &grasps[i];
         if g.object_points.len() < n || g.contact_map.len() < n || g.hand_vertices.len() != v {
@@ -44,9 +46,8 @@ pub fn to_batch(grasps: &[Grasp], ids: &[usize], n: usize, device: &Device) -> c
             );
         }
         object.extend(g.object_points[..n].iter().flatten());
-        if with_normals {
-            normals.extend(g.object_normals[..n].iter().flatten());
-        }
+        surface.extend(g.object_points[..m].iter().flatten());
+        normals.extend(g.object_normals[..m].iter().flatten());
         hand.extend(g.hand_vertices.iter().flatten());
         params.extend_from_slice(&g.mano_params);
         contact.extend_from_slice(&g.contact_map[..n]);
@@ -58,10 +59,12 @@ pub fn to_batch(grasps: &[Grasp], ids: &[usize], n: usize, device: &Device) -> c
         hand: Tensor::from_vec(hand, (b, v, 3), device)?,
         params: Tensor::from_vec(params, (b, crate::shards::PARAMS), device)?,
         contact: Tensor::from_vec(contact, (b, n), device)?,
-        normals: if with_normals {
-            Some(Tensor::from_vec(normals, (b, n, 3), device)?)
-        } else {
-            None
+        surface: match m {
+            0 => None,
+            _ => Some(SurfaceSamples {
+                points: Tensor::from_vec(surface, (b, m, 3), device)?,
+                normals: Tensor::from_vec(normals, (b, m, 3), device)?,
+            }),
         },
     })
 }

@@ -73,8 +73,9 @@ pub struct Grasp {
     pub object_id: u32,
     /// Object surface points, `[N]`, metres.
     pub object_points: Vec<[f32; 3]>,
-    /// Outward unit normals of the object at those points, `[N]` — or empty: shards do not
-    /// store them; [`GraspSet::attach_normals`] takes them from the object's mesh.
+    /// Outward unit normals of the object at its first points (as many as
+    /// [`GraspSet::attach_normals`] was asked for) — or empty: shards do not store them;
+    /// `attach_normals` takes them from the object's mesh.
     pub object_normals: Vec<[f32; 3]>,
     /// Bounding-box diagonal of the object, metres.
     pub object_scale: f32,
@@ -926,16 +927,26 @@ mod tests {
         let model = grasptta_mano::format::load_hand(None).unwrap();
         crate::batches::transform(&mut grasps[0], &model, &motion);
         let batch = crate::batches::to_batch(&grasps, &[0, 1], n, &candle_core::Device::Cpu).unwrap();
-        let normals: Vec<Vec<Vec<f32>>> = batch.normals.unwrap().to_vec3().unwrap();
+        let surface = batch.surface.unwrap();
+        let moved: Vec<Vec<f32>> = grasps[0].object_points.iter().map(|p| p.to_vec()).collect();
+        assert_eq!(
+            surface.points.to_vec3::<f32>().unwrap()[0],
+            moved,
+            "the points the normals belong to"
+        );
+        let normals: Vec<Vec<Vec<f32>>> = surface.normals.to_vec3().unwrap();
         for (got, a) in normals[0].iter().zip(&axes) {
             let want = [-a[1], a[0], a[2]];
             assert!((0..3).all(|k| (got[k] - want[k]).abs() < 1e-5), "{got:?} vs {want:?}");
         }
-        // A batch with a grasp that has no normals has none.
+        // The samples are as many as the grasp with the fewest normals has; with none, none.
+        grasps[1].object_normals.truncate(n / 2);
+        let batch = crate::batches::to_batch(&grasps, &[0, 1], n, &candle_core::Device::Cpu).unwrap();
+        assert_eq!(batch.surface.unwrap().normals.dims(), &[2, n / 2, 3]);
         grasps[1].object_normals.clear();
         assert!(crate::batches::to_batch(&grasps, &[0, 1], n, &candle_core::Device::Cpu)
             .unwrap()
-            .normals
+            .surface
             .is_none());
         let _ = std::fs::remove_dir_all(&root);
     }

@@ -88,6 +88,11 @@ pub struct CvaeObjective {
     /// thin finger through a box wall; this counts the hand's side. Needs the objects' normals
     /// in the batches.
     pub lambda_prior_depth: f64,
+    /// How many of each object's stored surface points the prior depth term tests hand
+    /// vertices against, with their normals (ours; 0: the network's N, as before). A vertex
+    /// next to a thin wall whose nearest sample lies on the wall's far face reads as inside
+    /// and is pulled through the wall; denser samples make that rarer (docs/training.md).
+    pub prior_depth_points: usize,
     /// λ_prior_touch (ours; 0 in the paper): the same prior grasps pay λ_prior_touch·L_touch,
     /// TTA's pull on a hand whose gap to the object exceeds [`PRIOR_TOUCH_M`]
     /// ([`crate::losses::touch_per_sample`]), m². L_H stops pulling beyond its 1 cm threshold,
@@ -152,9 +157,20 @@ impl Default for CvaeObjective {
             penetration: Penetration::Sum,
             lambda_prior: 0.0,
             lambda_prior_depth: 0.0,
+            prior_depth_points: 0,
             lambda_prior_touch: 0.0,
             prior_penetr_factor: 1.0,
             lambda_prior_cover: 0.0,
+        }
+    }
+}
+
+impl CvaeObjective {
+    /// The stored points per object the prior depth term reads, for a network that sees `n`.
+    pub fn depth_points(&self, n: usize) -> usize {
+        match self.prior_depth_points {
+            0 => n,
+            m => m,
         }
     }
 }
@@ -309,7 +325,7 @@ impl CvaeTrainer<'_> {
             total = (total + (l_o * o.lambda_o)?)?;
         }
         // Validation reports the prior's depth whenever the normals allow, so that runs compare.
-        let depth_wanted = o.lambda_prior_depth > 0.0 || (!train && batch.normals.is_some());
+        let depth_wanted = o.lambda_prior_depth > 0.0 || (!train && batch.surface.is_some());
         if o.lambda_prior > 0.0 || o.lambda_prior_touch > 0.0 || depth_wanted {
             let prior_z = match self.prior_draw {
                 PriorDraw::Codes { codes, seed } if train => {
@@ -338,12 +354,12 @@ impl CvaeTrainer<'_> {
                 total = (total + (prior * o.lambda_prior)?)?;
             }
             if depth_wanted {
-                let Some(normals) = &batch.normals else {
+                let Some(surface) = &batch.surface else {
                     candle_core::bail!(
                         "λ_prior_depth > 0 needs the objects' normals in the batches (GraspSet::attach_normals)"
                     );
                 };
-                let depth = (depth_per_sample(&batch.object, normals, &prior_hand)?.sum_all()? / b)?;
+                let depth = (depth_per_sample(&surface.points, &surface.normals, &prior_hand)?.sum_all()? / b)?;
                 terms.push(("prior_depth", value(&depth)?));
                 total = (total + (depth * o.lambda_prior_depth)?)?;
             }
@@ -420,6 +436,7 @@ pub struct PriorCheck {
 mod tests {
     use super::*;
     use candle_core::Device;
+    use grasptta_pointnet::training::SurfaceSamples;
 
     #[test]
     fn placement_errors_are_the_translation_distance_and_the_rotation_angle() {
@@ -492,7 +509,10 @@ mod tests {
                 .vertices,
             params,
             contact: Tensor::ones((b, n), candle_core::DType::F32, &dev).unwrap(),
-            normals: normals.map(flat),
+            surface: normals.map(|normals| SurfaceSamples {
+                points: flat(points),
+                normals: flat(normals),
+            }),
         }
     }
 
@@ -599,7 +619,8 @@ mod tests {
     /// L_depth is the one a brute-force loop finds: for each hand vertex decoded from ε, its
     /// nearest object point p, counted when the vertex lies below p's tangent plane. The
     /// object is a sphere of radius 6 cm at the origin with radial normals, so an untrained
-    /// decoder's hand (near the origin) lies partly inside it. Without normals it is an error.
+    /// decoder's hand (near the origin) lies partly inside it. Surface samples other than the
+    /// network's points (`prior_depth_points`) are what it reads. Without normals it is an error.
     #[test]
     fn the_prior_depth_term_is_the_prior_hands_squared_depth() {
         let dev = Device::Cpu;
@@ -637,27 +658,55 @@ mod tests {
             .vertices
             .to_vec3()
             .unwrap();
-        let mut expected = 0.0f64;
-        for hand in &prior_hand {
-            for v in hand {
-                let sq = |p: &[f32; 3]| (0..3).map(|k| (v[k] - p[k]) as f64 * (v[k] - p[k]) as f64).sum::<f64>();
-                let i = (0..n)
-                    .min_by(|&a, &c| sq(&points[a]).total_cmp(&sq(&points[c])))
-                    .unwrap();
-                let below = (0..3).map(|k| (v[k] - points[i][k]) * dirs[i][k]).sum::<f32>() < 0.0;
-                if below {
-                    expected += sq(&points[i]);
+        let brute_force = |points: &[[f32; 3]], normals: &[[f32; 3]]| {
+            let mut expected = 0.0f64;
+            for hand in &prior_hand {
+                for v in hand {
+                    let sq = |p: &[f32; 3]| (0..3).map(|k| (v[k] - p[k]) as f64 * (v[k] - p[k]) as f64).sum::<f64>();
+                    let i = (0..points.len())
+                        .min_by(|&a, &c| sq(&points[a]).total_cmp(&sq(&points[c])))
+                        .unwrap();
+                    let below = (0..3).map(|k| (v[k] - points[i][k]) * normals[i][k]).sum::<f32>() < 0.0;
+                    if below {
+                        expected += sq(&points[i]);
+                    }
                 }
             }
-        }
-        expected /= b as f64;
+            expected / b as f64
+        };
+        let expected = brute_force(&points, &dirs);
         assert!(
             expected > 1e-5,
             "the decoded hand should reach into the sphere: {expected}"
         );
         assert!((depth - expected).abs() < 1e-4 * expected, "{depth} vs {expected}");
 
-        batch.normals = None;
+        // With more surface samples than the network's points (`prior_depth_points`), the term
+        // reads those: a denser sphere of 5 cm gives its own brute-force value, while the
+        // network's points, and so the prior hands, stay the same.
+        let m = 3 * n;
+        let dense_dirs = sphere_directions(m);
+        let dense: Vec<[f32; 3]> = dense_dirs.iter().map(|d| d.map(|c| c * 0.05)).collect();
+        let flat = |v: &[[f32; 3]]| {
+            let data: Vec<f32> = (0..b).flat_map(|_| v.iter().flatten().copied()).collect();
+            Tensor::from_vec(data, (b, m, 3), &dev).unwrap()
+        };
+        batch.surface = Some(SurfaceSamples {
+            points: flat(&dense),
+            normals: flat(&dense_dirs),
+        });
+        let dense_depth = term(&total(1e4, &batch, false).unwrap(), "prior_depth").unwrap();
+        let dense_expected = brute_force(&dense, &dense_dirs);
+        assert!(
+            (dense_expected - expected).abs() > 0.1 * expected,
+            "the two spheres should give different depths: {dense_expected} vs {expected}"
+        );
+        assert!(
+            (dense_depth - dense_expected).abs() < 1e-4 * dense_expected,
+            "{dense_depth} vs {dense_expected}"
+        );
+
+        batch.surface = None;
         assert!(total(1e4, &batch, true).is_err(), "no normals, no depth term");
         assert!(total(0.0, &batch, true).is_ok());
     }

@@ -22,9 +22,20 @@ pub struct GraspBatch {
     pub params: Tensor,
     /// Ground-truth pseudo contact map of the object points, [B, N].
     pub contact: Tensor,
-    /// Outward unit normals of the object at its points, [B, N, 3], when the set's meshes gave
-    /// them (the networks never read them; the prior depth term does).
-    pub normals: Option<Tensor>,
+    /// Object surface samples with their outward unit normals, when the set's meshes gave them:
+    /// the first M stored points, M ≥ N or not (the networks never read them; the GraspCVAE's
+    /// prior depth term tests hand vertices against them).
+    pub surface: Option<SurfaceSamples>,
+}
+
+/// Object surface points and the outward unit normals of the triangles they lie on, [B, M, 3]
+/// each, metres, in the batch's frame.
+#[derive(Debug, Clone)]
+pub struct SurfaceSamples {
+    /// The points, [B, M, 3].
+    pub points: Tensor,
+    /// Their normals, [B, M, 3].
+    pub normals: Tensor,
 }
 
 impl GraspBatch {

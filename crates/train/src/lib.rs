@@ -172,9 +172,10 @@ pub fn read_grasps(options: &RunOptions, model: &ManoModel) -> Result<(Vec<Grasp
     for dir in &options.data {
         let set = open_checked(dir, &options.hand, options.points)?;
         let (mut t, mut v) = (set.read_split(Split::Train)?, set.read_split(Split::Val)?);
-        if options.objective.is_some() {
-            set.attach_normals(&mut t, options.points)?;
-            set.attach_normals(&mut v, options.points)?;
+        if let Some(o) = &options.objective {
+            let m = checked_depth_points(&set, dir, o.depth_points(options.points))?;
+            set.attach_normals(&mut t, m)?;
+            set.attach_normals(&mut v, m)?;
         }
         train.extend(t);
         val.extend(v);
@@ -188,6 +189,36 @@ pub fn read_grasps(options: &RunOptions, model: &ManoModel) -> Result<(Vec<Grasp
     place_grasps(&mut train, model, options.frame, options.points);
     place_grasps(&mut val, model, options.frame, options.points);
     Ok((train, val))
+}
+
+/// How many of each object's stored points a pass reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PointCounts {
+    /// N, the first points of each cloud, which the networks see.
+    pub network: usize,
+    /// M, the first points whose normals the GraspCVAE's prior depth term tests hand vertices
+    /// against (`--prior-depth-points`); 0 for N.
+    pub depth: usize,
+}
+
+impl PointCounts {
+    /// N points for the networks and the same for the depth term.
+    pub fn network(n: usize) -> Self {
+        PointCounts { network: n, depth: 0 }
+    }
+}
+
+/// `m`, the stored points per object the prior depth term reads, refused if the set at `dir`
+/// holds fewer.
+fn checked_depth_points(set: &GraspSet, dir: &Path, m: usize) -> Result<usize> {
+    if set.manifest.points_per_object < m {
+        return invalid(format!(
+            "{}: holds {} points per object, fewer than the prior depth term's {m} (--prior-depth-points)",
+            dir.display(),
+            set.manifest.points_per_object,
+        ));
+    }
+    Ok(m)
 }
 
 /// Refuses the weights `ckpt` (read from `path`) for a run in another object frame than `run`.
@@ -609,17 +640,18 @@ pub struct Score {
 /// Scores trained weights on one split of grasp sets, in evaluation mode (BatchNorm's running
 /// statistics; GraspCVAE decodes the posterior mean): the numbers a training run logs for its
 /// validation split, on any split — the test split for the paper's Table 3 (GraspCVAE's
-/// include `prior_depth`, the prior mode's L_depth). The network and
-/// its object frame are read from the weights; N = `points`.
+/// include `prior_depth`, the prior mode's L_depth). The network and its object frame are read
+/// from the weights.
 pub fn score(
     weights: &Path,
     data: &[PathBuf],
     split: Split,
     model: &ManoModel,
-    points: usize,
+    counts: PointCounts,
     batch: usize,
     device: &Device,
 ) -> Result<Score> {
+    let points = counts.network;
     let ckpt = Checkpoint::read(weights)?;
     let frame = ObjectFrame::of_checkpoint(&ckpt)?;
     let net = if CvaeConfig::infer(&ckpt.tensors).is_some() {
@@ -627,11 +659,14 @@ pub fn score(
     } else {
         Trainee::Contact(ContactNet::from_checkpoint(&ckpt, device)?.0)
     };
-    let normals = matches!(net, Trainee::Cvae(_));
+    let objective = CvaeObjective {
+        prior_depth_points: counts.depth,
+        ..CvaeObjective::default()
+    };
+    let normals = matches!(net, Trainee::Cvae(_)).then(|| objective.depth_points(points));
     let grasps = placed_split(data, split, model, frame, points, normals)?;
     let layer =
         ManoLayer::new(model, LayerOptions::reference(), DType::F32, device).map_err(candle_core::Error::wrap)?;
-    let objective = CvaeObjective::default();
     let step = Step {
         objective: Some(&objective),
         pose_noise: 0.0,
@@ -665,22 +700,22 @@ pub fn score(
 }
 
 /// One split's grasps of the sets in `data`, placed in `frame` with N = `points` (with the
-/// objects' normals where `normals`); at least one.
+/// normals of the objects' first `normals` points, when given); at least one.
 fn placed_split(
     data: &[PathBuf],
     split: Split,
     model: &ManoModel,
     frame: ObjectFrame,
     points: usize,
-    normals: bool,
+    normals: Option<usize>,
 ) -> Result<Vec<Grasp>> {
     let hand = HandRef::of(model)?;
     let mut grasps = Vec::new();
     for dir in data {
         let set = open_checked(dir, &hand, points)?;
         let mut g = set.read_split(split)?;
-        if normals {
-            set.attach_normals(&mut g, points)?;
+        if let Some(m) = normals {
+            set.attach_normals(&mut g, checked_depth_points(&set, dir, m)?)?;
         }
         grasps.extend(g);
     }
@@ -709,7 +744,7 @@ pub fn posterior_codes(
     let ckpt = Checkpoint::read(weights)?;
     let frame = ObjectFrame::of_checkpoint(&ckpt)?;
     let net = GraspCvae::from_checkpoint(&ckpt, device)?.0;
-    let grasps = placed_split(data, split, model, frame, points, false)?;
+    let grasps = placed_split(data, split, model, frame, points, None)?;
     let ids: Vec<usize> = (0..grasps.len()).collect();
     let (mut codes, mut features) = (Vec::new(), Vec::new());
     for chunk in ids.chunks(batch.max(1)) {
