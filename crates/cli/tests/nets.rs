@@ -125,6 +125,22 @@ fn train(out: &Path, extra: &[&str]) -> std::process::Output {
     grasptta(&args)
 }
 
+/// Runs `train` with `args` in a scratch folder and checks that it fails with a message
+/// containing `wanted`, not a panic.
+fn refused(args: &[&str], wanted: &str) {
+    let r = train(&tmp("train_refused"), args);
+    let msg = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        !r.status.success() && msg.contains(wanted) && !msg.contains("panicked"),
+        "{msg}"
+    );
+}
+
+/// The `config.json` that a training run wrote into `dir`.
+fn run_config(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap()
+}
+
 fn tensors(p: &Path) -> std::collections::HashMap<String, Tensor> {
     candle_core::safetensors::load(p, &candle_core::Device::Cpu).unwrap()
 }
@@ -167,8 +183,7 @@ fn a_resumed_run_ends_with_the_weights_of_an_uninterrupted_one() {
         assert!(lines[0].split(',').any(|c| c == col), "{col} missing: {}", lines[0]);
     }
     assert!(std::fs::metadata(resumed.join("loss.png")).unwrap().len() > 1000);
-    let config: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(resumed.join("config.json")).unwrap()).unwrap();
+    let config = run_config(&resumed);
     assert_eq!(config["epochs_done"], 2);
     // Different options are refused on resume.
     let other = train(&resumed, &["--epochs", "3", "--resume", "--lambda-h", "10"]);
@@ -183,8 +198,7 @@ fn a_resumed_run_ends_with_the_weights_of_an_uninterrupted_one() {
     for (k, t) in &a {
         assert_eq!(max_diff(t, &b[k]), 0.0, "{k} not restored from the checkpoint");
     }
-    let config: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(resumed.join("config.json")).unwrap()).unwrap();
+    let config = run_config(&resumed);
     assert_eq!(config["epochs_done"], 2);
 }
 
@@ -270,14 +284,6 @@ fn prior_codes_come_from_weights_that_carry_them_and_need_the_prior_terms() {
     let first = tmp("prior_codes_first");
     ok(&train(&first, &["--epochs", "1"]));
     let bare = first.join("weights.safetensors");
-    let refused = |args: &[&str], wanted: &str| {
-        let r = train(&tmp("prior_codes_refused"), args);
-        let msg = String::from_utf8_lossy(&r.stderr);
-        assert!(
-            !r.status.success() && msg.contains(wanted) && !msg.contains("panicked"),
-            "{msg}"
-        );
-    };
     refused(
         &[
             "--epochs",
@@ -295,21 +301,12 @@ fn prior_codes_come_from_weights_that_carry_them_and_need_the_prior_terms() {
         &run,
         &["--epochs", "1", "--lambda-prior", "1", "--prior-codes", shipped],
     ));
-    let config: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    let config = run_config(&run);
     assert_eq!(config["options"]["prior_codes"], shipped, "{config}");
 }
 
 #[test]
 fn prior_depth_points_are_recorded_and_refused_beyond_the_stored_points() {
-    let refused = |args: &[&str], wanted: &str| {
-        let r = train(&tmp("prior_depth_points_refused"), args);
-        let msg = String::from_utf8_lossy(&r.stderr);
-        assert!(
-            !r.status.success() && msg.contains(wanted) && !msg.contains("panicked"),
-            "{msg}"
-        );
-    };
     // The bundled set stores 3000 points per object.
     refused(
         &[
@@ -335,8 +332,7 @@ fn prior_depth_points_are_recorded_and_refused_beyond_the_stored_points() {
             "3000",
         ],
     ));
-    let config: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    let config = run_config(&run);
     assert_eq!(config["options"]["objective"]["prior_depth_points"], 3000, "{config}");
 }
 
