@@ -81,16 +81,22 @@ def surface_samples(rng, a, b, c, area, count):
     return p, face
 
 
+def sampled_inside(q, p, pn, chunk=2048):
+    """Training's test: each query point q is inside when (q - p) . n_p < 0 for its nearest
+    sample p (samples `p` with normals `pn`)."""
+    nearest = np.empty(len(q), dtype=np.int64)
+    for s in range(0, len(q), chunk):
+        nearest[s : s + chunk] = ((q[s : s + chunk, None, :] - p[None]) ** 2).sum(-1).argmin(1)
+    return np.einsum("ij,ij->i", q - p[nearest], pn[nearest]) < 0
+
+
 def misfire(path, rng, points, probes):
     a, b, c, n, area = oriented_faces(*read_ply(path))
     start, face = surface_samples(rng, a, b, c, area, probes)
     q = start + n[face] * (0.0005 + rng.random(probes) * 0.0195)[:, None]
     q = q[winding(q, a, b, c) < 0.5]
     p, face = surface_samples(rng, a, b, c, area, points)
-    nearest = np.empty(len(q), dtype=np.int64)
-    for s in range(0, len(q), 2048):
-        nearest[s : s + 2048] = ((q[s : s + 2048, None, :] - p[None]) ** 2).sum(-1).argmin(1)
-    inside = np.einsum("ij,ij->i", q - p[nearest], n[face][nearest]) < 0
+    inside = sampled_inside(q, p, n[face])
     return inside.mean(), len(q)
 
 
@@ -124,8 +130,7 @@ def hands_misfire(runs, rng, points):
             for g in sorted(x for x in os.listdir(folder) if x.startswith("grasp_") and x.endswith(".ply")):
                 q, _ = read_ply(os.path.join(folder, g))
                 truth = winding(q, a, b, c) > 0.5
-                nearest = ((q[:, None, :] - p[None]) ** 2).sum(-1).argmin(1)
-                sampled = np.einsum("ij,ij->i", q - p[nearest], n[face][nearest]) < 0
+                sampled = sampled_inside(q, p, n[face])
                 by_family[family] += [1, truth.sum(), (sampled & ~truth).sum(), (~sampled & truth).sum()]
     return by_family
 
