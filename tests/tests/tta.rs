@@ -12,7 +12,8 @@ use grasptta_mano::{format, LayerOptions, ManoLayer, ManoModel, ManoParams, Pose
 use grasptta_pointnet::training::seeded_init;
 use grasptta_pointnet::{Checkpoint, ObjectFrame, ObjectPoints, PlacedObject, PointNetConfig};
 use grasptta_tta::{
-    tta_loss, Adapter, DepthTargets, Latents, Mode, Networks, SgdMomentum, TtaConfig, TtaWeights, CODE_NEIGHBOURS,
+    tta_loss, Adapter, DepthTargets, Latents, Mode, Networks, Selection, SgdMomentum, Target, TtaConfig, TtaWeights,
+    CODE_NEIGHBOURS,
 };
 
 fn fixture(path: &str) -> PathBuf {
@@ -524,22 +525,26 @@ fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
     assert!(last.total < first.total, "λ_O 5e-5: L_TTA {first:?} → {last:?}");
     assert!(last.depth < first.depth, "λ_O 5e-5: L_depth {first:?} → {last:?}");
 
-    // At the preset's λ_O the consistency falls. The batch's L_TTA need not: its target, the
-    // map ContactNet predicts for the current hand, is held without gradient and moves with
-    // the hand. (`generate` on this lemon, 4 grasps in a batch of 8, lr 1e-7: the total rises
-    // from the first step, and with λ_O = 0 it falls; so it is the target's motion, not the
-    // step's length.) The hands go deeper to touch where the map says, and what comes back is
-    // each grasp at its own best iterate (below).
+    // At the preset's λ_O, with its target held (the map of the starting hands), the
+    // consistency and the batch's L_TTA fall. With the paper's target, the map of the current
+    // hands, the total need not: the target moves with the hand (`generate` on this lemon, 4
+    // grasps in a batch of 8, lr 1e-7: the total rose from the first step, and with λ_O = 0 it
+    // fell; so it was the target's motion, not the step's length).
     let out = adapter.adapt(lemon, Some(&[&surface]), 4, 0).unwrap();
     let (first, last) = (out.losses[0], out.losses[out.losses.len() - 1]);
     assert!(last.refine < first.refine, "L_refine {first:?} → {last:?}");
+    assert!(last.total < first.total, "L_TTA {first:?} → {last:?}");
 
-    // Best selection: recomputed here on the object itself, no grasp's own L_TTA is higher
-    // after TTA than before, and the chosen iterates say where each came from.
+    // Best selection: recomputed here on the object itself against the held target, no grasp's
+    // own L_TTA is higher after TTA than before, and the chosen iterates say where each came from.
+    let objects = lemon.repeat(out.before.batch()).unwrap();
+    let target = contactnet
+        .contact_map(&objects, &layer.forward(&out.before).unwrap())
+        .unwrap()
+        .normalised()
+        .unwrap();
     let own_loss = |params: &ManoParams| -> Vec<f32> {
         let hands = layer.forward(params).unwrap();
-        let objects = lemon.repeat(params.batch()).unwrap();
-        let target = contactnet.contact_map(&objects, &hands).unwrap().normalised().unwrap();
         let depth = DepthTargets::new(&[&surface], &hands.vertices, layer.faces(), None).unwrap();
         tta_loss(
             objects.xyz(),
@@ -571,6 +576,60 @@ fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
         }
     }
     assert!(out.chosen.iter().any(|&i| i > 0), "no grasp moved: {:?}", out.chosen);
+
+    // The target: after two steps (the batch the grasps themselves, the last iterate), the
+    // logged L_refine is recomputed here against ContactNet's map of the starting hands and of
+    // the hands after the steps. The preset's `Initial` must give the first, the paper's
+    // `Current` the second.
+    for target in [Target::Current, Target::Initial] {
+        let config = TtaConfig {
+            batch: 4,
+            iterations: 2,
+            select: Selection::Last,
+            target,
+            ..config
+        };
+        let out = Adapter::new(networks(), config)
+            .unwrap()
+            .adapt(lemon, Some(&[&surface]), 4, 0)
+            .unwrap();
+        let after = layer.forward(&out.after).unwrap();
+        let refine_against = |hands_of_the_map: &ManoParams| -> f64 {
+            let map = contactnet
+                .contact_map(&objects, &layer.forward(hands_of_the_map).unwrap())
+                .unwrap()
+                .normalised()
+                .unwrap();
+            let weights = TtaWeights {
+                lambda_depth: 0.0,
+                ..config.weights
+            };
+            let loss = tta_loss(
+                objects.xyz(),
+                None,
+                &after.vertices,
+                layer.faces(),
+                &prior,
+                &map,
+                &weights,
+            )
+            .unwrap();
+            loss.refine.to_dtype(DType::F64).unwrap().to_scalar().unwrap()
+        };
+        let (held, current) = (refine_against(&out.before), refine_against(&out.after));
+        let logged = out.losses[2].refine;
+        let tolerance = 1e-5 * held;
+        assert!(
+            (held - current).abs() > 20.0 * tolerance,
+            "the steps must move the map to tell the targets apart ({held} vs {current})"
+        );
+        let expected = if target == Target::Initial { held } else { current };
+        assert!(
+            (logged - expected).abs() <= tolerance,
+            "{target:?}: logged L_refine {logged}, recomputed {expected} (with the other map: {})",
+            if target == Target::Initial { current } else { held }
+        );
+    }
 }
 
 #[test]

@@ -23,7 +23,7 @@ use grasptta_metrics::report;
 use grasptta_metrics::summary::{summarize, Summary};
 use grasptta_metrics::{GraspMetrics, MetricsConfig, ObjectContext};
 use grasptta_pointnet::{ObjectFrame, ObjectPoints, PlacedObject};
-use grasptta_tta::{Adapter, KeepFilter, Latents, Mode, Networks, Selection, Terms, TtaConfig, TtaWeights};
+use grasptta_tta::{Adapter, KeepFilter, Latents, Mode, Networks, Selection, Target, Terms, TtaConfig, TtaWeights};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rayon::prelude::*;
@@ -127,7 +127,8 @@ pub struct TtaArgs {
     /// grasps; docs/tta.md) or `paper` (§ 4.1: λ_O = 5, λ_H = 1, λ_p = 5, ±5 cm copies).
     #[arg(long, default_value = "measured", value_parser = ["measured", "paper"])]
     pub preset: String,
-    /// λ_O, weight of the consistency L_refine (measured 1.5e-3; paper 5; released 1e-4).
+    /// λ_O, weight of the consistency L_refine (measured 1e-3 in offline, 1.5e-3 in the other modes; paper 5;
+    /// released 1e-4).
     #[arg(long)]
     pub lambda_refine: Option<f64>,
     /// λ_H, weight of the hand-centric L_H (paper 1; released 2.5).
@@ -172,6 +173,12 @@ pub struct TtaArgs {
     /// measured preset) or `last` (after the last step; the paper and the released script).
     #[arg(long, value_parser = ["best", "last"])]
     pub select: Option<String>,
+    /// Which hands' ContactNet map L_refine aims at: `initial` (the starting hands', held for
+    /// every iteration; the measured preset in offline) or `current` (the current hands',
+    /// recomputed at every iteration; the paper, the released script, the measured preset in
+    /// the other modes).
+    #[arg(long, value_parser = ["initial", "current"])]
+    pub target: Option<String>,
     /// Largest norm of each SGD step's gradient; larger ones are scaled down to it (measured 300
     /// in the decoder modes; `inf`: no limit, the paper).
     #[arg(long)]
@@ -241,6 +248,11 @@ impl TtaArgs {
             Some("best") => Selection::Best,
             Some("last") => Selection::Last,
             _ => c.select,
+        };
+        c.target = match self.target.as_deref() {
+            Some("initial") => Target::Initial,
+            Some("current") => Target::Current,
+            _ => c.target,
         };
         c.latents = match self.latents {
             LatentsArg::Standard => Latents::Standard,
@@ -1084,6 +1096,40 @@ mod tests {
 
     /// Same stems from two folders or two formats get distinct folders, in order; a file whose
     /// own stem an earlier suffixed name took is suffixed in turn.
+    #[test]
+    fn offline_alone_holds_the_target_by_default_and_the_flag_overrides_it() {
+        let measured = TtaArgs {
+            preset: "measured".into(),
+            ..TtaArgs::default()
+        };
+        let offline = measured.config(Mode::Offline).unwrap();
+        assert_eq!(offline.target, Target::Initial);
+        assert_eq!(offline.weights.lambda_refine, grasptta_tta::HELD_REFINE_WEIGHT);
+        for mode in [Mode::Online, Mode::Noise, Mode::Optm] {
+            let c = measured.config(mode).unwrap();
+            assert_eq!(
+                (c.target, c.weights.lambda_refine),
+                (Target::Current, grasptta_tta::REFINE_WEIGHT),
+                "{mode:?}"
+            );
+        }
+        let paper = TtaArgs {
+            preset: "paper".into(),
+            ..TtaArgs::default()
+        };
+        assert_eq!(paper.config(Mode::Offline).unwrap().target, Target::Current);
+        let current = TtaArgs {
+            target: Some("current".into()),
+            ..measured.clone()
+        };
+        assert_eq!(current.config(Mode::Offline).unwrap().target, Target::Current);
+        let held = TtaArgs {
+            target: Some("initial".into()),
+            ..paper
+        };
+        assert_eq!(held.config(Mode::Online).unwrap().target, Target::Initial);
+    }
+
     #[test]
     fn output_names_never_repeat() {
         let files: Vec<PathBuf> = [

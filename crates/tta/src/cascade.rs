@@ -10,7 +10,7 @@ use grasptta_contactnet::{ContactNet, ObjectBranch};
 use grasptta_geometry::query::MeshQuery;
 use grasptta_grasp_cvae::GraspCvae;
 use grasptta_mano::{reference_layout as layout, ManoLayer, ManoParams, PoseSpace};
-use grasptta_pointnet::ObjectPoints;
+use grasptta_pointnet::{ContactMap, ObjectPoints};
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -120,6 +120,25 @@ pub struct TtaConfig {
     /// Where the latents come from, the prior grasps' and the fresh ones of a batch.
     #[serde(default)]
     pub latents: Latents,
+    /// Which of ContactNet's maps L_refine aims at.
+    #[serde(default)]
+    pub target: Target,
+}
+
+/// The map the consistency L_refine aims at: ContactNet's, divided by its per-sample maximum
+/// and held without gradient, of which hands.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Target {
+    /// The current hands', recomputed at every iteration (the paper, the released script). The
+    /// target moves with the hand, so L_TTA can rise while each step descends it: on 16 of 42
+    /// validation objects the shipped networks' batch loss ended higher than it started
+    /// (docs/tta.md "The target held").
+    #[default]
+    Current,
+    /// The starting hands', computed once per object and held for every iteration: the steps
+    /// descend one fixed function of the adapted variables.
+    Initial,
 }
 
 /// Where the GraspCVAE's latents are drawn from.
@@ -160,9 +179,12 @@ impl TtaConfig {
     /// worse).
     /// TTA-optm steps its pose coefficients with lr 1: at the decoder's 6.25e-6 they do not
     /// move at all. Not in the paper: each grasp is returned at its best iterate
-    /// ([`Selection::Best`]) and, in the decoder modes, λ_touch = TOUCH_WEIGHT pulls hands
-    /// farther than 2 mm back and λ_depth = DEPTH_WEIGHT pushes out hand vertices inside the
-    /// object (TTA-optm keeps contact without them, and at its lr 1 the pull diverges). [`Mode::Released`] keeps the released script's settings.
+    /// ([`Selection::Best`]); in the decoder modes λ_touch = TOUCH_WEIGHT pulls hands farther
+    /// than 2 mm back and λ_depth = DEPTH_WEIGHT pushes out hand vertices inside the object
+    /// (TTA-optm keeps contact without them, and at its lr 1 the pull diverges); TTA-offline
+    /// holds the target ([`Target::Initial`]) at λ_O = [`HELD_REFINE_WEIGHT`] (TTA-online, which
+    /// carries the decoder from object to object, drifts off the objects with it).
+    /// [`Mode::Released`] keeps the released script's settings.
     pub fn measured(mode: Mode) -> Self {
         let mut c = Self::paper(mode);
         if mode == Mode::Released {
@@ -179,6 +201,10 @@ impl TtaConfig {
             c.weights.touch_m = 0.002;
             c.weights.lambda_depth = DEPTH_WEIGHT;
             c.max_grad_norm = Some(MAX_GRAD_NORM);
+        }
+        if mode == Mode::Offline {
+            c.target = Target::Initial;
+            c.weights.lambda_refine = HELD_REFINE_WEIGHT;
         }
         c
     }
@@ -203,6 +229,7 @@ impl TtaConfig {
             select: Selection::Last,
             max_grad_norm: None,
             latents: Latents::Standard,
+            target: Target::Current,
         }
     }
 
@@ -249,10 +276,16 @@ impl TtaConfig {
     }
 }
 
-/// λ_O of the `measured` preset: the stablest weight on 42 validation objects of a synthesised
-/// set (held out from training, not a judged set) that leaves TTA's penetration volume and
-/// depth there at or under the prior's (docs/tta.md "Re-scanned with per-grasp frames").
+/// λ_O of the `measured` preset with the current target (every mode but TTA-offline): the
+/// stablest weight on 42 validation objects of a synthesised set (held out from training, not
+/// a judged set) that leaves TTA's penetration volume and depth there at or under the prior's
+/// (docs/tta.md "Re-scanned with per-grasp frames").
 pub const REFINE_WEIGHT: f64 = 1.5e-3;
+
+/// λ_O of the `measured` preset in TTA-offline, which holds the target ([`Target::Initial`]): of
+/// three weights on the same validation objects, the one at or under the current target's
+/// preset in penetration volume, depth and displacement (docs/tta.md "The target held").
+pub const HELD_REFINE_WEIGHT: f64 = 1e-3;
 
 /// λ_touch of the `measured` preset (chosen on the bundled set's training split, docs/tta.md).
 pub const TOUCH_WEIGHT: f64 = 1e5;
@@ -564,6 +597,7 @@ impl<'a> Adapter<'a> {
         };
         let mut best = BestIterates::new(k);
         let mut losses = Vec::with_capacity(c.iterations + 1);
+        let mut targets = Targets::new(&branch, c.target);
         for i in 0..=c.iterations {
             let vector = self.nets.cvae.decode(&z, &f_o)?;
             let params = self.nets.cvae.hand_params(&vector)?;
@@ -571,7 +605,7 @@ impl<'a> Adapter<'a> {
                 &batch,
                 surfaces.as_deref(),
                 Some(&shifts),
-                &branch,
+                &mut targets,
                 &self.hands(&params)?,
                 i,
             )?;
@@ -623,9 +657,10 @@ impl<'a> Adapter<'a> {
         let mut opt = SgdMomentum::new(vec![var.clone()], c.lr, c.momentum).with_max_grad_norm(c.max_grad_norm);
         let mut best = BestIterates::new(k);
         let mut losses = Vec::with_capacity(c.iterations + 1);
+        let mut targets = Targets::new(&branch, c.target);
         for i in 0..=c.iterations {
             let params = params_of(var.as_tensor())?;
-            let loss = self.loss(objects, surfaces, None, &branch, &self.hands(&params)?, i)?;
+            let loss = self.loss(objects, surfaces, None, &mut targets, &self.hands(&params)?, i)?;
             let vector = params.to_reference_vector().map_err(candle_core::Error::wrap)?;
             best.offer(i, &loss.per_sample, &vector)?;
             losses.push(Terms::of(&loss)?);
@@ -647,23 +682,18 @@ impl<'a> Adapter<'a> {
     }
 
     /// L_TTA of `hand` [B, V, 3] against `objects` (same batch, row b moved by `shifts[b]` from
-    /// where its surface lies; one surface for all rows or one per row): the target is
-    /// ContactNet's map of the current hands, normalised per sample, without gradient. A loss
-    /// that is not finite stops the run.
+    /// where its surface lies; one surface for all rows or one per row), aiming at the map
+    /// `targets` gives for these hands. A loss that is not finite stops the run.
     fn loss(
         &self,
         objects: &ObjectPoints,
         surfaces: Option<&[&MeshQuery]>,
         shifts: Option<&[[f32; 3]]>,
-        branch: &ObjectBranch,
+        targets: &mut Targets,
         hand: &Tensor,
         iteration: usize,
     ) -> Result<TtaLoss> {
-        let target = self
-            .nets
-            .contactnet
-            .contact_map_with(branch, &hand.detach())?
-            .normalised()?;
+        let target = targets.of(self.nets.contactnet, hand)?;
         let depth = match surfaces {
             Some(s) if self.config.needs_surface() => {
                 Some(DepthTargets::new(s, hand, self.nets.layer.faces(), shifts)?)
@@ -696,6 +726,37 @@ impl<'a> Adapter<'a> {
             f(iteration + 1, self.config.iterations);
         }
         Ok(())
+    }
+}
+
+/// The maps L_refine aims at over one object's iterations: ContactNet's, normalised per
+/// sample and without gradient, of the hands it is given or, with [`Target::Initial`], of the
+/// first hands asked for, held.
+struct Targets<'a> {
+    branch: &'a ObjectBranch,
+    target: Target,
+    held: Option<ContactMap>,
+}
+
+impl<'a> Targets<'a> {
+    fn new(branch: &'a ObjectBranch, target: Target) -> Self {
+        Targets {
+            branch,
+            target,
+            held: None,
+        }
+    }
+
+    /// The target for `hand` [B, V, 3].
+    fn of(&mut self, contactnet: &ContactNet, hand: &Tensor) -> Result<ContactMap> {
+        if let Some(map) = &self.held {
+            return Ok(map.clone());
+        }
+        let map = contactnet.contact_map_with(self.branch, &hand.detach())?.normalised()?;
+        if self.target == Target::Initial {
+            self.held = Some(map.clone());
+        }
+        Ok(map)
     }
 }
 

@@ -10,8 +10,8 @@ pub mod loss;
 pub mod sgd;
 
 pub use cascade::{
-    Adapted, Adapter, KeepFilter, Latents, Mode, Networks, Prior, Selection, Terms, TtaConfig, DEPTH_WEIGHT,
-    MAX_GRAD_NORM, REFINE_WEIGHT, TOUCH_WEIGHT,
+    Adapted, Adapter, KeepFilter, Latents, Mode, Networks, Prior, Selection, Target, Terms, TtaConfig, DEPTH_WEIGHT,
+    HELD_REFINE_WEIGHT, MAX_GRAD_NORM, REFINE_WEIGHT, TOUCH_WEIGHT,
 };
 pub use grasptta_grasp_cvae::CODE_NEIGHBOURS;
 pub use loss::{tta_loss, DepthTargets, TtaLoss, TtaWeights};
