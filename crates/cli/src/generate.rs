@@ -1094,8 +1094,8 @@ fn table4_at(
 mod tests {
     use super::*;
 
-    /// Same stems from two folders or two formats get distinct folders, in order; a file whose
-    /// own stem an earlier suffixed name took is suffixed in turn.
+    /// The measured preset holds the target in TTA-offline alone (the mode it was chosen on),
+    /// the paper's never, and `--target` overrides either.
     #[test]
     fn offline_alone_holds_the_target_by_default_and_the_flag_overrides_it() {
         let measured = TtaArgs {
@@ -1130,6 +1130,8 @@ mod tests {
         assert_eq!(held.config(Mode::Online).unwrap().target, Target::Initial);
     }
 
+    /// Same stems from two folders or two formats get distinct folders, in order; a file whose
+    /// own stem an earlier suffixed name took is suffixed in turn.
     #[test]
     fn output_names_never_repeat() {
         let files: Vec<PathBuf> = [
