@@ -17,6 +17,7 @@ pub mod io;
 pub mod mesh;
 pub mod neighbours;
 pub mod normals;
+pub mod open_edges;
 pub mod query;
 pub mod render;
 pub mod sampling;

@@ -12,6 +12,7 @@ use parry3d::math::Vector;
 use parry3d::query::{PointQuery, PointQueryWithLocation};
 use parry3d::shape::{TriMesh, TriMeshFlags};
 
+use crate::open_edges::OpenEdges;
 use crate::winding::{cross, dot, norm, sub};
 use crate::{topology, winding, GeometryError, Mesh};
 
@@ -35,7 +36,7 @@ pub struct MeshQuery {
     /// Edges whose uses in the two directions do not cancel (end points, |forward − backward|):
     /// the boundary through which the winding number changes away from the surface. With none
     /// the winding number is an integer.
-    open_edges: Vec<([f64; 3], [f64; 3], f64)>,
+    open_edges: OpenEdges,
 }
 
 impl MeshQuery {
@@ -68,7 +69,11 @@ impl MeshQuery {
             trimesh,
             mesh: mesh.clone(),
             winding: (!closed).then(|| winding::WindingTree::new(mesh)),
-            open_edges: if closed { Vec::new() } else { open_edges(mesh) },
+            open_edges: if closed {
+                OpenEdges::default()
+            } else {
+                OpenEdges::new(mesh)
+            },
         })
     }
 
@@ -147,9 +152,7 @@ impl MeshQuery {
                 let at = winding[i].expect("set before queued");
                 for &j in &next[i] {
                     if winding[j].is_none() {
-                        let carried = self
-                            .winding_carried(points[i], at, points[j])
-                            .filter(|&(w, bound)| (w - 0.5).abs() > bound + 1e-9);
+                        let carried = self.winding_carried(points[i], at, points[j]);
                         winding[j] = Some(carried.unwrap_or_else(|| own(points[j])));
                         queue.push_back(j);
                     }
@@ -159,13 +162,18 @@ impl MeshQuery {
         Some(winding.into_iter().map(|w| w.expect("every point reached")).collect())
     }
 
-    /// The winding number at `to` carried from (value, bound) at `from`: `None` when the
-    /// crossings cannot be counted or the segment comes too close to an open edge.
+    /// The winding number at `to` carried from (value, bound) at `from`, its interval clear of
+    /// ½: `None` when the crossings cannot be counted, or the open edges' drift along the
+    /// segment could carry the interval to ½.
     fn winding_carried(&self, from: [f32; 3], at_from: (f64, f64), to: [f32; 3]) -> Option<(f64, f64)> {
         self.winding.as_ref()?;
-        let crossings = self.segment_crossings(from, to)?;
-        let drift = self.open_edge_drift(from, to)?;
-        Some((at_from.0 - crossings as f64, at_from.1 + drift))
+        let w = at_from.0 - self.segment_crossings(from, to)? as f64;
+        let budget = (w - 0.5).abs() - at_from.1 - 1e-9;
+        if budget <= 0.0 {
+            return None;
+        }
+        let drift = self.open_edges.drift(from.map(f64::from), to.map(f64::from), budget)?;
+        Some((w, at_from.1 + drift))
     }
 
     /// The winding number around `p` and a bound on its error ([`winding::WindingTree::estimate`]),
@@ -183,26 +191,9 @@ impl MeshQuery {
     /// integer at `from` this is exact and costs one segment query.
     pub fn inside_near(&self, from: [f32; 3], at_from: (f64, f64), to: [f32; 3]) -> bool {
         match self.winding_carried(from, at_from, to) {
-            Some((w, bound)) if (w - 0.5).abs() > bound + 1e-9 => w >= 0.5,
-            _ => self.is_inside(to),
+            Some((w, _)) => w >= 0.5,
+            None => self.is_inside(to),
         }
-    }
-
-    /// Bound on how much the winding number changes along the segment a → b apart from its
-    /// jumps at the surface: |b − a| · Σ_e |net_e| len_e / (4π (dist(a, e) − |b − a|)²) over the
-    /// edges whose uses do not cancel (`None` when the segment may come too close to one).
-    fn open_edge_drift(&self, a: [f32; 3], b: [f32; 3]) -> Option<f64> {
-        let (a, b) = (a.map(f64::from), b.map(f64::from));
-        let length = norm(sub(b, a));
-        let mut drift = 0.0;
-        for &(p, q, weight) in &self.open_edges {
-            let gap = point_segment_distance(a, p, q) - length;
-            if gap <= 0.0 {
-                return None;
-            }
-            drift += weight * norm(sub(q, p)) / (gap * gap);
-        }
-        Some(length * drift / (4.0 * std::f64::consts::PI))
     }
 
     /// Signed crossings of the segment a → b with the surface: +1 for each face it leaves
@@ -336,36 +327,6 @@ pub fn closest_triangles(mesh: &Mesh, points: &[[f32; 3]]) -> Result<Vec<u32>, G
                  .0
         })
         .collect())
-}
-
-/// Edges of `mesh` whose uses in the two directions do not cancel, with that difference.
-fn open_edges(mesh: &Mesh) -> Vec<([f64; 3], [f64; 3], f64)> {
-    let mut net: std::collections::HashMap<(u32, u32), i64> = std::collections::HashMap::new();
-    for t in &mesh.triangles {
-        for k in 0..3 {
-            let (a, b) = (t[k], t[(k + 1) % 3]);
-            if a != b {
-                *net.entry((a.min(b), a.max(b))).or_default() += if a < b { 1 } else { -1 };
-            }
-        }
-    }
-    let vertex = |i: u32| mesh.vertices[i as usize].map(f64::from);
-    net.into_iter()
-        .filter(|&(_, n)| n != 0)
-        .map(|((a, b), n)| (vertex(a), vertex(b), n.unsigned_abs() as f64))
-        .collect()
-}
-
-/// Distance from `p` to the segment a–b.
-fn point_segment_distance(p: [f64; 3], a: [f64; 3], b: [f64; 3]) -> f64 {
-    let ab = sub(b, a);
-    let len2 = dot(ab, ab);
-    let t = if len2 > 0.0 {
-        (dot(sub(p, a), ab) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    norm(sub(p, [0, 1, 2].map(|k| a[k] + t * ab[k])))
 }
 
 #[cfg(test)]

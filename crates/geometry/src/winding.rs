@@ -10,8 +10,8 @@
 //! number in O(log F) by the far-field approximation of Barill et al. 2018: a cluster of
 //! triangles seen from far away subtends the solid angle of one dipole, its summed area vector at
 //! its area-weighted centre. The tree also bounds the error of every approximation it makes, so
-//! [`WindingTree::is_inside`] is exact: where the bound does not settle the answer it sums every
-//! triangle.
+//! [`WindingTree::is_inside`] is exact: where the summed bound does not settle the answer it
+//! opens the clusters with the largest bounds first, down to single triangles where it must.
 
 use crate::Mesh;
 
@@ -44,11 +44,13 @@ pub fn is_inside(mesh: &Mesh, p: [f32; 3]) -> bool {
 /// Triangles per leaf of [`WindingTree`].
 const LEAF_SIZE: usize = 8;
 
-/// A cluster is approximated when its error bound (see [`Node::error_bound`]) is at most the
-/// tolerance, in winding-number units. [`WindingTree::is_inside`] tries the first, looser one and
-/// refines only when the summed bound leaves the answer open; [`WindingTree::estimate`] uses the
-/// last. Smaller opens more clusters.
-const NODE_TOLERANCES: [f64; 2] = [0.02, 0.002];
+/// The summed error bound within which [`WindingTree::estimate`] stops refining, in
+/// winding-number units.
+const ESTIMATE_BOUND: f64 = 0.005;
+
+/// The first pass of [`WindingTree::refined`] takes a cluster's dipole when the cluster's error
+/// bound is at most this (winding-number units); most points are settled by it.
+const FIRST_PASS_TOLERANCE: f64 = 0.002;
 
 struct Node {
     /// Area-weighted centroid of the cluster's triangles.
@@ -59,22 +61,73 @@ struct Node {
     area: f64,
     /// Largest distance from `centre` to a vertex of the cluster.
     radius: f64,
+    /// The first moment ∫ (x − centre)_j n_i dA over the cluster, as `moment[j][i]`, m³.
+    moment: [[f64; 3]; 3],
+    /// ∫ |x − centre|² dA over the cluster, m⁴.
+    spread: f64,
     /// A range of `WindingTree::order` (a leaf) or the two children.
     content: Content,
 }
 
 impl Node {
-    /// Bound on |exact − dipole| of this cluster's winding number seen from a point at distance
-    /// `d` from its centre (`d` > radius R). Each triangle's solid angle is ∫ n·(x − p)/|x − p|³ dA;
-    /// the dipole evaluates the integrand at the centre instead of at x, |x − centre| ≤ R, and
-    /// the integrand's gradient is at most 2/|y − p|³ ≤ 2/(d − R)³ on the ball, so the error is
-    /// at most 2·area·R/(d − R)³ steradians, over 4π.
-    fn error_bound(&self, d: f64) -> f64 {
+    /// The cluster's solid angle seen from `p` (steradians) by a first-order expansion about its
+    /// centre, and a bound on its error in winding-number units (infinite when `p` is within
+    /// the cluster's ball). Each triangle's solid angle is ∫ n·K(x) dA with K(y) = (y − p)/|y − p|³.
+    ///
+    /// - The dipole takes K at the centre; K's Jacobian has norm at most 2/r³, so the error is
+    ///   at most 2·area·R/gap³ steradians (gap = d − R: no point of the ball is nearer p).
+    /// - The dipole plus the first-order term Σ_ij moment[j][i] ∂_j K_i(centre) leaves the
+    ///   second-order remainder, |n·D²K[u, u]| ≤ 6/r⁴ for unit n and u (the maximum over the
+    ///   directions of −6(n·u)(ŷ·u) − 3(n·ŷ) + 15(n·ŷ)(u·ŷ)²), so at most 3·spread/gap⁴.
+    ///
+    /// Whichever bound is smaller is taken, with its value.
+    fn expansion(&self, p: [f64; 3]) -> (f64, f64) {
+        let r = sub(self.centre, p);
+        let d = norm(r);
         let gap = d - self.radius;
         if gap <= 0.0 {
-            return f64::INFINITY;
+            return (0.0, f64::INFINITY);
         }
-        self.area * self.radius / (2.0 * std::f64::consts::PI * gap * gap * gap)
+        let four_pi = 4.0 * std::f64::consts::PI;
+        let dipole = dot(self.area_vector, r) / (d * d * d);
+        let first_order = 2.0 * self.area * self.radius / (gap * gap * gap);
+        let second_order = 3.0 * self.spread / (gap * gap * gap * gap);
+        if first_order <= second_order {
+            return (dipole, first_order / four_pi);
+        }
+        let trace = self.moment[0][0] + self.moment[1][1] + self.moment[2][2];
+        let quadratic: f64 = (0..3)
+            .flat_map(|j| (0..3).map(move |i| (j, i)))
+            .map(|(j, i)| r[j] * self.moment[j][i] * r[i])
+            .sum();
+        let d2 = d * d;
+        let correction = trace / (d2 * d) - 3.0 * quadratic / (d2 * d2 * d);
+        (dipole + correction, second_order / four_pi)
+    }
+}
+
+/// An open cluster of [`WindingTree::refined`]: its error bound (winding-number units, the
+/// heap's order), its node and its expansion's solid angle (steradians).
+struct Dipole {
+    error: f64,
+    id: usize,
+    angle: f64,
+}
+
+impl PartialEq for Dipole {
+    fn eq(&self, other: &Self) -> bool {
+        self.cmp(other) == std::cmp::Ordering::Equal
+    }
+}
+impl Eq for Dipole {}
+impl PartialOrd for Dipole {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Dipole {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.error.total_cmp(&other.error).then(self.id.cmp(&other.id))
     }
 }
 
@@ -142,12 +195,31 @@ impl WindingTree {
             .iter()
             .flat_map(|t| t.map(|i| norm(sub(self.vertex(i), centre))))
             .fold(0.0, f64::max);
+        // ∫ (x − c)_j n_i dA = (g − c)_j (area · n)_i on a flat triangle of centroid g, and
+        // ∫ |x − c|² dA = area/12 · (Σ|v − c|² + |Σ(v − c)|²) over its corners v.
+        let (mut moment, mut spread) = ([[0.0; 3]; 3], 0.0);
+        for &t in &self.order[range.clone()] {
+            let [a, b, c] = t.map(|i| sub(self.vertex(i), centre));
+            let n = cross(sub(b, a), sub(c, a));
+            let area = 0.5 * norm(n);
+            let g = [0, 1, 2].map(|k| (a[k] + b[k] + c[k]) / 3.0);
+            for (j, row) in moment.iter_mut().enumerate() {
+                for (i, m) in row.iter_mut().enumerate() {
+                    *m += g[j] * 0.5 * n[i];
+                }
+            }
+            let corners = dot(a, a) + dot(b, b) + dot(c, c);
+            let s = [0, 1, 2].map(|k| a[k] + b[k] + c[k]);
+            spread += area / 12.0 * (corners + dot(s, s));
+        }
         let id = self.nodes.len();
         self.nodes.push(Node {
             centre,
             area_vector,
             area: area_sum,
             radius,
+            moment,
+            spread,
             content: Content::Leaf(range.clone()),
         });
         if range.len() > LEAF_SIZE {
@@ -171,34 +243,12 @@ impl WindingTree {
     }
 
     /// Winding number around `p` and a bound on its error: the exact [`winding_number`] lies
-    /// within `bound` of the estimate (up to f64 rounding).
+    /// within `bound` (at most 0.005) of the estimate (up to f64 rounding).
     pub fn estimate(&self, p: [f32; 3]) -> (f64, f64) {
-        self.estimate_within(p, NODE_TOLERANCES[NODE_TOLERANCES.len() - 1])
+        self.refined(p, |_, bound| bound <= ESTIMATE_BOUND)
     }
 
-    fn estimate_within(&self, p: [f32; 3], tolerance: f64) -> (f64, f64) {
-        let p = p.map(f64::from);
-        let (mut total, mut bound) = (0.0, 0.0);
-        let mut stack = if self.nodes.is_empty() { vec![] } else { vec![0] };
-        while let Some(id) = stack.pop() {
-            let node = &self.nodes[id];
-            let r = sub(node.centre, p);
-            let d = norm(r);
-            let error = node.error_bound(d);
-            if error <= tolerance {
-                total += dot(node.area_vector, r) / (d * d * d);
-                bound += error;
-                continue;
-            }
-            match &node.content {
-                Content::Leaf(range) => total += self.exact_sum(range.clone(), p),
-                Content::Split(a, b) => stack.extend([*a, *b]),
-            }
-        }
-        (total / (4.0 * std::f64::consts::PI), bound)
-    }
-
-    /// Winding number around `p`, within 0.01 of [`winding_number`] where it is tested.
+    /// Winding number around `p` within 0.005 of [`winding_number`].
     pub fn winding_number(&self, p: [f32; 3]) -> f64 {
         self.estimate(p).0
     }
@@ -207,19 +257,80 @@ impl WindingTree {
         self.order[range].iter().map(|&t| solid_angle(&self.mesh, t, p)).sum()
     }
 
-    /// The first estimate of the tolerances that `accept` takes as (value, bound), or every
-    /// triangle summed (bound 0).
+    /// The first (value, bound) that `accept` takes. A first pass opens every cluster whose
+    /// error bound exceeds [`FIRST_PASS_TOLERANCE`]; when its summed bound does not settle the
+    /// answer, the open cluster whose bound is largest is replaced by its children (a leaf by its
+    /// exact sum), best first, until `accept` holds or nothing is left to open (bound 0). The
+    /// work follows what the answer needs, not the triangle count: a mesh's far side stays a few
+    /// dipoles however finely it is tessellated.
     fn refined(&self, p: [f32; 3], accept: impl Fn(f64, f64) -> bool) -> (f64, f64) {
-        for tolerance in NODE_TOLERANCES {
-            let (w, bound) = self.estimate_within(p, tolerance);
-            if accept(w, bound) {
-                return (w, bound);
+        let p = p.map(f64::from);
+        let four_pi = 4.0 * std::f64::consts::PI;
+        // The expansion of node `id` seen from p: its solid angle (steradians) and error bound
+        // (winding-number units; infinite when p is too near).
+        let dipole = |id: usize| {
+            let (angle, error) = self.nodes[id].expansion(p);
+            Dipole { error, id, angle }
+        };
+        // The first pass: Σ exact leaf sums (steradians) and the cut of accepted clusters.
+        let mut exact = 0.0;
+        let mut cut = Vec::new();
+        let mut stack = if self.nodes.is_empty() { vec![] } else { vec![0] };
+        while let Some(id) = stack.pop() {
+            let d = dipole(id);
+            if d.error <= FIRST_PASS_TOLERANCE {
+                cut.push(d);
+                continue;
+            }
+            match &self.nodes[id].content {
+                Content::Leaf(range) => exact += self.exact_sum(range.clone(), p),
+                Content::Split(a, b) => stack.extend([*a, *b]),
             }
         }
-        (
-            self.exact_sum(0..self.order.len(), p.map(f64::from)) / (4.0 * std::f64::consts::PI),
-            0.0,
-        )
+        let sums = |open: &[Dipole]| {
+            let angle: f64 = open.iter().map(|o| o.angle).sum();
+            (angle, open.iter().map(|o| o.error).sum::<f64>())
+        };
+        let (mut dipoles, mut bound) = sums(&cut);
+        if accept((exact + dipoles) / four_pi, bound) {
+            return ((exact + dipoles) / four_pi, bound);
+        }
+        // Best first. Every open bound is finite here (the first pass opened the others).
+        let mut open = std::collections::BinaryHeap::from(cut);
+        loop {
+            let worst = match open.pop() {
+                Some(worst) => worst,
+                None => return (exact / four_pi, 0.0),
+            };
+            dipoles -= worst.angle;
+            bound -= worst.error;
+            // Open it, and at once any child that p is too near for its dipole.
+            stack.push(worst.id);
+            while let Some(id) = stack.pop() {
+                match &self.nodes[id].content {
+                    Content::Leaf(range) => exact += self.exact_sum(range.clone(), p),
+                    Content::Split(a, b) => {
+                        for d in [*a, *b].map(dipole) {
+                            if d.error.is_finite() {
+                                dipoles += d.angle;
+                                bound += d.error;
+                                open.push(d);
+                            } else {
+                                stack.push(d.id);
+                            }
+                        }
+                    }
+                }
+            }
+            if accept((exact + dipoles) / four_pi, bound) {
+                // The running sums carry rounding from what was taken out: recount first.
+                let slice = open.as_slice();
+                (dipoles, bound) = sums(slice);
+                if accept((exact + dipoles) / four_pi, bound) {
+                    return ((exact + dipoles) / four_pi, bound);
+                }
+            }
+        }
     }
 
     /// The winding number around `p` as (value, bound), the interval clear of ½: the estimate
@@ -282,6 +393,56 @@ mod tests {
         assert!(is_inside(&open, [0.2, 0.5, 0.5]));
         assert!(!is_inside(&open, [1.3, 0.5, 0.5]));
         assert!(!is_inside(&open, [0.5, 0.5, -0.2]));
+    }
+
+    /// The solid angle of node `id`'s triangles, summed one by one.
+    fn node_exact(tree: &WindingTree, id: usize, p: [f64; 3]) -> f64 {
+        match &tree.nodes[id].content {
+            Content::Leaf(range) => tree.exact_sum(range.clone(), p),
+            Content::Split(a, b) => node_exact(tree, *a, p) + node_exact(tree, *b, p),
+        }
+    }
+
+    #[test]
+    fn every_clusters_expansion_is_within_its_bound() {
+        use rand::{Rng, SeedableRng};
+        // A closed sphere and a random soup of triangles; every node, points near and far.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let sphere = crate::shapes::uv_sphere([0.0; 3], 0.05, 16, 32);
+        let soup = Mesh {
+            vertices: (0..300)
+                .map(|_| [0; 3].map(|_| rng.random_range(-0.05..0.05)))
+                .collect(),
+            triangles: (0..100).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect(),
+        };
+        let four_pi = 4.0 * std::f64::consts::PI;
+        for mesh in [&sphere, &soup] {
+            let tree = WindingTree::new(mesh);
+            let (mut second_order, mut checked) = (0, 0);
+            for id in 0..tree.nodes.len() {
+                for _ in 0..40 {
+                    let p: [f64; 3] = [0; 3].map(|_| rng.random_range(-0.3..0.3));
+                    let (angle, bound) = tree.nodes[id].expansion(p);
+                    if !bound.is_finite() {
+                        continue;
+                    }
+                    let exact = node_exact(&tree, id, p);
+                    assert!(
+                        (angle - exact).abs() <= bound * four_pi * (1.0 + 1e-9) + 1e-12,
+                        "node {id} at {p:?}: {angle} vs {exact}, bound {bound}"
+                    );
+                    checked += 1;
+                    let node = &tree.nodes[id];
+                    let gap = norm(sub(node.centre, p)) - node.radius;
+                    second_order +=
+                        usize::from(3.0 * node.spread / gap.powi(4) < 2.0 * node.area * node.radius / gap.powi(3));
+                }
+            }
+            assert!(
+                checked > 1000 && second_order > checked / 4,
+                "{second_order} of {checked}"
+            );
+        }
     }
 
     #[test]
