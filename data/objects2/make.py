@@ -95,51 +95,82 @@ def topology(tris):
     return int((counts == 1).sum()), int((counts > 2).sum()), comps
 
 
-def write(name, verts, tris, source, licence, note, rows):
+def manifest_row(name, verts, tris, source, licence, note):
+    """One line of manifest.tsv for a mesh (metres): its size, triangles and topology."""
+    boundary, nonmanifold, comps = topology(tris)
+    d = verts.max(0) - verts.min(0)
+    return [name, source, licence, f"{d[0]:.4f}", f"{d[1]:.4f}", f"{d[2]:.4f}", str(len(tris)),
+            "yes" if boundary == 0 and nonmanifold == 0 else "no", str(boundary), str(nonmanifold),
+            str(comps), note]
+
+
+def write_manifest(out, rows):
+    """manifest.tsv in folder `out`, one row per mesh."""
+    head = ["name", "source", "license", "dx", "dy", "dz", "triangles", "watertight", "boundary_edges",
+            "nonmanifold_edges", "components", "note"]
+    with open(os.path.join(out, "manifest.tsv"), "w") as f:
+        f.write("\t".join(head) + "\n")
+        f.writelines("\t".join(r) + "\n" for r in rows)
+
+
+def compact_and_centre(verts, tris):
+    """The used vertices only, centred at their bounding-box centre, and the triangles renumbered."""
     used = np.unique(tris)
     remap = -np.ones(len(verts), np.int64)
     remap[used] = np.arange(len(used))
     verts, tris = verts[used], remap[tris]
     lo, hi = verts.min(0), verts.max(0)
-    verts = verts - (lo + hi) / 2
+    return verts - (lo + hi) / 2, tris
+
+
+def write(name, verts, tris, source, licence, note, rows):
+    verts, tris = compact_and_centre(verts, tris)
     with open(os.path.join(OUT, name + ".obj"), "w") as f:
         f.write(f"# {name}: {source}; {licence}; metres, centred, Z up\n")
         f.writelines(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in verts)
         f.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in tris)
-    boundary, nonmanifold, comps = topology(tris)
-    d = hi - lo
-    rows.append([name, source, licence, f"{d[0]:.4f}", f"{d[1]:.4f}", f"{d[2]:.4f}", str(len(tris)),
-                 "yes" if boundary == 0 and nonmanifold == 0 else "no", str(boundary), str(nonmanifold),
-                 str(comps), note])
+    rows.append(manifest_row(name, verts, tris, source, licence, note))
 
 
-def main():
-    sh3f_dir, wheel = sys.argv[1], sys.argv[2]
-    rows = []
-    z = zipfile.ZipFile(os.path.join(sh3f_dir, "BlendSwap-CC-0.sh3f"))
+def catalogue(z):
+    """The entries of a Sweet Home 3D furniture catalogue (an open .sh3f zip), by index."""
     props = z.read("PluginFurnitureCatalog.properties").decode("latin-1")
     cat = {}
     for line in props.splitlines():
         m = re.match(r"(\w+)#(\d+)=(.*)", line)
         if m:
             cat.setdefault(int(m.group(2)), {})[m.group(1)] = m.group(3)
+    return cat
+
+
+def catalogue_mesh(z, e):
+    """Vertices (metres, Z up), triangles and a note on the scaling of catalogue entry `e`."""
+    verts, tris = parse_obj(z.read(e["model"].lstrip("/")).decode("latin-1"))
+    if "modelRotation" in e:
+        r = np.array([float(x) for x in e["modelRotation"].split()]).reshape(3, 3)
+        verts = verts @ r.T
+    # Sweet Home 3D: width along x, height along y (up), depth along z, in centimetres.
+    ext = verts.max(0) - verts.min(0)
+    want = np.array([float(e["width"]), float(e["height"]), float(e["depth"])]) / 100.0
+    per_axis = want / ext
+    s = float(np.median(per_axis))
+    spread = float(per_axis.max() / per_axis.min() - 1)
+    verts = verts * s
+    verts = np.stack([verts[:, 0], -verts[:, 2], verts[:, 1]], 1)  # Y up -> Z up
+    note = f"uniform x{s:.6g} to catalogue size (axes agree within {100 * spread:.1f} %); Y-up->Z-up"
+    if "modelRotation" in e:
+        note += "; catalogue modelRotation applied"
+    return verts, tris, note
+
+
+def main():
+    sh3f_dir, wheel = sys.argv[1], sys.argv[2]
+    rows = []
+    z = zipfile.ZipFile(os.path.join(sh3f_dir, "BlendSwap-CC-0.sh3f"))
+    cat = catalogue(z)
     for name, i in SH3F.items():
         e = cat[i]
-        verts, tris = parse_obj(z.read(e["model"].lstrip("/")).decode("latin-1"))
-        if "modelRotation" in e:
-            r = np.array([float(x) for x in e["modelRotation"].split()]).reshape(3, 3)
-            verts = verts @ r.T
-        # Sweet Home 3D: width along x, height along y (up), depth along z, in centimetres.
-        ext = verts.max(0) - verts.min(0)
-        want = np.array([float(e["width"]), float(e["height"]), float(e["depth"])]) / 100.0
-        per_axis = want / ext
-        s = float(np.median(per_axis))
-        spread = float(per_axis.max() / per_axis.min() - 1)
-        verts = verts * s
-        verts = np.stack([verts[:, 0], -verts[:, 2], verts[:, 1]], 1)  # Y up -> Z up
-        note = f"uniform x{s:.6g} to catalogue size (axes agree within {100 * spread:.1f} %); Y-up->Z-up"
-        if "modelRotation" in e:
-            note += "; catalogue modelRotation applied"
+        verts, tris, note = catalogue_mesh(z, e)
         source = (f"deb:sweethome3d-furniture 1.8-1 (BlendSwap-CC-0.sh3f:{e['model']}, catalogue "
                   f"'{e['name']}' #{i}, creator {e['creator']})")
         write(name, verts, tris, source, "CC0-1.0", note, rows)
@@ -148,11 +179,7 @@ def main():
         verts, tris = parse_binary_stl(w.read("robosuite/models/assets/objects/meshes/" + mesh))
         source = f"pypi:robosuite 1.5.2 (models/assets/objects/meshes/{mesh}, xml scale {scale})"
         write(name, verts * scale, tris, source, "MIT (robosuite)", f"native metres x{scale}", rows)
-    head = ["name", "source", "license", "dx", "dy", "dz", "triangles", "watertight", "boundary_edges",
-            "nonmanifold_edges", "components", "note"]
-    with open(os.path.join(OUT, "manifest.tsv"), "w") as f:
-        f.write("\t".join(head) + "\n")
-        f.writelines("\t".join(r) + "\n" for r in rows)
+    write_manifest(OUT, rows)
 
 
 if __name__ == "__main__":

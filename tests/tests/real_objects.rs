@@ -263,13 +263,14 @@ fn winding_numbers_carried_along_a_lattice_of_an_open_mesh_are_exact() {
     }
 }
 
-/// The bundled real meshes (`data/objects`, `data/objects2`) are the ones their `manifest.tsv`
-/// describes: every mesh listed and every listed mesh there, each with the manifest's
-/// triangle count and bounding-box size (metres), centred at its bounding box's centre.
+/// The bundled real meshes (`data/objects`, `data/objects2`, and the benchmark set `data/hard`)
+/// are the ones their `manifest.tsv` describes: every mesh listed and every listed mesh there,
+/// each with the manifest's triangle count, boundary edges and bounding-box size (metres),
+/// centred at its bounding box's centre.
 #[test]
 fn the_bundled_real_meshes_match_their_manifests() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data");
-    for set in ["objects", "objects2"] {
+    for (set, ext) in [("objects", "obj"), ("objects2", "obj"), ("hard", "ply")] {
         let dir = root.join(set);
         let manifest = std::fs::read_to_string(dir.join("manifest.tsv")).unwrap();
         let mut lines = manifest.lines();
@@ -279,12 +280,19 @@ fn the_bundled_real_meshes_match_their_manifests() {
         for line in lines {
             let f: Vec<&str> = line.split('\t').collect();
             let name = f[col("name")];
-            let mesh = read_mesh(&dir.join(format!("{name}.obj"))).unwrap();
+            let mesh = read_mesh(&dir.join(format!("{name}.{ext}"))).unwrap();
             assert_eq!(
                 mesh.triangles.len(),
                 f[col("triangles")].parse::<usize>().unwrap(),
                 "{set}/{name}"
             );
+            if let Some(c) = head.iter().position(|h| *h == "boundary_edges") {
+                assert_eq!(
+                    grasptta_geometry::topology::edge_report(&mesh).boundary_edges,
+                    f[c].parse::<usize>().unwrap(),
+                    "{set}/{name}: boundary edges"
+                );
+            }
             let (lo, hi) = mesh.bounds();
             for (k, size) in ["dx", "dy", "dz"].iter().enumerate() {
                 let want: f32 = f[col(size)].parse().unwrap();
@@ -302,7 +310,7 @@ fn the_bundled_real_meshes_match_their_manifests() {
             .unwrap()
             .filter_map(|e| {
                 let p = e.unwrap().path();
-                (p.extension()? == "obj").then(|| p.file_stem().unwrap().to_string_lossy().into_owned())
+                (p.extension()? == ext).then(|| p.file_stem().unwrap().to_string_lossy().into_owned())
             })
             .collect();
         files.sort();

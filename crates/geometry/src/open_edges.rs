@@ -119,7 +119,7 @@ impl OpenEdges {
     /// Bound on how much the winding number changes along the segment a → b (metres) apart from
     /// its jumps at the surface, |b − a| · Σ_e |net_e| len_e / (4π (dist(a, e) − |b − a|)²)
     /// over the open edges, when it is at most `budget`; `None` when it is not, or the segment
-    /// may come too close to an edge. A cluster whose sphere lies [`FAR`] radii beyond the
+    /// may come too close to an edge. A cluster whose sphere lies eight radii beyond the
     /// segment's reach is bounded whole, the others edge by edge; the sum stops as soon as it
     /// passes the budget. A segment far from the rims costs a few clusters however many edges
     /// the mesh has.

@@ -9,9 +9,10 @@
 //! [`winding_number`] sums every triangle (exact, O(F) per point); [`WindingTree`] gives the same
 //! number in O(log F) by the far-field approximation of Barill et al. 2018: a cluster of
 //! triangles seen from far away subtends the solid angle of one dipole, its summed area vector at
-//! its area-weighted centre. The tree also bounds the error of every approximation it makes, so
-//! [`WindingTree::is_inside`] is exact: where the summed bound does not settle the answer it
-//! opens the clusters with the largest bounds first, down to single triangles where it must.
+//! its area-weighted centre (here with a first-order correction from the cluster's moments).
+//! The tree also bounds the error of every approximation it makes, so [`WindingTree::is_inside`]
+//! is exact: where the summed bound does not settle the answer it opens the clusters with the
+//! largest bounds first, down to single triangles where it must.
 
 use crate::Mesh;
 
@@ -48,8 +49,8 @@ const LEAF_SIZE: usize = 8;
 /// winding-number units.
 const ESTIMATE_BOUND: f64 = 0.005;
 
-/// The first pass of [`WindingTree::refined`] takes a cluster's dipole when the cluster's error
-/// bound is at most this (winding-number units); most points are settled by it.
+/// The first pass of [`WindingTree::refined`] takes a cluster's expansion when its error bound
+/// is at most this (winding-number units); most points are settled by it.
 const FIRST_PASS_TOLERANCE: f64 = 0.002;
 
 struct Node {
@@ -108,24 +109,24 @@ impl Node {
 
 /// An open cluster of [`WindingTree::refined`]: its error bound (winding-number units, the
 /// heap's order), its node and its expansion's solid angle (steradians).
-struct Dipole {
+struct OpenCluster {
     error: f64,
     id: usize,
     angle: f64,
 }
 
-impl PartialEq for Dipole {
+impl PartialEq for OpenCluster {
     fn eq(&self, other: &Self) -> bool {
         self.cmp(other) == std::cmp::Ordering::Equal
     }
 }
-impl Eq for Dipole {}
-impl PartialOrd for Dipole {
+impl Eq for OpenCluster {}
+impl PartialOrd for OpenCluster {
     fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
         Some(self.cmp(other))
     }
 }
-impl Ord for Dipole {
+impl Ord for OpenCluster {
     fn cmp(&self, other: &Self) -> std::cmp::Ordering {
         self.error.total_cmp(&other.error).then(self.id.cmp(&other.id))
     }
@@ -268,16 +269,16 @@ impl WindingTree {
         let four_pi = 4.0 * std::f64::consts::PI;
         // The expansion of node `id` seen from p: its solid angle (steradians) and error bound
         // (winding-number units; infinite when p is too near).
-        let dipole = |id: usize| {
+        let term = |id: usize| {
             let (angle, error) = self.nodes[id].expansion(p);
-            Dipole { error, id, angle }
+            OpenCluster { error, id, angle }
         };
         // The first pass: Σ exact leaf sums (steradians) and the cut of accepted clusters.
         let mut exact = 0.0;
         let mut cut = Vec::new();
         let mut stack = if self.nodes.is_empty() { vec![] } else { vec![0] };
         while let Some(id) = stack.pop() {
-            let d = dipole(id);
+            let d = term(id);
             if d.error <= FIRST_PASS_TOLERANCE {
                 cut.push(d);
                 continue;
@@ -287,13 +288,13 @@ impl WindingTree {
                 Content::Split(a, b) => stack.extend([*a, *b]),
             }
         }
-        let sums = |open: &[Dipole]| {
+        let sums = |open: &[OpenCluster]| {
             let angle: f64 = open.iter().map(|o| o.angle).sum();
             (angle, open.iter().map(|o| o.error).sum::<f64>())
         };
-        let (mut dipoles, mut bound) = sums(&cut);
-        if accept((exact + dipoles) / four_pi, bound) {
-            return ((exact + dipoles) / four_pi, bound);
+        let (mut approximated, mut bound) = sums(&cut);
+        if accept((exact + approximated) / four_pi, bound) {
+            return ((exact + approximated) / four_pi, bound);
         }
         // Best first. Every open bound is finite here (the first pass opened the others).
         let mut open = std::collections::BinaryHeap::from(cut);
@@ -302,17 +303,17 @@ impl WindingTree {
                 Some(worst) => worst,
                 None => return (exact / four_pi, 0.0),
             };
-            dipoles -= worst.angle;
+            approximated -= worst.angle;
             bound -= worst.error;
-            // Open it, and at once any child that p is too near for its dipole.
+            // Open it, and at once any child that p is too near for its expansion.
             stack.push(worst.id);
             while let Some(id) = stack.pop() {
                 match &self.nodes[id].content {
                     Content::Leaf(range) => exact += self.exact_sum(range.clone(), p),
                     Content::Split(a, b) => {
-                        for d in [*a, *b].map(dipole) {
+                        for d in [*a, *b].map(term) {
                             if d.error.is_finite() {
-                                dipoles += d.angle;
+                                approximated += d.angle;
                                 bound += d.error;
                                 open.push(d);
                             } else {
@@ -322,32 +323,32 @@ impl WindingTree {
                     }
                 }
             }
-            if accept((exact + dipoles) / four_pi, bound) {
+            if accept((exact + approximated) / four_pi, bound) {
                 // The running sums carry rounding from what was taken out: recount first.
                 let slice = open.as_slice();
-                (dipoles, bound) = sums(slice);
-                if accept((exact + dipoles) / four_pi, bound) {
-                    return ((exact + dipoles) / four_pi, bound);
+                (approximated, bound) = sums(slice);
+                if accept((exact + approximated) / four_pi, bound) {
+                    return ((exact + approximated) / four_pi, bound);
                 }
             }
         }
     }
 
-    /// The winding number around `p` as (value, bound), the interval clear of ½: the estimate
-    /// when its bound allows, else every triangle summed (bound 0).
+    /// The winding number around `p` as (value, bound), the interval clear of ½: refined until
+    /// it is, down to the triangles if need be (bound 0).
     pub fn settled(&self, p: [f32; 3]) -> (f64, f64) {
         self.refined(p, |w, bound| (w - 0.5).abs() > bound)
     }
 
     /// The winding number around `p` of a closed, oriented mesh, where it is an integer: the
-    /// estimate rounded when its bound is below ½, every triangle summed otherwise.
+    /// estimate rounded, refined until its bound is below ½.
     pub fn closed_winding(&self, p: [f32; 3]) -> i64 {
         // Only one integer lies within the bound of the estimate (a margin for rounding).
         self.refined(p, |_, bound| bound < 0.49).0.round() as i64
     }
 
-    /// Whether `p` is inside by winding number (≥ ½), exactly: the estimate decides when its
-    /// error bound cannot reach ½, every triangle is summed otherwise.
+    /// Whether `p` is inside by winding number (≥ ½), exactly: the estimate, refined until its
+    /// error bound cannot reach ½.
     pub fn is_inside(&self, p: [f32; 3]) -> bool {
         self.settled(p).0 >= 0.5
     }
