@@ -16,6 +16,10 @@ use crate::open_edges::OpenEdges;
 use crate::winding::{cross, dot, norm, sub};
 use crate::{topology, winding, GeometryError, Mesh};
 
+/// A winding number and a bound on its error, (value, bound): the exact number lies within
+/// `bound` of `value`.
+pub type Winding = (f64, f64);
+
 /// How [`MeshQuery::is_inside`] decides.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum InsideTest {
@@ -126,6 +130,20 @@ impl MeshQuery {
     /// an edge, the point gets an estimate of its own. On a closed mesh the numbers are exact
     /// integers (bound 0).
     pub fn windings_along(&self, points: &[[f32; 3]], pairs: &[(usize, usize)]) -> Option<Vec<(f64, f64)>> {
+        self.windings_along_from(points, pairs, &[])
+    }
+
+    /// [`MeshQuery::windings_along`], each point first carried from where it was before:
+    /// `previous[i]` is point i's earlier position and its (value, bound) there (an iterate of
+    /// an optimisation moves each point far less than a pair's length, so the carry is short
+    /// and cheap). Points that cannot be carried so are reached along the pairs as before.
+    /// `previous` is empty (no earlier positions) or one entry per point.
+    pub fn windings_along_from(
+        &self,
+        points: &[[f32; 3]],
+        pairs: &[(usize, usize)],
+        previous: &[([f32; 3], Winding)],
+    ) -> Option<Vec<Winding>> {
         let tree = self.winding.as_ref()?;
         let integer = self.open_edges.is_empty();
         let own = |p: [f32; 3]| {
@@ -142,12 +160,16 @@ impl MeshQuery {
         }
         let mut winding: Vec<Option<(f64, f64)>> = vec![None; points.len()];
         let mut queue = std::collections::VecDeque::new();
-        for start in 0..points.len() {
-            if winding[start].is_some() {
-                continue;
+        if previous.len() == points.len() {
+            for (i, &(from, at)) in previous.iter().enumerate() {
+                winding[i] = self.winding_carried(from, at, points[i]);
+                if winding[i].is_some() {
+                    queue.push_back(i);
+                }
             }
-            winding[start] = Some(own(points[start]));
-            queue.push_back(start);
+        }
+        // Breadth first from what is known; a point no known one reaches gets its own estimate.
+        let spread = |winding: &mut [Option<(f64, f64)>], queue: &mut std::collections::VecDeque<usize>| {
             while let Some(i) = queue.pop_front() {
                 let at = winding[i].expect("set before queued");
                 for &j in &next[i] {
@@ -158,6 +180,15 @@ impl MeshQuery {
                     }
                 }
             }
+        };
+        spread(&mut winding, &mut queue);
+        for start in 0..points.len() {
+            if winding[start].is_some() {
+                continue;
+            }
+            winding[start] = Some(own(points[start]));
+            queue.push_back(start);
+            spread(&mut winding, &mut queue);
         }
         Some(winding.into_iter().map(|w| w.expect("every point reached")).collect())
     }
@@ -273,15 +304,30 @@ impl MeshQuery {
     /// [`MeshQuery::distances_and_insides`]. Only the points inside are projected, and on a
     /// closed mesh none outside its bounding box (nothing there is inside).
     pub fn closest_points_inside(&self, points: &[[f32; 3]], pairs: &[(usize, usize)]) -> Vec<Option<[f32; 3]>> {
-        match self.windings_along(points, pairs) {
-            Some(w) => points
-                .iter()
-                .zip(w)
-                .map(|(&p, (w, _))| (w >= 0.5).then(|| self.closest_point(p).0))
-                .collect(),
+        self.closest_points_inside_from(points, pairs, &[]).0
+    }
+
+    /// [`MeshQuery::closest_points_inside`] with the winding numbers carried from earlier
+    /// positions first ([`MeshQuery::windings_along_from`]), and those winding numbers (empty
+    /// with the pseudo-normal test), to carry from at the next call.
+    pub fn closest_points_inside_from(
+        &self,
+        points: &[[f32; 3]],
+        pairs: &[(usize, usize)],
+        previous: &[([f32; 3], Winding)],
+    ) -> (Vec<Option<[f32; 3]>>, Vec<Winding>) {
+        match self.windings_along_from(points, pairs, previous) {
+            Some(w) => (
+                points
+                    .iter()
+                    .zip(&w)
+                    .map(|(&p, &(w, _))| (w >= 0.5).then(|| self.closest_point(p).0))
+                    .collect(),
+                w,
+            ),
             None => {
                 let bounds = self.trimesh.local_aabb();
-                points
+                let closest = points
                     .iter()
                     .map(|&p| {
                         let q = Vector::new(p[0], p[1], p[2]);
@@ -291,7 +337,8 @@ impl MeshQuery {
                         let proj = self.trimesh.project_local_point(q, false);
                         proj.is_inside.then_some([proj.point.x, proj.point.y, proj.point.z])
                     })
-                    .collect()
+                    .collect();
+                (closest, Vec::new())
             }
         }
     }

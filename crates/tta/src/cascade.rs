@@ -15,7 +15,7 @@ use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::loss::{tta_loss, DepthTargets, TtaLoss, TtaWeights};
+use crate::loss::{tta_loss, DepthTargets, TtaLoss, TtaWeights, WindingCarry};
 use crate::sgd::SgdMomentum;
 
 /// How grasps are adapted (paper § 4.5.3 and the released script).
@@ -598,6 +598,7 @@ impl<'a> Adapter<'a> {
         let mut best = BestIterates::new(k);
         let mut losses = Vec::with_capacity(c.iterations + 1);
         let mut targets = Targets::new(&branch, c.target);
+        let mut carry = WindingCarry::default();
         for i in 0..=c.iterations {
             let vector = self.nets.cvae.decode(&z, &f_o)?;
             let params = self.nets.cvae.hand_params(&vector)?;
@@ -605,7 +606,7 @@ impl<'a> Adapter<'a> {
                 &batch,
                 surfaces.as_deref(),
                 Some(&shifts),
-                &mut targets,
+                (&mut targets, &mut carry),
                 &self.hands(&params)?,
                 i,
             )?;
@@ -658,9 +659,17 @@ impl<'a> Adapter<'a> {
         let mut best = BestIterates::new(k);
         let mut losses = Vec::with_capacity(c.iterations + 1);
         let mut targets = Targets::new(&branch, c.target);
+        let mut carry = WindingCarry::default();
         for i in 0..=c.iterations {
             let params = params_of(var.as_tensor())?;
-            let loss = self.loss(objects, surfaces, None, &mut targets, &self.hands(&params)?, i)?;
+            let loss = self.loss(
+                objects,
+                surfaces,
+                None,
+                (&mut targets, &mut carry),
+                &self.hands(&params)?,
+                i,
+            )?;
             let vector = params.to_reference_vector().map_err(candle_core::Error::wrap)?;
             best.offer(i, &loss.per_sample, &vector)?;
             losses.push(Terms::of(&loss)?);
@@ -683,20 +692,21 @@ impl<'a> Adapter<'a> {
 
     /// L_TTA of `hand` [B, V, 3] against `objects` (same batch, row b moved by `shifts[b]` from
     /// where its surface lies; one surface for all rows or one per row), aiming at the map
-    /// `targets` gives for these hands. A loss that is not finite stops the run.
+    /// `targets` gives for these hands; L_depth's inside tests carried from the run's previous
+    /// iterate (`carry`). A loss that is not finite stops the run.
     fn loss(
         &self,
         objects: &ObjectPoints,
         surfaces: Option<&[&MeshQuery]>,
         shifts: Option<&[[f32; 3]]>,
-        targets: &mut Targets,
+        (targets, carry): (&mut Targets, &mut WindingCarry),
         hand: &Tensor,
         iteration: usize,
     ) -> Result<TtaLoss> {
         let target = targets.of(self.nets.contactnet, hand)?;
         let depth = match surfaces {
             Some(s) if self.config.needs_surface() => {
-                Some(DepthTargets::new(s, hand, self.nets.layer.faces(), shifts)?)
+                Some(DepthTargets::carried(s, hand, self.nets.layer.faces(), shifts, carry)?)
             }
             _ => None,
         };

@@ -14,5 +14,5 @@ pub use cascade::{
     HELD_REFINE_WEIGHT, MAX_GRAD_NORM, REFINE_WEIGHT, TOUCH_WEIGHT,
 };
 pub use grasptta_grasp_cvae::CODE_NEIGHBOURS;
-pub use loss::{tta_loss, DepthTargets, TtaLoss, TtaWeights};
+pub use loss::{tta_loss, DepthTargets, TtaLoss, TtaWeights, WindingCarry};
 pub use sgd::SgdMomentum;

@@ -4,7 +4,7 @@
 
 use candle_core::{DType, Result, Tensor, D};
 use grasptta_geometry::contact::contact_map;
-use grasptta_geometry::query::MeshQuery;
+use grasptta_geometry::query::{MeshQuery, Winding};
 use grasptta_grasp_cvae::losses::{
     hand_centric_per_sample, penetration_per_sample, touch_per_sample, HandCentric, HandObjectDistances, Penetration,
 };
@@ -104,16 +104,37 @@ pub struct DepthTargets {
     inside: Tensor,
 }
 
+/// Each row's hand vertices at the previous [`DepthTargets::carried`] call, in their surface's
+/// frame (metres), with their winding numbers there: the next iterate's inside tests start
+/// from them. Valid only while each row keeps its surface and shift (one TTA run of one object).
+#[derive(Debug, Clone, Default)]
+pub struct WindingCarry {
+    rows: Vec<Vec<([f32; 3], Winding)>>,
+}
+
 impl DepthTargets {
-    /// The targets of hand vertices `hand` [B, V, 3] (metres) against `surfaces`, the object's
-    /// mesh in the same frame (one for every row, or one per row), with row b's object moved
-    /// by `shifts[b]` (metres; none: not moved). `faces` are the hand's triangles: the
-    /// winding-number inside test is carried along their edges.
+    /// [`DepthTargets::carried`] with nothing carried in or out.
     pub fn new(
         surfaces: &[&MeshQuery],
         hand: &Tensor,
         faces: &[[u32; 3]],
         shifts: Option<&[[f32; 3]]>,
+    ) -> Result<Self> {
+        Self::carried(surfaces, hand, faces, shifts, &mut WindingCarry::default())
+    }
+
+    /// The targets of hand vertices `hand` [B, V, 3] (metres) against `surfaces`, the object's
+    /// mesh in the same frame (one for every row, or one per row), with row b's object moved
+    /// by `shifts[b]` (metres; none: not moved). `faces` are the hand's triangles: the
+    /// winding-number inside test is carried along their edges, and first from each vertex's
+    /// position at the previous call (`carry`, which this call updates). The answers are exact
+    /// either way; the carry only makes them cheaper.
+    pub fn carried(
+        surfaces: &[&MeshQuery],
+        hand: &Tensor,
+        faces: &[[u32; 3]],
+        shifts: Option<&[[f32; 3]]>,
+        carry: &mut WindingCarry,
     ) -> Result<Self> {
         let (b, v, _) = hand.dims3()?;
         if surfaces.len() != 1 && surfaces.len() != b {
@@ -129,23 +150,32 @@ impl DepthTargets {
         let rows: Vec<Vec<Vec<f32>>> = hand.detach().to_dtype(DType::F32)?.to_vec3()?;
         // Per vertex its closest surface point and 1 inside; a vertex outside is its own
         // target with 0.
-        let found: Vec<Vec<([f32; 3], f32)>> = rows
+        if carry.rows.len() != b {
+            carry.rows = vec![Vec::new(); b];
+        }
+        let found: Vec<_> = rows
             .par_iter()
+            .zip(&carry.rows)
             .enumerate()
-            .map(|(i, row)| {
+            .map(|(i, (row, previous))| {
                 let s = shifts.map_or([0.0; 3], |s| s[i]);
                 let local: Vec<[f32; 3]> = row.iter().map(|p| [0, 1, 2].map(|k| p[k] - s[k])).collect();
-                surfaces[i % surfaces.len()]
-                    .closest_points_inside(&local, &edges)
+                let (closest, windings) =
+                    surfaces[i % surfaces.len()].closest_points_inside_from(&local, &edges, previous);
+                let targets: Vec<([f32; 3], f32)> = closest
                     .into_iter()
                     .zip(row)
                     .map(|(c, v)| match c {
                         Some(c) => ([0, 1, 2].map(|k| c[k] + s[k]), 1.0),
                         None => ([v[0], v[1], v[2]], 0.0),
                     })
-                    .collect()
+                    .collect();
+                let carried: Vec<([f32; 3], Winding)> = local.into_iter().zip(windings).collect();
+                (targets, carried)
             })
             .collect();
+        let (found, next): (Vec<_>, Vec<_>) = found.into_iter().unzip();
+        carry.rows = next;
         let closest: Vec<f32> = found.iter().flatten().flat_map(|(c, _)| *c).collect();
         let inside: Vec<f32> = found.iter().flatten().map(|&(_, i)| i).collect();
         let dev = hand.device();
@@ -221,6 +251,70 @@ mod tests {
         let mut triangles = o.triangles.clone();
         triangles.extend(i.triangles.iter().map(|t| [t[0] + n, t[2] + n, t[1] + n]));
         Mesh::new([o.vertices, i.vertices].concat(), triangles).unwrap()
+    }
+
+    #[test]
+    fn targets_carried_from_the_previous_iterate_are_the_fresh_ones() {
+        use rand::{Rng, SeedableRng};
+        // A 1.2 mm shell with its bottom cut off (open: winding numbers with open edges), and a
+        // 12 × 12 grid patch of "hand" straddling the wall near the cut, moved up to 0.8 mm at
+        // random per iterate for six iterates, so that vertices cross the wall back and forth.
+        let mut open = shell(0.05, 0.0012);
+        open.triangles
+            .retain(|t| t.iter().all(|&i| open.vertices[i as usize][2] > -0.03));
+        let surface = MeshQuery::new(&open).unwrap();
+        assert_eq!(surface.inside_test(), InsideTest::WindingNumber);
+        let n = 12u32;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let mut points: Vec<[f32; 3]> = (0..n * n)
+            .map(|k| {
+                let (a, b) = ((k % n) as f32 / n as f32, (k / n) as f32 / n as f32);
+                let (theta, phi) = (2.2 + 0.5 * a, 0.4 * b);
+                let r = 0.0494 + rng.random_range(-0.001..0.001);
+                [
+                    r * theta.sin() * phi.cos(),
+                    r * theta.sin() * phi.sin(),
+                    r * theta.cos(),
+                ]
+            })
+            .collect();
+        let faces: Vec<[u32; 3]> = (0..n - 1)
+            .flat_map(|y| {
+                (0..n - 1).flat_map(move |x| {
+                    let i = y * n + x;
+                    [[i, i + 1, i + n], [i + 1, i + n + 1, i + n]]
+                })
+            })
+            .collect();
+        let mut carry = WindingCarry::default();
+        let mut crossed = 0;
+        let mut before: Option<Vec<Vec<f32>>> = None;
+        for _ in 0..6 {
+            let flat: Vec<f32> = points.iter().flatten().copied().collect();
+            let hand = Tensor::from_vec(flat, (1, points.len(), 3), &Device::Cpu).unwrap();
+            let carried = DepthTargets::carried(&[&surface], &hand, &faces, None, &mut carry).unwrap();
+            let fresh = DepthTargets::new(&[&surface], &hand, &faces, None).unwrap();
+            let inside: Vec<Vec<f32>> = carried.inside.to_vec2().unwrap();
+            assert_eq!(inside, fresh.inside.to_vec2::<f32>().unwrap());
+            assert_eq!(
+                carried.closest.to_vec3::<f32>().unwrap(),
+                fresh.closest.to_vec3::<f32>().unwrap()
+            );
+            assert_eq!(carry.rows[0].len(), points.len(), "every vertex carried on");
+            if let Some(b) = &before {
+                crossed += b[0].iter().zip(&inside[0]).filter(|(x, y)| x != y).count();
+            }
+            before = Some(inside);
+            for p in &mut points {
+                // Mostly along the radius, through the wall.
+                let r = p.iter().map(|x| x * x).sum::<f32>().sqrt();
+                let step = rng.random_range(-0.0008..0.0008);
+                for x in p.iter_mut() {
+                    *x += step * *x / r + rng.random_range(-0.0002..0.0002);
+                }
+            }
+        }
+        assert!(crossed > 10, "{crossed} vertices crossed the wall");
     }
 
     #[test]
