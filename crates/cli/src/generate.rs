@@ -595,7 +595,7 @@ pub fn run_object(
     let surfaces: Option<Vec<MeshQuery>> = adapter
         .config()
         .needs_surface()
-        .then(|| frames.frames.iter().map(|f| MeshQuery::new(&f.mesh)).collect())
+        .then(|| frames.frames.par_iter().map(|f| MeshQuery::new(&f.mesh)).collect())
         .transpose()?;
     let surfaces = surfaces.as_deref().map(|s| frames.per_grasp(s));
     let prior_seconds = start.elapsed().as_secs_f64();
