@@ -129,7 +129,7 @@ impl MeshQuery {
     /// carried from point to point; where the carried interval reaches ½, or a segment grazes
     /// an edge, the point gets an estimate of its own. On a closed mesh the numbers are exact
     /// integers (bound 0).
-    pub fn windings_along(&self, points: &[[f32; 3]], pairs: &[(usize, usize)]) -> Option<Vec<(f64, f64)>> {
+    pub fn windings_along(&self, points: &[[f32; 3]], pairs: &[(usize, usize)]) -> Option<Vec<Winding>> {
         self.windings_along_from(points, pairs, &[])
     }
 
@@ -158,7 +158,7 @@ impl MeshQuery {
             next[a].push(b);
             next[b].push(a);
         }
-        let mut winding: Vec<Option<(f64, f64)>> = vec![None; points.len()];
+        let mut winding: Vec<Option<Winding>> = vec![None; points.len()];
         let mut queue = std::collections::VecDeque::new();
         if previous.len() == points.len() {
             for (i, &(from, at)) in previous.iter().enumerate() {
@@ -169,7 +169,7 @@ impl MeshQuery {
             }
         }
         // Breadth first from what is known; a point no known one reaches gets its own estimate.
-        let spread = |winding: &mut [Option<(f64, f64)>], queue: &mut std::collections::VecDeque<usize>| {
+        let spread = |winding: &mut [Option<Winding>], queue: &mut std::collections::VecDeque<usize>| {
             while let Some(i) = queue.pop_front() {
                 let at = winding[i].expect("set before queued");
                 for &j in &next[i] {
@@ -196,7 +196,7 @@ impl MeshQuery {
     /// The winding number at `to` carried from (value, bound) at `from`, its interval clear of
     /// ½: `None` when the crossings cannot be counted, or the open edges' drift along the
     /// segment could carry the interval to ½.
-    fn winding_carried(&self, from: [f32; 3], at_from: (f64, f64), to: [f32; 3]) -> Option<(f64, f64)> {
+    fn winding_carried(&self, from: [f32; 3], at_from: Winding, to: [f32; 3]) -> Option<Winding> {
         self.winding.as_ref()?;
         let w = at_from.0 - self.segment_crossings(from, to)? as f64;
         let budget = (w - 0.5).abs() - at_from.1 - 1e-9;
@@ -209,7 +209,7 @@ impl MeshQuery {
 
     /// The winding number around `p` and a bound on its error ([`winding::WindingTree::estimate`]),
     /// when the winding number is the inside test.
-    pub fn winding_estimate(&self, p: [f32; 3]) -> Option<(f64, f64)> {
+    pub fn winding_estimate(&self, p: [f32; 3]) -> Option<Winding> {
         self.winding.as_ref().map(|t| t.estimate(p))
     }
 
@@ -220,7 +220,7 @@ impl MeshQuery {
     /// the interval that leaves cannot settle ½, or the crossings cannot be counted, or the
     /// test is the pseudo-normal one, `to` is tested on its own. On a closed mesh with an exact
     /// integer at `from` this is exact and costs one segment query.
-    pub fn inside_near(&self, from: [f32; 3], at_from: (f64, f64), to: [f32; 3]) -> bool {
+    pub fn inside_near(&self, from: [f32; 3], at_from: Winding, to: [f32; 3]) -> bool {
         match self.winding_carried(from, at_from, to) {
             Some((w, _)) => w >= 0.5,
             None => self.is_inside(to),

@@ -267,25 +267,15 @@ impl WindingTree {
     fn refined(&self, p: [f32; 3], accept: impl Fn(f64, f64) -> bool) -> (f64, f64) {
         let p = p.map(f64::from);
         let four_pi = 4.0 * std::f64::consts::PI;
-        // The expansion of node `id` seen from p: its solid angle (steradians) and error bound
-        // (winding-number units; infinite when p is too near).
-        let term = |id: usize| {
-            let (angle, error) = self.nodes[id].expansion(p);
-            OpenCluster { error, id, angle }
-        };
         // The first pass: Σ exact leaf sums (steradians) and the cut of accepted clusters.
         let mut exact = 0.0;
         let mut cut = Vec::new();
-        let mut stack = if self.nodes.is_empty() { vec![] } else { vec![0] };
-        while let Some(id) = stack.pop() {
-            let d = term(id);
-            if d.error <= FIRST_PASS_TOLERANCE {
-                cut.push(d);
-                continue;
-            }
-            match &self.nodes[id].content {
-                Content::Leaf(range) => exact += self.exact_sum(range.clone(), p),
-                Content::Split(a, b) => stack.extend([*a, *b]),
+        if !self.nodes.is_empty() {
+            let root = self.term(0, p);
+            if root.error <= FIRST_PASS_TOLERANCE {
+                cut.push(root);
+            } else {
+                self.open(0, p, FIRST_PASS_TOLERANCE, &mut exact, &mut cut);
             }
         }
         let sums = |open: &[OpenCluster]| {
@@ -298,6 +288,7 @@ impl WindingTree {
         }
         // Best first. Every open bound is finite here (the first pass opened the others).
         let mut open = std::collections::BinaryHeap::from(cut);
+        let mut children = Vec::new();
         loop {
             let worst = match open.pop() {
                 Some(worst) => worst,
@@ -305,30 +296,45 @@ impl WindingTree {
             };
             approximated -= worst.angle;
             bound -= worst.error;
-            // Open it, and at once any child that p is too near for its expansion.
-            stack.push(worst.id);
-            while let Some(id) = stack.pop() {
-                match &self.nodes[id].content {
-                    Content::Leaf(range) => exact += self.exact_sum(range.clone(), p),
-                    Content::Split(a, b) => {
-                        for d in [*a, *b].map(term) {
-                            if d.error.is_finite() {
-                                approximated += d.angle;
-                                bound += d.error;
-                                open.push(d);
-                            } else {
-                                stack.push(d.id);
-                            }
-                        }
-                    }
-                }
+            self.open(worst.id, p, f64::MAX, &mut exact, &mut children);
+            for c in children.drain(..) {
+                approximated += c.angle;
+                bound += c.error;
+                open.push(c);
             }
             if accept((exact + approximated) / four_pi, bound) {
                 // The running sums carry rounding from what was taken out: recount first.
-                let slice = open.as_slice();
-                (approximated, bound) = sums(slice);
+                (approximated, bound) = sums(open.as_slice());
                 if accept((exact + approximated) / four_pi, bound) {
                     return ((exact + approximated) / four_pi, bound);
+                }
+            }
+        }
+    }
+
+    /// The expansion of node `id` seen from `p`: its solid angle (steradians) and error bound
+    /// (winding-number units; infinite when `p` is too near).
+    fn term(&self, id: usize, p: [f64; 3]) -> OpenCluster {
+        let (angle, error) = self.nodes[id].expansion(p);
+        OpenCluster { error, id, angle }
+    }
+
+    /// Opens node `id` seen from `p`: a leaf's triangles are summed into `exact` (steradians); a
+    /// split's children whose bound is at most `tolerance` go to `out`, the others are opened
+    /// in turn.
+    fn open(&self, id: usize, p: [f64; 3], tolerance: f64, exact: &mut f64, out: &mut Vec<OpenCluster>) {
+        let mut stack = vec![id];
+        while let Some(id) = stack.pop() {
+            match &self.nodes[id].content {
+                Content::Leaf(range) => *exact += self.exact_sum(range.clone(), p),
+                Content::Split(a, b) => {
+                    for c in [*a, *b].map(|c| self.term(c, p)) {
+                        if c.error <= tolerance {
+                            out.push(c);
+                        } else {
+                            stack.push(c.id);
+                        }
+                    }
                 }
             }
         }

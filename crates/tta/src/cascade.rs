@@ -597,8 +597,10 @@ impl<'a> Adapter<'a> {
         };
         let mut best = BestIterates::new(k);
         let mut losses = Vec::with_capacity(c.iterations + 1);
-        let mut targets = Targets::new(&branch, c.target);
-        let mut carry = WindingCarry::default();
+        let mut state = RunState {
+            targets: Targets::new(&branch, c.target),
+            carry: WindingCarry::default(),
+        };
         for i in 0..=c.iterations {
             let vector = self.nets.cvae.decode(&z, &f_o)?;
             let params = self.nets.cvae.hand_params(&vector)?;
@@ -606,7 +608,7 @@ impl<'a> Adapter<'a> {
                 &batch,
                 surfaces.as_deref(),
                 Some(&shifts),
-                (&mut targets, &mut carry),
+                &mut state,
                 &self.hands(&params)?,
                 i,
             )?;
@@ -658,18 +660,13 @@ impl<'a> Adapter<'a> {
         let mut opt = SgdMomentum::new(vec![var.clone()], c.lr, c.momentum).with_max_grad_norm(c.max_grad_norm);
         let mut best = BestIterates::new(k);
         let mut losses = Vec::with_capacity(c.iterations + 1);
-        let mut targets = Targets::new(&branch, c.target);
-        let mut carry = WindingCarry::default();
+        let mut state = RunState {
+            targets: Targets::new(&branch, c.target),
+            carry: WindingCarry::default(),
+        };
         for i in 0..=c.iterations {
             let params = params_of(var.as_tensor())?;
-            let loss = self.loss(
-                objects,
-                surfaces,
-                None,
-                (&mut targets, &mut carry),
-                &self.hands(&params)?,
-                i,
-            )?;
+            let loss = self.loss(objects, surfaces, None, &mut state, &self.hands(&params)?, i)?;
             let vector = params.to_reference_vector().map_err(candle_core::Error::wrap)?;
             best.offer(i, &loss.per_sample, &vector)?;
             losses.push(Terms::of(&loss)?);
@@ -692,22 +689,26 @@ impl<'a> Adapter<'a> {
 
     /// L_TTA of `hand` [B, V, 3] against `objects` (same batch, row b moved by `shifts[b]` from
     /// where its surface lies; one surface for all rows or one per row), aiming at the map
-    /// `targets` gives for these hands; L_depth's inside tests carried from the run's previous
-    /// iterate (`carry`). A loss that is not finite stops the run.
+    /// the run's `state` gives for these hands, L_depth's inside tests carried from its previous
+    /// iterate. A loss that is not finite stops the run.
     fn loss(
         &self,
         objects: &ObjectPoints,
         surfaces: Option<&[&MeshQuery]>,
         shifts: Option<&[[f32; 3]]>,
-        (targets, carry): (&mut Targets, &mut WindingCarry),
+        state: &mut RunState,
         hand: &Tensor,
         iteration: usize,
     ) -> Result<TtaLoss> {
-        let target = targets.of(self.nets.contactnet, hand)?;
+        let target = state.targets.of(self.nets.contactnet, hand)?;
         let depth = match surfaces {
-            Some(s) if self.config.needs_surface() => {
-                Some(DepthTargets::carried(s, hand, self.nets.layer.faces(), shifts, carry)?)
-            }
+            Some(s) if self.config.needs_surface() => Some(DepthTargets::carried(
+                s,
+                hand,
+                self.nets.layer.faces(),
+                shifts,
+                &mut state.carry,
+            )?),
             _ => None,
         };
         let loss = tta_loss(
@@ -737,6 +738,13 @@ impl<'a> Adapter<'a> {
         }
         Ok(())
     }
+}
+
+/// What one object's iterations carry from step to step: the maps L_refine aims at and
+/// L_depth's inside tests.
+struct RunState<'a> {
+    targets: Targets<'a>,
+    carry: WindingCarry,
 }
 
 /// The maps L_refine aims at over one object's iterations: ContactNet's, normalised per
