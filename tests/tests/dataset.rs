@@ -11,7 +11,7 @@ use rand::{Rng, SeedableRng};
 
 fn hand() -> ManoModel {
     grasptta_mano::format::load(
-        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/hands/procedural_right.safetensors"),
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../crates/mano/data/procedural_right.safetensors"),
     )
     .unwrap()
 }
@@ -82,10 +82,11 @@ fn a_moved_grasp_keeps_parameters_that_give_its_hand() {
 #[test]
 fn the_hand_reference_is_the_sha256_of_the_bundled_file() {
     // The committed file is the model's canonical bytes, so a set made with the default hand
-    // names it by the digest `sha256sum data/hands/procedural_right.safetensors` prints.
+    // names it by the digest `sha256sum crates/mano/data/procedural_right.safetensors` prints.
     use sha2::Digest;
-    let bytes = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/hands/procedural_right.safetensors"))
-        .unwrap();
+    let bytes =
+        std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("../crates/mano/data/procedural_right.safetensors"))
+            .unwrap();
     let r = HandRef::of(&grasptta_mano::format::from_bytes(&bytes).unwrap()).unwrap();
     let digest: String = sha2::Sha256::digest(&bytes)
         .iter()

@@ -9,7 +9,7 @@ fn committed_default_hand_is_the_builders_output() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("..")
         .join(procedural::DEFAULT_HAND_PATH);
-    let committed = format::load(&path).expect("data/hands/procedural_right.safetensors is readable");
+    let committed = format::load(&path).expect("the committed default hand is readable");
     let built = procedural::build();
     // Compared as models (every array, region and metadata entry), exactly: the builder is
     // deterministic; a change to it must come with `grasptta hand build` and a new file.

@@ -1,4 +1,4 @@
-//! The shipped default weights (`data/weights/`, made by `grasptta train … --preset default`,
+//! The shipped default weights (`crates/grasptta/weights/`, made by `grasptta train … --preset default`,
 //! docs/training.md): on held-out objects — the test split of the bundled set, never trained on —
 //! GraspCVAE grasps decoded from the prior touch their objects more often than those of the
 //! same network untrained and penetrate them less deep than the weights before the prior depth
@@ -66,12 +66,13 @@ fn prior_grasps(
 #[test]
 fn prior_grasps_of_the_default_cvae_touch_held_out_objects() {
     let model =
-        format::from_bytes(&std::fs::read(root().join("data/hands/procedural_right.safetensors")).unwrap()).unwrap();
+        format::from_bytes(&std::fs::read(root().join("crates/mano/data/procedural_right.safetensors")).unwrap())
+            .unwrap();
     let layer = ManoLayer::new(&model, LayerOptions::reference(), DType::F32, &Device::Cpu).unwrap();
     let set = GraspSet::open(&root().join("data/grasps")).unwrap();
     let objects = held_out(&set);
     assert!(objects.len() >= 3, "{} held-out objects", objects.len());
-    let ckpt = Checkpoint::read(&root().join("data/weights/cvae.safetensors")).unwrap();
+    let ckpt = Checkpoint::read(&root().join("crates/grasptta/weights/cvae.safetensors")).unwrap();
     let (trained, _) = GraspCvae::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
     let frame = ObjectFrame::of_checkpoint(&ckpt).unwrap();
     let n = 1024;
@@ -102,7 +103,7 @@ fn prior_grasps_of_the_default_cvae_touch_held_out_objects() {
 fn the_default_contactnet_explains_held_out_contact_maps_better_than_a_constant() {
     let set = GraspSet::open(&root().join("data/grasps")).unwrap();
     let grasps = set.read_split(Split::Test).unwrap();
-    let ckpt = Checkpoint::read(&root().join("data/weights/contactnet.safetensors")).unwrap();
+    let ckpt = Checkpoint::read(&root().join("crates/grasptta/weights/contactnet.safetensors")).unwrap();
     let (net, _) = ContactNet::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
     let n = 1024;
     let b = grasps.len();
@@ -143,7 +144,7 @@ fn the_default_contactnet_explains_held_out_contact_maps_better_than_a_constant(
     // `grasptta score` (the training crate's evaluation pass, batched differently) must report
     // the same four numbers.
     let score = grasptta_train::score(
-        &root().join("data/weights/contactnet.safetensors"),
+        &root().join("crates/grasptta/weights/contactnet.safetensors"),
         &[root().join("data/grasps")],
         Split::Test,
         &format::load_hand(None).unwrap(),

@@ -173,7 +173,7 @@ fn targets(scale: u64) -> Vec<Target> {
         Target {
             name: "hand file",
             file: "hand.safetensors",
-            seeds: vec![read("data/hands/procedural_right.safetensors")],
+            seeds: vec![read("crates/mano/data/procedural_right.safetensors")],
             inputs: 10 * scale,
             run: |p| refusal(grasptta_mano::format::load(p)),
         },

@@ -20,7 +20,10 @@ fn root() -> PathBuf {
 
 #[test]
 fn each_posterior_code_gives_back_its_own_grasp_and_the_weights_file_keeps_them() {
-    let (weights, data) = (root().join("data/weights/cvae.safetensors"), root().join("data/grasps"));
+    let (weights, data) = (
+        root().join("crates/grasptta/weights/cvae.safetensors"),
+        root().join("data/grasps"),
+    );
     let (model, dev, n) = (format::load_hand(None).unwrap(), Device::Cpu, 1024);
     // Batches of 2 for the split's 3 grasps: a full batch and a part one.
     let codes =

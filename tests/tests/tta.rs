@@ -477,7 +477,7 @@ fn the_gradient_limit_reaches_the_decoder_steps() {
 #[test]
 fn offline_tta_lowers_its_loss_on_a_real_object_with_the_bundled_weights() {
     let dev = Device::Cpu;
-    let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data/weights");
+    let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../crates/grasptta/weights");
     let (cvae, cvae_vars) =
         GraspCvae::from_checkpoint(&Checkpoint::read(&weights.join("cvae.safetensors")).unwrap(), &dev).unwrap();
     let (contactnet, _) = ContactNet::from_checkpoint(

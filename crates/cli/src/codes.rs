@@ -9,7 +9,7 @@ use clap::Args;
 /// Options of `codes`.
 #[derive(Args)]
 pub struct CodesArgs {
-    /// GraspCVAE weights (`weights.safetensors` of a run, or `data/weights/cvae.safetensors`).
+    /// GraspCVAE weights (`weights.safetensors` of a run, or `crates/grasptta/weights/cvae.safetensors`).
     weights: PathBuf,
     /// Grasp set folders the weights were trained on; the split is taken from each.
     #[arg(long, required = true)]

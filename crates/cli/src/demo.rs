@@ -6,11 +6,11 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use grasptta::{read_object, run_object, Frames, Mode, Pipeline, RunReport, RunSettings, TtaConfig};
 use grasptta_geometry::io::{write_atomic, write_mesh};
 use grasptta_mano::format;
-use grasptta_tta::{Mode, TtaConfig};
 
-use crate::generate::{print_object, read_object, run_object, Frames, Pipeline, RunReport, RunSettings};
+use crate::generate::print_object;
 use crate::hand::{hand_info, pose_mesh, print_info, render_hand, PoseArg};
 
 /// Options of `grasptta demo`.
@@ -52,7 +52,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     );
 
     let mode = Mode::Offline;
-    let pipeline = Pipeline::load(None, None, None, mode, None)?;
+    let pipeline = Pipeline::bundled(mode)?;
     let mut adapter = pipeline.adapter(TtaConfig::measured(mode))?;
     let settings = RunSettings {
         grasps: args.grasps,

@@ -6,12 +6,13 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device};
 use clap::Args;
+use grasptta::{GraspReport, Report, RunReport};
 use grasptta_geometry::io::{read_mesh, write_atomic};
 use grasptta_geometry::{units::check_metres, Mesh};
 use grasptta_mano::params::ParamsFile;
 use grasptta_mano::{ManoLayer, ManoModel};
 use grasptta_metrics::report::{self, ScatterSet};
-use grasptta_metrics::summary::{summarize, Summary};
+use grasptta_metrics::summary::Summary;
 use grasptta_metrics::{GraspMetrics, MetricsConfig, ObjectContext};
 use rayon::prelude::*;
 
@@ -97,86 +98,6 @@ pub struct ReportArgs {
     outputs: ReportOutputs,
 }
 
-/// One grasp of `evaluate --json` (and of `generate`'s grasps.json).
-#[derive(serde::Serialize, serde::Deserialize, Clone)]
-pub struct GraspReport {
-    /// The grasp's file (or name).
-    pub file: String,
-    /// Its metrics.
-    #[serde(flatten)]
-    pub metrics: GraspMetrics,
-    /// The 21 joints, m, of a grasp with the hand model's topology (for the diversity).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub joints: Option<Vec<[f32; 3]>>,
-    /// The grasp's MANO parameters in the reference's 61-D layout, the object mesh's frame
-    /// (`generate`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub mano_params: Option<Vec<f32>>,
-    /// Whether the released script's keep-filter keeps it (`generate --tta released`); the
-    /// summary counts only kept grasps when this is present.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub kept: Option<bool>,
-}
-
-/// The JSON of `evaluate --json`; `generate` writes the same with its TTA record.
-#[derive(serde::Serialize, serde::Deserialize)]
-pub struct Report {
-    /// The object mesh.
-    pub object: String,
-    /// The parameters the metrics were computed with.
-    #[serde(default)]
-    pub config: MetricsConfig,
-    /// Every grasp.
-    pub grasps: Vec<GraspReport>,
-    /// Means, standard deviations and the diversity of the (kept) grasps.
-    pub summary: Option<Summary>,
-    /// `generate`: the adaptation settings, time, losses and the grasps before it.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub tta: Option<crate::generate::TtaRecord>,
-}
-
-impl Report {
-    /// The report of `grasps` of `object`, with their summary.
-    pub fn new(object: String, config: MetricsConfig, grasps: Vec<GraspReport>) -> Self {
-        let summary = Self::summary_of(&grasps);
-        Report {
-            object,
-            config,
-            grasps,
-            summary,
-            tta: None,
-        }
-    }
-
-    /// The summary of the grasps that are kept (all of them when none carries a flag).
-    pub fn summary_of(grasps: &[GraspReport]) -> Option<Summary> {
-        let kept: Vec<&GraspReport> = grasps.iter().filter(|g| g.kept != Some(false)).collect();
-        let joints: Vec<Vec<[f32; 3]>> = kept.iter().filter_map(|g| g.joints.clone()).collect();
-        summarize(&kept.iter().map(|g| g.metrics.clone()).collect::<Vec<_>>(), &joints)
-    }
-
-    /// The metrics of the kept grasps.
-    pub fn kept_metrics(&self) -> Vec<GraspMetrics> {
-        self.grasps
-            .iter()
-            .filter(|g| g.kept != Some(false))
-            .map(|g| g.metrics.clone())
-            .collect()
-    }
-
-    /// The same report with `generate`'s record.
-    pub fn with_tta(mut self, tta: crate::generate::TtaRecord) -> Self {
-        self.tta = Some(tta);
-        self
-    }
-
-    fn read(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read '{}'", path.display()))?;
-        serde_json::from_str(&text)
-            .with_context(|| format!("'{}' is not the JSON of `grasptta evaluate --json`", path.display()))
-    }
-}
-
 /// Runs `grasptta merge`: the parts must share the object and the configuration.
 pub fn run_merge(args: MergeArgs) -> Result<()> {
     if args.results.iter().all(|p| p.join("manifest.json").is_file()) {
@@ -217,7 +138,7 @@ pub fn run_merge(args: MergeArgs) -> Result<()> {
 
 /// `generate --shard` parts (their all.json) joined, objects in name order; `None` when the
 /// results are not `generate` runs.
-fn merge_generate_runs(parts: &[PathBuf]) -> Result<Option<crate::generate::RunReport>> {
+fn merge_generate_runs(parts: &[PathBuf]) -> Result<Option<RunReport>> {
     let mut objects = Vec::new();
     let mut failed = Vec::new();
     for (i, path) in parts.iter().enumerate() {
@@ -233,7 +154,7 @@ fn merge_generate_runs(parts: &[PathBuf]) -> Result<Option<crate::generate::RunR
                 path.display()
             );
         }
-        let run: crate::generate::RunReport = serde_json::from_value(value)
+        let run: RunReport = serde_json::from_value(value)
             .with_context(|| format!("'{}' is not the all.json of `grasptta generate`", path.display()))?;
         objects.extend(run.objects);
         failed.extend(run.failed);
@@ -242,7 +163,7 @@ fn merge_generate_runs(parts: &[PathBuf]) -> Result<Option<crate::generate::RunR
     if objects.windows(2).any(|w| w[0].object == w[1].object) {
         bail!("the parts share an object: merge the parts of one `generate --shard` run, each once");
     }
-    Ok(Some(crate::generate::RunReport::new(objects, failed)))
+    Ok(Some(RunReport::new(objects, failed)))
 }
 
 /// The metric parameters of `--config` (a file or inline JSON) and `--gravity`.

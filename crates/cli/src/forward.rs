@@ -198,7 +198,7 @@ mod tests {
     /// An .npy (version 1) with header dict `dict` and `data`, padded as numpy pads it.
     fn npy(dict: &str, data: &[u8]) -> Vec<u8> {
         let mut header = dict.to_string();
-        while !(10 + header.len() + 1).is_multiple_of(64) {
+        while (10 + header.len() + 1) % 64 != 0 {
             header.push(' ');
         }
         header.push('\n');

@@ -22,7 +22,6 @@ mod hand;
 mod score;
 mod synth;
 mod train;
-mod weights;
 
 use clap::{Parser, Subcommand};
 

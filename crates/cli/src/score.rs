@@ -9,7 +9,7 @@ use clap::Args;
 /// Options of `score`.
 #[derive(Args)]
 pub struct ScoreArgs {
-    /// Weights of either network (`weights.safetensors` of a run, or `data/weights/*.safetensors`);
+    /// Weights of either network (`weights.safetensors` of a run, or `crates/grasptta/weights/*.safetensors`);
     /// the network and its object frame are read from them.
     weights: PathBuf,
     /// Grasp set folders; the split is taken from each.

@@ -6,9 +6,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use grasptta_dataset::objects::{generate, split, Family, Split, FAMILIES};
-use grasptta_dataset::shards::{Grasp, HandRef, SetWriter};
+use grasptta_dataset::shards::{HandRef, SetWriter};
 use grasptta_dataset::synth::{synthesize, SynthConfig, SynthGrasp};
-use grasptta_geometry::contact::point_contact_map;
 use grasptta_geometry::io::{read_mesh, write_atomic, write_mesh};
 use grasptta_geometry::render::{grasp_views, tile, Image, View};
 use grasptta_geometry::{sampling, units::check_metres, Mesh};
@@ -184,16 +183,7 @@ fn run_into(args: SynthArgs) -> Result<()> {
                     sheet.push((job.mesh.clone(), g.hand.clone()));
                 }
                 kept_total += 1;
-                writer.add_grasp(Grasp {
-                    object_id: id,
-                    contact_map: point_contact_map(&points, &g.hand.vertices),
-                    object_points: points.clone(),
-                    object_normals: Vec::new(),
-                    object_scale: scale,
-                    mano_params: g.mano_params,
-                    hand_vertices: g.hand.vertices,
-                    metrics: g.metrics,
-                })?;
+                writer.add_grasp(g.into_record(id, &points, scale))?;
             }
             bar.inc(1);
             bar.set_message(format!(

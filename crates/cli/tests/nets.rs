@@ -279,7 +279,7 @@ fn a_run_started_from_weights_begins_where_they_ended_and_records_its_frame() {
 
 #[test]
 fn prior_codes_come_from_weights_that_carry_them_and_need_the_prior_terms() {
-    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/weights/cvae.safetensors");
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../grasptta/weights/cvae.safetensors");
     let shipped = shipped.to_str().unwrap();
     let first = tmp("prior_codes_first");
     ok(&train(&first, &["--epochs", "1"]));

@@ -6,6 +6,8 @@
 //! The fused features repeat a global feature over all points, so its share of the next dense
 //! map is the same for every point (rank one): it is computed once per object, which is exact.
 
+#![warn(missing_docs)]
+
 use std::collections::HashMap;
 
 use candle_core::{Device, Result, Tensor};

@@ -137,7 +137,7 @@ pub fn convert(
         progress(i, files.len());
         let Some(frame) = read_meta(file)? else { continue };
         annotated += 1;
-        if !(annotated - 1).is_multiple_of(options.every.max(1)) {
+        if (annotated - 1) % options.every.max(1) != 0 {
             continue;
         }
         if !objects.contains_key(&frame.obj_name) {

@@ -793,7 +793,7 @@ mod tests {
                 },
                 simulation_displacement_cm: r(1.1),
                 simulation_disputed: false,
-                contact: seed.is_multiple_of(2),
+                contact: seed % 2 == 0,
                 object_contact_pct: r(12.5),
                 hand_contact_pct: r(3.25),
                 fingers_in_contact: Some(2),

@@ -158,6 +158,24 @@ pub struct SynthGrasp {
     pub grasp_type: String,
 }
 
+impl SynthGrasp {
+    /// The grasp as a record of a grasp set: the object (`object_id` in the set's manifest)
+    /// seen as `points` (metres, its frame) of bounding-box diagonal `scale`, with the pseudo
+    /// contact map of those points to the hand.
+    pub fn into_record(self, object_id: u32, points: &[[f32; 3]], scale: f32) -> crate::shards::Grasp {
+        crate::shards::Grasp {
+            object_id,
+            contact_map: grasptta_geometry::contact::point_contact_map(points, &self.hand.vertices),
+            object_points: points.to_vec(),
+            object_normals: Vec::new(),
+            object_scale: scale,
+            mano_params: self.mano_params,
+            hand_vertices: self.hand.vertices,
+            metrics: self.metrics,
+        }
+    }
+}
+
 /// What one object gave.
 #[derive(Debug, Clone)]
 pub struct SynthResult {

@@ -8,6 +8,8 @@
 //! [`model`] holds the network, [`losses`] every training loss of SPEC "Contact quantities"
 //! and "Training" (also what the test-time adaptation minimises).
 
+#![warn(missing_docs)]
+
 pub mod losses;
 pub mod model;
 pub mod train;

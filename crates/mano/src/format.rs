@@ -141,9 +141,9 @@ pub fn save(model: &ManoModel, path: &Path) -> Result<(), ManoError> {
     grasptta_geometry::io::write_atomic(path, &bytes).map_err(|e| ManoError::Io(e.to_string()))
 }
 
-/// The bundled default hand (`data/hands/procedural_right.safetensors`, CC0), compiled in so
+/// The bundled default hand (`data/procedural_right.safetensors` of this crate, CC0), compiled in so
 /// that every command works without a hand file.
-const BUNDLED_HAND: &[u8] = include_bytes!("../../../data/hands/procedural_right.safetensors");
+const BUNDLED_HAND: &[u8] = include_bytes!("../data/procedural_right.safetensors");
 
 /// The hand model at `path`, or the bundled procedural hand when `path` is `None`.
 pub fn load_hand(path: Option<&Path>) -> Result<ManoModel, ManoError> {

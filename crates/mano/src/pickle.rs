@@ -506,7 +506,7 @@ pub fn parse(data: &[u8]) -> Result<Value, ManoError> {
 }
 
 fn pairs(items: Vec<Value>) -> Result<Vec<(Value, Value)>, ManoError> {
-    if !items.len().is_multiple_of(2) {
+    if items.len() % 2 != 0 {
         return Err(err("odd number of items for a dict"));
     }
     let mut it = items.into_iter();

@@ -1,7 +1,7 @@
 """Writes the hands of a grasp set (`grasptta synth` output) as OBJ meshes beside their objects,
 for `side_by_side.sh`: OUT/<object name>/grasp_NNN.obj, in the frame of SET/objects/<name>.obj.
 
-    python3 crates/metrics/benches/export_set_hands.py SET OUT [HAND=data/hands/procedural_right.safetensors]
+    python3 crates/metrics/benches/export_set_hands.py SET OUT [HAND=crates/mano/data/procedural_right.safetensors]
 """
 
 import glob
@@ -30,7 +30,7 @@ def read_safetensors(path):
 
 def main():
     set_dir, out = sys.argv[1], sys.argv[2]
-    hand = sys.argv[3] if len(sys.argv) > 3 else "data/hands/procedural_right.safetensors"
+    hand = sys.argv[3] if len(sys.argv) > 3 else "crates/mano/data/procedural_right.safetensors"
     faces = read_safetensors(hand)["f"]
     manifest = json.load(open(os.path.join(set_dir, "manifest.json")))
     names = [os.path.splitext(os.path.basename(o["path"]))[0] for o in manifest["objects"]]

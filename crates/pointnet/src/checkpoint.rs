@@ -7,6 +7,9 @@ use std::path::{Path, PathBuf};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarMap;
 
+/// Prefix of the optimiser tensors in a training checkpoint (not network weights).
+pub const OPTIMIZER_PREFIX: &str = "adam.";
+
 /// Errors reading or applying a checkpoint.
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
@@ -113,7 +116,7 @@ impl Checkpoint {
         };
         let mut tensors = HashMap::new();
         for (name, t) in raw {
-            if name.ends_with("num_batches_tracked") || name.starts_with(crate::training::OPTIMIZER_PREFIX) {
+            if name.ends_with("num_batches_tracked") || name.starts_with(OPTIMIZER_PREFIX) {
                 continue;
             }
             let t = t.to_dtype(DType::F32)?.to_device(&Device::Cpu)?;

@@ -8,6 +8,8 @@
 //! [`PointNetEncoder`] with its [`PointNetConfig`], [`PointFeatures`],
 //! [`layers::Dense`], [`layers::BatchNorm`], [`checkpoint::Checkpoint`].
 
+#![warn(missing_docs)]
+
 pub mod checkpoint;
 pub mod encoder;
 pub mod fused;

@@ -7,7 +7,7 @@ use std::path::Path;
 use candle_core::{DType, Device, Result, Tensor, Var};
 use candle_nn::VarMap;
 
-use crate::checkpoint::CheckpointError;
+use crate::checkpoint::{CheckpointError, OPTIMIZER_PREFIX};
 
 /// A batch of ground-truth grasps (metres, each grasp in its object's frame).
 #[derive(Debug, Clone)]
@@ -138,8 +138,8 @@ impl Adam {
             .zip(self.m.iter().zip(&self.v))
             .flat_map(|((name, _), (m, v))| {
                 [
-                    (format!("adam.m.{name}"), m.clone()),
-                    (format!("adam.v.{name}"), v.clone()),
+                    (format!("{OPTIMIZER_PREFIX}m.{name}"), m.clone()),
+                    (format!("{OPTIMIZER_PREFIX}v.{name}"), v.clone()),
                 ]
             })
             .collect()
@@ -183,9 +183,6 @@ pub fn seeded_init(varmap: &VarMap, seed: u64) -> Result<()> {
 pub fn is_buffer(name: &str) -> bool {
     name.ends_with("running_mean") || name.ends_with("running_var") || name.ends_with("vertex_template")
 }
-
-/// Prefix of the optimiser tensors in a training checkpoint (not network weights).
-pub const OPTIMIZER_PREFIX: &str = "adam.";
 
 /// Writes a training checkpoint to `path` atomically: the network's variables, Adam's moments
 /// and `state` (JSON, e.g. the epoch and the options) in the safetensors metadata, as one file
@@ -246,8 +243,8 @@ pub fn load_training_checkpoint(
             let t = moments.get(&k).ok_or_else(|| bad(format!("no optimiser moment {k}")))?;
             Ok(t.to_dtype(var.dtype())?.to_device(var.device())?)
         };
-        adam.m[i] = get(format!("adam.m.{name}"))?;
-        adam.v[i] = get(format!("adam.v.{name}"))?;
+        adam.m[i] = get(format!("{OPTIMIZER_PREFIX}m.{name}"))?;
+        adam.v[i] = get(format!("{OPTIMIZER_PREFIX}v.{name}"))?;
     }
     adam.step = meta.get("adam_step").and_then(|s| s.parse().ok()).unwrap_or(0);
     Ok(state)

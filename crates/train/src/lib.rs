@@ -6,6 +6,8 @@
 //! The losses themselves live with their networks (`grasptta_grasp_cvae::train::CvaeTrainer`,
 //! `grasptta_contactnet::contact_loss`).
 
+#![warn(missing_docs)]
+
 pub mod preset;
 
 use std::path::{Path, PathBuf};

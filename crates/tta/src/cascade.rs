@@ -87,6 +87,14 @@ impl KeepFilter {
             require_contact: true,
         }
     }
+
+    /// Whether a grasp of penetration volume `volume_cm3` (the surface grid's) and simulation
+    /// displacement `displacement_cm`, touching the object or not, is kept.
+    pub fn keeps(&self, volume_cm3: f64, displacement_cm: f64, contact: bool) -> bool {
+        volume_cm3 < self.max_volume_cm3
+            && displacement_cm < self.max_displacement_cm
+            && (contact || !self.require_contact)
+    }
 }
 
 /// Everything that decides a TTA run; recorded in every output.

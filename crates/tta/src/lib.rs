@@ -5,6 +5,8 @@
 //! Main types: [`Adapter`] (one sequence of objects in any [`Mode`]), [`TtaConfig`] with its
 //! [`TtaWeights`], and [`SgdMomentum`] (PyTorch's momentum SGD, which candle lacks).
 
+#![warn(missing_docs)]
+
 pub mod cascade;
 pub mod loss;
 pub mod sgd;

@@ -2,6 +2,18 @@
 
 use super::vec3::*;
 
+/// Angle (radians) of vertex k on a finger ring: 162°, 126°, …, 18° across the back (left to
+/// right), then −18°, …, −162° across the palm; cos along the finger's side axis (+z), sin
+/// along its dorsal axis.
+pub(crate) fn finger_angle(k: usize) -> f64 {
+    let deg = if k < 5 {
+        162.0 - 36.0 * k as f64
+    } else {
+        -18.0 - 36.0 * (k - 5) as f64
+    };
+    deg.to_radians()
+}
+
 /// Digit order inside the builder: index, middle, ring, little, thumb.
 pub(crate) const THUMB: usize = 4;
 /// MANO joint ids (first, second, third joint) of each digit in builder order.
@@ -288,7 +300,7 @@ impl Digit {
     /// Point `k` of a finger's base (knuckle) ring: wider dorsally–palmarly than the finger,
     /// since the palm is thicker than the fingers at the knuckles.
     pub(crate) fn base_ring_point(&self, k: usize, shape: &HandShape) -> V3 {
-        let a = super::surface::finger_angle(k);
+        let a = finger_angle(k);
         let r = self.radius.0;
         let ry = 1.3 * r * shape.palm_thickness;
         add(

@@ -16,7 +16,7 @@
 //!   around ten grasp types of Feix et al.'s taxonomy), whitened: row i = √λ_i · e_i.
 //! - Regions and finger sets mean what they mean on MANO (see `rig::regions`).
 //!
-//! [`build`] is deterministic; `data/hands/procedural_right.safetensors` is its output.
+//! [`build`] is deterministic; `crates/mano/data/procedural_right.safetensors` is its output.
 
 mod anatomy;
 pub mod poses;
@@ -35,7 +35,7 @@ pub const POSTURE_SEED: u64 = 2021;
 /// Number of sampled postures.
 pub const POSTURE_SAMPLES: usize = 2000;
 /// Where the committed default hand lives, relative to the repository root.
-pub const DEFAULT_HAND_PATH: &str = "data/hands/procedural_right.safetensors";
+pub const DEFAULT_HAND_PATH: &str = "crates/mano/data/procedural_right.safetensors";
 
 /// Builds the procedural right hand.
 pub fn build() -> ManoModel {

@@ -8,7 +8,7 @@
 //! uniform average of that ring is the joint) closed at the tip by two vertices. The thumb
 //! leaves the palm's radial side through a 10-vertex port cut into rings 2–4.
 
-use super::anatomy::{Digit, HandShape, THUMB};
+use super::anatomy::{finger_angle, Digit, HandShape, THUMB};
 use super::vec3::*;
 
 /// Vertices around a palm ring.
@@ -53,18 +53,6 @@ pub(crate) struct Surface {
     pub palm: Vec<Vec<Option<u32>>>,
     /// The rest joints of this shape (MANO order), for checking and for the regressor's targets.
     pub digits: Vec<Digit>,
-}
-
-/// Angle (radians) of vertex k on a finger ring: 162°, 126°, …, 18° across the back (left to
-/// right), then −18°, …, −162° across the palm; cos along the finger's side axis (+z), sin
-/// along its dorsal axis.
-pub(crate) fn finger_angle(k: usize) -> f64 {
-    let deg = if k < 5 {
-        162.0 - 36.0 * k as f64
-    } else {
-        -18.0 - 36.0 * (k - 5) as f64
-    };
-    deg.to_radians()
 }
 
 /// Palm column of finger `f`'s base-ring vertex `k`.

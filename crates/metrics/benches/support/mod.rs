@@ -18,7 +18,7 @@ const RADIUS: f32 = 0.035;
 
 /// The bundled default hand.
 pub fn hand_model() -> ManoModel {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/hands/procedural_right.safetensors");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../mano/data/procedural_right.safetensors");
     grasptta_mano::format::load(&path).expect("the bundled hand")
 }
 

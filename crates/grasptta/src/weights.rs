@@ -1,25 +1,29 @@
-//! The bundled default weights (`data/weights/`, trained with `--preset default`;
-//! docs/training.md), and checkpoints given on the command line.
+//! The bundled default weights (this crate's `weights/`, trained with `--preset default` for the
+//! bundled hand; `docs/training.md`), and checkpoints read from files.
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
 use candle_core::Device;
 use candle_nn::VarMap;
 use grasptta_contactnet::ContactNet;
 use grasptta_grasp_cvae::GraspCvae;
 use grasptta_pointnet::{Checkpoint, ObjectFrame};
 
-const DEFAULT_CVAE: &[u8] = include_bytes!("../../../data/weights/cvae.safetensors");
-const DEFAULT_CONTACTNET: &[u8] = include_bytes!("../../../data/weights/contactnet.safetensors");
-const DEFAULT_CONTACTNET_NOISE: &[u8] = include_bytes!("../../../data/weights/contactnet_noise.safetensors");
+use crate::error::{Context, Result};
+
+/// The bundled GraspCVAE's safetensors.
+pub const CVAE: &[u8] = include_bytes!("../weights/cvae.safetensors");
+/// The bundled ContactNet's safetensors (trained on ground-truth hands).
+pub const CONTACTNET: &[u8] = include_bytes!("../weights/contactnet.safetensors");
+/// The bundled ContactNet of TTA-noise's safetensors (trained on hands with noisy poses).
+pub const CONTACTNET_NOISE: &[u8] = include_bytes!("../weights/contactnet_noise.safetensors");
 
 /// Which bundled ContactNet.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BundledContactNet {
-    /// Trained on ground-truth hands (`data/weights/contactnet.*`).
+    /// Trained on ground-truth hands ([`CONTACTNET`]).
     Plain,
-    /// Trained on hands with noisy poses, for TTA-noise (`data/weights/contactnet_noise.*`).
+    /// Trained on hands with noisy poses, for TTA-noise ([`CONTACTNET_NOISE`]).
     Noise,
 }
 
@@ -33,9 +37,9 @@ fn checkpoint(path: Option<&Path>, bundled: &'static [u8], name: &str) -> Result
 /// The GraspCVAE at `path` (our safetensors or the reference's `.pth`), or the bundled one,
 /// with its variables and the object frame it was trained in.
 pub fn cvae(path: Option<&Path>, dev: &Device) -> Result<(GraspCvae, VarMap, ObjectFrame)> {
-    let ckpt = checkpoint(path, DEFAULT_CVAE, "data/weights/cvae.safetensors")?;
+    let ckpt = checkpoint(path, CVAE, "grasptta/weights/cvae.safetensors")?;
     let (net, vars) = GraspCvae::from_checkpoint(&ckpt, dev)
-        .with_context(|| format!("GraspCVAE weights '{}'", ckpt.path.display()))?;
+        .context_with(|| format!("GraspCVAE weights '{}'", ckpt.path.display()))?;
     Ok((net, vars, ObjectFrame::of_checkpoint(&ckpt)?))
 }
 
@@ -43,12 +47,12 @@ pub fn cvae(path: Option<&Path>, dev: &Device) -> Result<(GraspCvae, VarMap, Obj
 /// trained in.
 pub fn contactnet(path: Option<&Path>, bundled: BundledContactNet, dev: &Device) -> Result<(ContactNet, ObjectFrame)> {
     let (bytes, name) = match bundled {
-        BundledContactNet::Plain => (DEFAULT_CONTACTNET, "data/weights/contactnet.safetensors"),
-        BundledContactNet::Noise => (DEFAULT_CONTACTNET_NOISE, "data/weights/contactnet_noise.safetensors"),
+        BundledContactNet::Plain => (CONTACTNET, "grasptta/weights/contactnet.safetensors"),
+        BundledContactNet::Noise => (CONTACTNET_NOISE, "grasptta/weights/contactnet_noise.safetensors"),
     };
     let ckpt = checkpoint(path, bytes, name)?;
     let net = ContactNet::from_checkpoint(&ckpt, dev)
-        .with_context(|| format!("ContactNet weights '{}'", ckpt.path.display()))?
+        .context_with(|| format!("ContactNet weights '{}'", ckpt.path.display()))?
         .0;
     Ok((net, ObjectFrame::of_checkpoint(&ckpt)?))
 }
