@@ -1,5 +1,5 @@
 //! The networks against PyTorch: `tests/fixtures/nets/make_fixture.py` (an independent PyTorch
-//! implementation of SPEC "Networks" with the reference key names, narrow widths) wrote `.pth`
+//! implementation of docs/method.md "Networks" with the reference key names, narrow widths) wrote `.pth`
 //! checkpoints, inputs and outputs; the Rust networks load the checkpoints and must agree.
 
 use std::path::PathBuf;
@@ -69,7 +69,7 @@ fn every_contactnet_variant_matches_pytorch() {
         let ckpt = Checkpoint::read(&fixture(&format!("contactnet_{file}.pth"))).unwrap();
         let (net, _) = ContactNet::from_checkpoint(&ckpt, &Device::Cpu).unwrap();
         assert_eq!(net.config().variant, variant, "variant read from the keys of {file}");
-        // The released network's encoders have no STN and read xyz only (SPEC, correction).
+        // The released network's encoders have no STN and read xyz only (docs/method.md, correction).
         let released = variant == Variant::Reference;
         assert_eq!(net.config().object.stn, !released, "{file}: STN detected from the keys");
         assert_eq!(net.config().object.channels, if released { 3 } else { 4 });

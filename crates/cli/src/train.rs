@@ -73,7 +73,7 @@ pub struct TrainArgs {
     /// GraspCVAE: L_O on contact maps (`map`) or on distances (`dist`).
     #[arg(long, default_value = "map", value_parser = ["map", "dist"])]
     lo: String,
-    /// GraspCVAE: L_penetr as a sum over penetrating points (`sum`, SPEC) or their mean (`mean`).
+    /// GraspCVAE: L_penetr as a sum over penetrating points (`sum`, docs/method.md) or their mean (`mean`).
     #[arg(long, default_value = "sum", value_parser = ["sum", "mean"])]
     penetration: String,
     /// GraspCVAE: λ_V (default 20).

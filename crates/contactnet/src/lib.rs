@@ -1,4 +1,4 @@
-//! ContactNet (SPEC "Networks"): object and hand PointNets, fused features, four point-wise
+//! ContactNet (docs/method.md "Networks"): object and hand PointNets, fused features, four point-wise
 //! layers and a sigmoid: the contact map Ω^c ∈ (0, 1) of each object point. Four variants:
 //! [`Variant::Paper`], [`Variant::Reference`] (the released checkpoint), and the paper's
 //! Table 3 ablations [`Variant::ObjectOnly`] and [`Variant::GlobalOnly`].
@@ -80,7 +80,7 @@ pub struct ContactNetConfig {
 
 impl ContactNetConfig {
     /// The paper's widths for `variant` with N = 3000. The reference variant is the released
-    /// network: encoders without STN, the object as xyz only (SPEC "Networks", correction);
+    /// network: encoders without STN, the object as xyz only (docs/method.md "Networks", correction);
     /// the others keep the paper's STN encoders and the scale channel.
     pub fn reference(variant: Variant) -> Self {
         let (object, hand) = if variant == Variant::Reference {
@@ -544,3 +544,8 @@ mod tests {
         assert_eq!(Variant::parse("hybrid"), None);
     }
 }
+
+/// The README's example, compiled and run as a doc test.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

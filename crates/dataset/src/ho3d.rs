@@ -1,4 +1,4 @@
-//! HO-3D (Hampali et al. 2020) into a grasp set. The layout (SPEC "Data"):
+//! HO-3D (Hampali et al. 2020) into a grasp set. The layout (docs/method.md "Data"):
 //! `ROOT/<split>/<sequence>/meta/<frame>.pkl`, a pickled dict per frame with `handPose` (48
 //! axis-angle values, global rotation first, flat hand mean), `handTrans`, `handBeta` (10),
 //! `objRot` (Rodrigues vector), `objTrans`, `objName`, all in the camera's OpenGL frame; the

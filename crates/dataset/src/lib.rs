@@ -1,4 +1,4 @@
-//! Training data without licences (DESIGN "Data it works on"): procedural objects sized for one
+//! Training data without licences (docs/method.md "Data"): procedural objects sized for one
 //! hand ([`objects`]), the grasp-set format ([`shards`]) and what trainers read from it
 //! ([`batches`]), the grasp synthesiser ([`synth`]) and the converters of the real data sets
 //! ([`ho3d`], [`obman`]).
@@ -11,3 +11,8 @@ pub mod objects;
 pub mod obman;
 pub mod shards;
 pub mod synth;
+
+/// The README's example, compiled and run as a doc test.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

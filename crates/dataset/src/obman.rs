@@ -1,4 +1,4 @@
-//! ObMan (Hasson et al. 2019) into a grasp set. The layout (SPEC "Data"): `ROOT/<split>/meta/
+//! ObMan (Hasson et al. 2019) into a grasp set. The layout (docs/method.md "Data"): `ROOT/<split>/meta/
 //! <id>.pkl`, a pickled dict per sample with `verts_3d` [778, 3] (the hand, metres, render
 //! frame), `hand_pose` `[45]` (axis-angle finger pose, flat hand mean), `obj_path` (a ShapeNet
 //! `model_normalized` path on the machine that made the data), `obj_scale` and

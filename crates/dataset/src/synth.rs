@@ -269,7 +269,7 @@ pub fn synthesize(
     config: &SynthConfig,
     seed: u64,
 ) -> Result<SynthResult, Error> {
-    // A hand imported with another topology has no region sets (docs/hands.md): say so here
+    // A hand imported with another topology has no region sets (docs/hand.md): say so here
     // rather than fail on the first lookup.
     for name in ["thumb", "index", "middle", "ring", "pinky", "palm"] {
         if model.regions.get(name).is_none_or(|r| r.is_empty()) {

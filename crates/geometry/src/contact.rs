@@ -1,4 +1,4 @@
-//! Contact quantities of SPEC "Contact quantities", as differentiable candle tensors.
+//! Contact quantities of docs/method.md "Contact quantities", as differentiable candle tensors.
 //!
 //! Nearest-neighbour indices are found outside the autograd graph (a k-d tree per batch
 //! element); the squared distances are then recomputed from the gathered points, so they are
@@ -79,7 +79,7 @@ pub fn point_contact_map(points: &[[f32; 3]], to: &[[f32; 3]]) -> Vec<f32> {
         .collect()
 }
 
-/// Interior test (SPEC): an object point p is inside the hand when (V_nn(p) − p) · n_nn(p) > 0,
+/// Interior test (docs/method.md): an object point p is inside the hand when (V_nn(p) − p) · n_nn(p) > 0,
 /// with V_nn its nearest hand vertex and n that vertex's normal. `object` [B, N, 3], `hand`
 /// [B, V, 3], `hand_normals` [B, V, 3], `indices` [B, N] → [B, N] u8 (1 inside).
 pub fn interior_mask(object: &Tensor, hand: &Tensor, hand_normals: &Tensor, indices: &Tensor) -> Result<Tensor> {

@@ -28,3 +28,8 @@ pub mod voxels;
 pub mod winding;
 
 pub use mesh::{GeometryError, Mesh};
+
+/// The README's example, compiled and run as a doc test.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

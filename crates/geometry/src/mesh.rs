@@ -101,7 +101,7 @@ impl Mesh {
     }
 
     /// Diagonal of the bounding box, metres: the object scale the networks take as their
-    /// fourth input channel (SPEC "Networks").
+    /// fourth input channel (docs/method.md "Networks").
     pub fn bounding_box_diagonal(&self) -> f32 {
         self.extent().iter().map(|e| e * e).sum::<f32>().sqrt()
     }

@@ -42,7 +42,7 @@ pub fn face_normals(mesh: &Mesh) -> Vec<[f32; 3]> {
 }
 
 /// Unit vertex normals, [V, 3]: the area-weighted mean of the adjacent face normals (zero for
-/// isolated vertices). This is the normal SPEC's interior test uses.
+/// isolated vertices). This is the normal of the interior test (docs/method.md "Contact quantities").
 pub fn vertex_normals(mesh: &Mesh) -> Vec<[f32; 3]> {
     let mut acc = vec![[0.0f32; 3]; mesh.vertices.len()];
     for (t, n) in mesh.triangles.iter().zip(face_area_normals(mesh)) {

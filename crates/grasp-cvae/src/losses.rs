@@ -1,7 +1,7 @@
-//! The losses of SPEC "Contact quantities" and "Training", one function per equation. All
+//! The losses of docs/method.md "Contact quantities" and "Training", one function per equation. All
 //! lengths are metres (so squared distances are m²) and every loss is averaged over the batch.
 //!
-//! Per-point sums and means follow SPEC where it is explicit; where the paper leaves the
+//! Per-point sums and means follow docs/method.md where it is explicit; where the paper leaves the
 //! normalisation open the choice is written on the function (and in docs/training.md).
 
 use candle_core::{DType, Result, Tensor, D};
@@ -41,7 +41,7 @@ pub struct HandObjectDistances {
     pub sq: Tensor,
     /// D_prior(p): the same over the contact-prior vertices only, [B, N], m².
     pub prior_sq: Tensor,
-    /// 1 where the object point is inside the hand (SPEC's interior test), else 0; [B, N], no gradient.
+    /// 1 where the object point is inside the hand (the interior test of docs/method.md "Contact quantities"), else 0; [B, N], no gradient.
     pub inside: Tensor,
 }
 
@@ -81,7 +81,7 @@ pub fn hand_normals(hand: &Tensor, faces: &[[u32; 3]]) -> Result<Tensor> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Penetration {
-    /// SPEC: Σ_{p inside} D(p) (the reference's TTA uses this times 120).
+    /// docs/method.md: Σ_{p inside} D(p) (the reference's TTA uses this times 120).
     Sum,
     /// The paper's formula: the mean of D over the points inside (0 when none are).
     Mean,
@@ -126,7 +126,7 @@ impl HandCentric {
     }
 }
 
-/// L_H, the hand-centric loss (SPEC "Contact quantities"), averaged over the batch, m².
+/// L_H, the hand-centric loss (docs/method.md "Contact quantities"), averaged over the batch, m².
 pub fn hand_centric_loss(d: &HandObjectDistances, form: HandCentric) -> Result<Tensor> {
     let b = d.sq.dims()[0] as f64;
     hand_centric_per_sample(d, form)?.sum_all()? / b

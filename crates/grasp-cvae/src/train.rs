@@ -1,4 +1,4 @@
-//! The GraspCVAE training objective (SPEC "Training"): L_grasp = L_R + λ_KLD·L_KLD +
+//! The GraspCVAE training objective (docs/method.md "Training"): L_grasp = L_R + λ_KLD·L_KLD +
 //! λ_p·L_penetr + λ_H·L_H + λ_O·L_O, L_R = λ_V·L_V + λ_θ·L_θ + λ_β·L_β, with the paper's
 //! Table 2 ablations as options, and optional prior terms (λ_prior, λ_prior_depth,
 //! λ_prior_touch) of our own.

@@ -50,3 +50,8 @@ pub use run::{
     clear_run_marks, output_names, read_object, run_object, run_objects, write_run, ObjectJob, RunEvent, RunSettings,
 };
 pub use table4::{Table4, Table4Event};
+
+/// The README's example, compiled and run as a doc test.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

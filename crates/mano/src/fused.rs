@@ -405,7 +405,7 @@ fn mul3t<F: Real>(a: &[F; 9], v: &[F; 3]) -> [F; 3] {
 /// Output width per joint of [`Chain`]: A_j (3×4) then the joint's posed position.
 const CHAIN_OUT: usize = 15;
 
-/// Forward kinematics (SPEC "Hand model") and the skinning transforms:
+/// Forward kinematics (docs/method.md "Hand model") and the skinning transforms:
 /// (R [B, 16, 9], rest joints J [B, 16, 3]) → [B, 16, 15] holding, per joint,
 /// A_j = [G_R | G_t − G_R·J_j] (row-major 3×4), then G_t (the posed joint).
 /// G_j = G_parent ∘ [R_j | J_j − J_parent]; the root's G is [R_0 | J_0].

@@ -353,7 +353,7 @@ pub fn from_pickle_bytes(bytes: &[u8], side: Side, source: &str) -> Result<ManoM
         return Err(not_mano(format!("kinematic tree {parents:?} is not MANO's")));
     }
     if side == Side::Left {
-        // SPEC "Hand model": MANO_LEFT's x shape directions have the wrong sign.
+        // docs/method.md "Hand model": MANO_LEFT's x shape directions have the wrong sign.
         for v in 0..nv {
             for b in 0..nb {
                 shapedirs.data[(v * 3) * nb + b] *= -1.0;

@@ -1,5 +1,5 @@
 //! The differentiable MANO layer: shape blend shapes, joint regression, pose correctives,
-//! forward kinematics and linear blend skinning (SPEC "Hand model"), in candle.
+//! forward kinematics and linear blend skinning (docs/method.md "Hand model"), in candle.
 //!
 //! Laid out for few, large operations: everything linear in β (template, blend shapes, joints,
 //! bone offsets) is one matrix product against tables precomputed at construction; the
@@ -45,7 +45,7 @@ pub struct LayerOptions {
     /// 45-D axis-angle pose (MANO's default).
     pub flat_hand_mean: bool,
     /// Reference compatibility: ignore β and always use the mean shape, as the reference's MANO
-    /// fork does (SPEC "Hand model").
+    /// fork does (docs/method.md "Hand model").
     pub ignore_betas: bool,
     /// Output 21 joints (16 MANO joints, then the fingertip vertices thumb, index, middle, ring,
     /// pinky) instead of 16.
@@ -65,7 +65,7 @@ impl LayerOptions {
     }
 }
 
-/// The reference checkpoints' 61-D parameter vector (SPEC "Hand model"): where each part lies.
+/// The reference checkpoints' 61-D parameter vector (docs/method.md "Hand model"): where each part lies.
 pub mod reference_layout {
     use std::ops::Range;
 
@@ -193,7 +193,7 @@ impl ManoParams {
     }
 
     /// Reads the reference's 61-D vector [β 0:10 | global_orient 10:13 | 45 PCA 13:58 | transl
-    /// 58:61], [B, 61] (SPEC "Hand model").
+    /// 58:61], [B, 61] (docs/method.md "Hand model").
     pub fn from_reference_vector(v: &Tensor) -> Result<Self, ManoError> {
         use reference_layout as l;
         let (_, w) = v.dims2()?;
@@ -503,7 +503,7 @@ impl ManoLayer {
         )?;
 
         // 3. Blend coefficients of the rest-pose vertices: β, then vec(R_1..15 − I) for the
-        //    pose correctives (SPEC "Hand model").
+        //    pose correctives (docs/method.md "Hand model").
         let coeffs = if self.has_posedirs {
             let feature = rot
                 .narrow(1, 1, nj - 1)?

@@ -11,7 +11,7 @@ pub const NUM_JOINTS: usize = 16;
 pub const HAND_POSE_DIM: usize = 45;
 /// Pose-corrective inputs: 15 joints × 9 rotation-matrix entries.
 pub const POSEDIRS_DIM: usize = 135;
-/// Parents in MANO's joint order (SPEC "Hand model"); the root's parent is -1.
+/// Parents in MANO's joint order (docs/method.md "Hand model"); the root's parent is -1.
 pub const MANO_PARENTS: [i64; NUM_JOINTS] = [-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14];
 /// Joint names in MANO's order.
 pub const JOINT_NAMES: [&str; NUM_JOINTS] = [

@@ -1,4 +1,4 @@
-//! Grasp metrics (SPEC "Metrics", paper § 4.3): how deep and how much the hand penetrates the
+//! Grasp metrics (docs/method.md "Metrics", paper § 4.3): how deep and how much the hand penetrates the
 //! object, and how the two touch. Hands are plain meshes here, so analytic shapes can stand in
 //! for a hand in tests; finger counts need the hand model's finger vertex sets and are `None`
 //! without them.
@@ -172,7 +172,7 @@ fn check_surface(mesh: &Mesh, what: &str) -> Result<(), GeometryError> {
     Ok(())
 }
 
-/// Penetration volume two ways (SPEC): `surface` counts the object's surface voxels whose centre
+/// Penetration volume two ways (docs/method.md): `surface` counts the object's surface voxels whose centre
 /// is inside the hand (the reference's number, an underestimate); `solid` is the volume of the
 /// filled object inside the filled hand, from voxels at the pitch refined near either surface
 /// (the private `SolidGrid`).
@@ -208,7 +208,7 @@ pub struct GraspMetrics {
     pub fingers_in_contact: Option<usize>,
     /// Which fingers those are.
     pub fingers: Option<Vec<String>>,
-    /// 100 · mean over object points of the pseudo contact map Ω (SPEC "Contact quantities").
+    /// 100 · mean over object points of the pseudo contact map Ω (docs/method.md "Contact quantities").
     pub cmap_score: f64,
 }
 
@@ -543,7 +543,7 @@ impl ObjectContext {
             if d2 < t2 {
                 object_in_contact += 1;
             }
-            // SPEC: Ω = 1 − 2(σ(2·d_cm) − 0.5) = 2 / (1 + e^(2·d_cm)).
+            // docs/method.md "Contact quantities": Ω = 1 − 2(σ(2·d_cm) − 0.5) = 2 / (1 + e^(2·d_cm)).
             omega += grasptta_geometry::contact::contact_value(100.0 * (d2 as f64).sqrt());
         }
         let hand_in_contact = hand
@@ -750,3 +750,8 @@ mod tests {
         assert!(e.contains("hand") && e.contains("no area"), "{e}");
     }
 }
+
+/// The README's example, compiled and run as a doc test.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

@@ -1,4 +1,4 @@
-//! Simulation displacement (SPEC "Metrics"): the hand is fixed, the object is a dynamic body
+//! Simulation displacement (docs/method.md "Metrics"): the hand is fixed, the object is a dynamic body
 //! made of its convex decomposition (parry's V-HACD: no external binary), gravity acts for 35
 //! steps of 1/240 s, and the metric is how far the object's centre of mass moved, cm.
 //!

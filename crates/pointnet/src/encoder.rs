@@ -1,4 +1,4 @@
-//! STN3d and the PointNet encoder (SPEC "Networks"), points-major: points `[B, N, C]`,
+//! STN3d and the PointNet encoder (docs/method.md "Networks"), points-major: points `[B, N, C]`,
 //! metres, in the object's frame; features `[B, C']` (global) and `[B, N, 64]` (per point).
 
 use std::collections::HashMap;
@@ -17,11 +17,11 @@ pub struct PointNetConfig {
     /// diagonal) that bypass the spatial transform.
     pub channels: usize,
     /// Whether the encoder starts with the spatial transformer. The GraspCVAE encoders have
-    /// one; the released ContactNet's do not (SPEC "Networks", correction). Without it the
+    /// one; the released ContactNet's do not (docs/method.md "Networks", correction). Without it the
     /// `stn_*` widths are unused.
     #[serde(default = "yes")]
     pub stn: bool,
-    /// Channels the STN sees: 3 (xyz only, as SPEC says) or all of them.
+    /// Channels the STN sees: 3 (xyz only, as docs/method.md says) or all of them.
     pub stn_channels: usize,
     /// The STN's point-wise widths (reference 64, 128, 1024).
     pub stn_widths: [usize; 3],

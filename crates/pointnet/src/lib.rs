@@ -1,4 +1,4 @@
-//! PointNet for GraspTTA: the STN3d and the PointNet encoder of SPEC "Networks", written
+//! PointNet for GraspTTA: the STN3d and the PointNet encoder of docs/method.md "Networks", written
 //! points-major (`[B, N, C]`), so that every 1×1 convolution is one matrix product over B·N rows,
 //! plus what both networks of the method share: the layers (a dense map that loads PyTorch's
 //! `Conv1d` and `Linear` weights, BatchNorm with running statistics) and checkpoint I/O
@@ -21,3 +21,8 @@ pub use checkpoint::{Checkpoint, CheckpointError};
 pub use encoder::{PointFeatures, PointNetConfig, PointNetEncoder, Stn3d};
 pub use layers::{BatchNorm, Dense};
 pub use object_points::{bounding_box_diagonal, ContactMap, ObjectFrame, ObjectPoints, PlacedObject};
+
+/// The README's example, compiled and run as a doc test.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

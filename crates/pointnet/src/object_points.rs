@@ -1,4 +1,4 @@
-//! The two object-side tensors that cross crate boundaries (DESIGN "Types at the boundaries"):
+//! The two object-side tensors that cross crate boundaries (docs/method.md "Types at the boundaries"):
 //! [`ObjectPoints`], what both networks read, and [`ContactMap`], what ContactNet predicts and
 //! what a hand induces. Their constructors check shapes, so a wrong layout fails where it is
 //! made.
@@ -194,7 +194,7 @@ impl ObjectPoints {
     }
 
     /// An encoder's input with `channels` per point: 3 → xyz; 4 → xyz and the scale
-    /// repeated on every point (SPEC "Networks"), [B, N, channels].
+    /// repeated on every point (docs/method.md "Networks"), [B, N, channels].
     pub fn input(&self, channels: usize) -> Result<Tensor> {
         match channels {
             3 => Ok(self.xyz.clone()),
@@ -274,7 +274,7 @@ impl ContactMap {
         &self.0
     }
 
-    /// Each map divided by its own maximum (SPEC "Contact quantities": the TTA target), no
+    /// Each map divided by its own maximum (docs/method.md "Contact quantities": the TTA target), no
     /// gradient; an all-zero map stays zero.
     pub fn normalised(&self) -> Result<ContactMap> {
         let max = self.0.detach().max_keepdim(1)?.clamp(1e-12, f64::INFINITY)?;

@@ -848,3 +848,8 @@ fn write_outputs(out: &Path, state: &TrainingState, varmap: &VarMap) -> Result<(
     .map_err(|e| TrainError::Invalid(format!("{}: {e}", out.join("loss.png").display())))?;
     Ok(())
 }
+
+/// The README's example, compiled and run as a doc test.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

@@ -1,4 +1,4 @@
-//! Test-time adaptation for GraspTTA (paper § 3.3, SPEC "Test-time adaptation"): the cascade
+//! Test-time adaptation for GraspTTA (paper § 3.3, docs/method.md "Test-time adaptation"): the cascade
 //! GraspCVAE decoder → MANO → ContactNet, and the self-supervised contact-consistency loss that
 //! adapts the grasps it proposes to the object at hand.
 //!
@@ -18,3 +18,8 @@ pub use cascade::{
 pub use grasptta_grasp_cvae::CODE_NEIGHBOURS;
 pub use loss::{tta_loss, DepthTargets, TtaLoss, TtaWeights, WindingCarry};
 pub use sgd::SgdMomentum;
+
+/// The README's example, compiled and run as a doc test.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

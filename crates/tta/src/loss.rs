@@ -1,4 +1,4 @@
-//! L_TTA = λ_O·L_refine + λ_H·L_H + λ_p·L_penetr (paper § 3.3, SPEC "Test-time adaptation"),
+//! L_TTA = λ_O·L_refine + λ_H·L_H + λ_p·L_penetr (paper § 3.3, docs/method.md "Test-time adaptation"),
 //! plus this project's λ_touch·L_touch, which holds each hand within touching distance.
 //! Lengths in metres (the distances are m²), maps in [0, 1], each term averaged over the batch.
 
@@ -207,7 +207,7 @@ pub fn tta_loss(
 ) -> Result<TtaLoss> {
     let b = hand.dims()[0] as f64;
     let d = HandObjectDistances::new(object, hand, faces, prior)?;
-    // SPEC "Contact quantities": consistency Σ (Ω_hand − Ω_pred)² per sample.
+    // docs/method.md "Contact quantities": consistency Σ (Ω_hand − Ω_pred)² per sample.
     let refine = (contact_map(&d.sq)? - target.values())?.sqr()?.sum(1)?;
     let hand_centric = hand_centric_per_sample(&d, weights.hand_centric)?;
     let penetration = penetration_per_sample(&d, Penetration::Sum)?;

@@ -1,4 +1,4 @@
-//! Proportions of the procedural hand and the digits' axes (SPEC "Hand anatomy").
+//! Proportions of the procedural hand and the digits' axes (docs/method.md "Hand anatomy").
 
 use super::vec3::*;
 

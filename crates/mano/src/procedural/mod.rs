@@ -3,7 +3,7 @@
 //! MANO's licence forbids shipping it, so the project ships a hand of its own in the same
 //! format: exactly 778 vertices (the networks' shapes follow MANO's), a closed 2-manifold
 //! surface (closed at the wrist, unlike MANO), MANO's 16-joint tree and joint order, adult
-//! proportions (SPEC "Hand anatomy"), rest pose flat. Frame: x from the wrist to the fingertips,
+//! proportions (docs/method.md "Hand anatomy"), rest pose flat. Frame: x from the wrist to the fingertips,
 //! y dorsal, z towards the little finger; the wrist joint at the origin; metres.
 //!
 //! - Skinning weights blend smoothly across each joint (smoothstep zones, ≤ 3 influences).

@@ -47,7 +47,7 @@ pub struct Posture {
     pub thumb: ThumbAngles,
 }
 
-/// Ranges of motion, degrees (SPEC "Hand anatomy"): (min, max).
+/// Ranges of motion, degrees (docs/method.md "Hand anatomy"): (min, max).
 pub const MCP_RANGE: (f64, f64) = (-20.0, 90.0);
 /// MCP abduction range.
 pub const SPREAD_RANGE: (f64, f64) = (-20.0, 20.0);

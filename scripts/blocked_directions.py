@@ -6,8 +6,8 @@ Per grasp this takes 200 random directions u and counts the share that some obje
 point within 2 mm of a hand vertex blocks; then it prints, per set, the mean share, its
 correlation with the simulation displacement and the displacement per bin of the share.
 
-    python3 crates/grasp-cvae/benches/blocked_directions.py OUT/offline [OUT2/offline ...]
-    python3 crates/grasp-cvae/benches/blocked_directions.py --set data/grasps --split train
+    python3 scripts/blocked_directions.py OUT/offline [OUT2/offline ...]
+    python3 scripts/blocked_directions.py --set data/grasps --split train
 
 OUT/offline is one mode's folder of `grasptta table4` (one folder per object with object.ply,
 grasp_*.ply and grasps.json). With --set, a grasp set's stored hands on its objects' meshes,

@@ -5,7 +5,7 @@ object's sampled surface points and n_p its face normal. This draws points 0-2 c
 a cylinder-like mesh's outer wall (axis z, outer radius from the mesh's x extent) and
 reports the share of them that the sampled test takes for inside, for several sample counts.
 
-    python3 crates/tta/benches/depth_sampling.py data/objects/cosmetics_pot.obj
+    python3 scripts/depth_sampling.py data/objects/cosmetics_pot.obj
 
 Needs numpy only. Seeded; metres throughout.
 """

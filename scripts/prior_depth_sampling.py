@@ -8,14 +8,14 @@ grasp set: per object it draws probe points 0.5 mm - 2 cm off the surface along 
 face normal, keeps those outside the mesh by its exact winding number, and reports the share
 the sampled test takes for inside, per family.
 
-    python3 crates/grasp-cvae/benches/prior_depth_sampling.py data/grasps [--split train] [--points 1024]
+    python3 scripts/prior_depth_sampling.py data/grasps [--split train] [--points 1024]
 
 With --hands the probes are instead the vertices of generated hands: RUN is a `generate` or
 `table4` mode folder (RUN/<object>/object.ply and grasp_*.ply, both in the mesh's frame), and
 per family it reports the hand vertices inside the mesh and, of those the sampled test takes
 for inside, the share that lie outside: the vertices the term pushes that it should not.
 
-    python3 crates/grasp-cvae/benches/prior_depth_sampling.py --hands RUN [RUN ...]
+    python3 scripts/prior_depth_sampling.py --hands RUN [RUN ...]
 
 Needs numpy only; reads the set's manifest.json and its binary little-endian PLY objects.
 Seeded; metres throughout.

@@ -10,7 +10,7 @@ a finger's half-thickness (about 1 cm) or more inside it; a hand resting into a 
 a few millimetres in. For a mesh of several parts (a mug and its handle) it also prints the
 share of the inside samples on the smallest part (nan for one part).
 
-    python3 crates/grasp-cvae/benches/thin_parts.py OUT/none [--grasps 10] [--points 3000]
+    python3 scripts/thin_parts.py OUT/none [--grasps 10] [--points 3000]
 
 OUT/none is one mode's folder of `grasptta table4` (or a `generate` output folder): one folder
 per object with object.ply, grasp_NNN.ply and grasps.json. Needs numpy only. Seeded; metres in,

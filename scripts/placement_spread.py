@@ -7,8 +7,8 @@ object's frame), the spread and the mean simulation displacement, then the mean 
 `generate --frames per-grasp` output also the spread within each of the canonical frame's sign
 choices (`tta.turns`), averaged over the turns with two grasps or more.
 
-    python3 crates/grasp-cvae/benches/placement_spread.py OUT/none [OUT2/offline ...]
-    python3 crates/grasp-cvae/benches/placement_spread.py --set set600s3 --split train
+    python3 scripts/placement_spread.py OUT/none [OUT2/offline ...]
+    python3 scripts/placement_spread.py --set set600s3 --split train
 
 OUT/none is one mode's folder of `grasptta table4` (one folder per object with grasp_*.ply
 and all.json beside them). With --set, a grasp set's stored hands, per object with at least
@@ -16,7 +16,7 @@ two grasps. With --by-turn, also per object the mean displacement and surface pe
 volume of the grasps in each of the canonical frame's sign choices (`tta.turns` of
 `generate --frames per-grasp`), before TTA (`tta.before`) and after. Needs numpy.
 
-    python3 crates/grasp-cvae/benches/placement_spread.py --by-turn OUT/s0/offline OUT/s1/offline
+    python3 scripts/placement_spread.py --by-turn OUT/s0/offline OUT/s1/offline
 """
 import argparse
 import glob

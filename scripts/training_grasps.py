@@ -7,7 +7,7 @@ a mug, the object's stored surface points are labelled by the part of their near
 vertex, and those within 5 mm of a hand vertex are its contact points. Prints the share of contact points on handles, the handle's
 share of the surface points, and how many grasps have 10 or more contact points on it.
 
-    python3 crates/grasp-cvae/benches/training_grasps.py SET [--grasps 150]
+    python3 scripts/training_grasps.py SET [--grasps 150]
 
 Reads the set's manifest.json, its train shards (safetensors, parsed here) and PLY objects.
 Needs numpy only; metres.

@@ -5,8 +5,8 @@ fixed. Per grasp this takes the unit direction from the hand to the object's cen
 its z component (over 0.5: the object above the hand, resting on it; under -0.5: hanging from
 it), then prints the count and the mean simulation displacement per bin and their correlation.
 
-    python3 crates/grasp-cvae/benches/palm_side.py OUT/offline [OUT2/offline ...]
-    python3 crates/grasp-cvae/benches/palm_side.py --set set600s3 --split train
+    python3 scripts/palm_side.py OUT/offline [OUT2/offline ...]
+    python3 scripts/palm_side.py --set set600s3 --split train
 
 OUT/offline is one mode's folder of `grasptta table4` (one folder per object with object.ply
 and grasps.json; the hand is the centre of the wrist and the four finger bases, MANO joints
