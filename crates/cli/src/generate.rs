@@ -160,7 +160,7 @@ pub struct TtaArgs {
     /// Where the GraspCVAE's latents come from: `standard` (N(0, I), the paper's) or `codes`
     /// (one of the 100 posterior codes the weights carry, `grasptta codes`, whose training
     /// objects' features are nearest the object's: placements spread as the data's;
-    /// docs/quality.md "Latents from the training grasps' codes").
+    /// docs/experiments/generator.md "Latents from the training grasps' codes").
     #[arg(long, value_enum, default_value_t = LatentsArg::Standard)]
     pub latents: LatentsArg,
     /// Released mode: largest penetration volume kept, cm³ (4).

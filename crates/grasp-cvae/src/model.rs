@@ -52,7 +52,7 @@ pub const LATENT_CODE_FEATURES: &str = "grasptta.latent_code_features";
 
 /// Posterior codes a GraspCVAE's weights carry: the latents of the grasps it was trained on,
 /// with the object feature each was encoded with, to draw latents the decoder learnt from for
-/// objects that look alike to it (docs/quality.md "Latents from the training grasps' codes").
+/// objects that look alike to it (docs/experiments/generator.md "Latents from the training grasps' codes").
 #[derive(Debug, Clone)]
 pub struct LatentCodes {
     /// Posterior means μ, [N, latent] f32.
@@ -325,7 +325,7 @@ impl GraspCvae {
     /// on (`grasptta codes`), None for weights without them. Drawing latents among them instead
     /// of from N(0, I) gives the decoder the latents it learnt from: the training grasps' codes
     /// spread over a thin, curved part of the latent space that N(0, I) mostly misses
-    /// (docs/quality.md "Latents from the training grasps' codes").
+    /// (docs/experiments/generator.md "Latents from the training grasps' codes").
     pub fn latent_codes(&self) -> Option<&LatentCodes> {
         self.latent_codes.as_ref()
     }

@@ -108,7 +108,7 @@ pub struct CvaeObjective {
     /// item's object ([`cover_latents`]), the one whose hand centroid lies nearest the ground
     /// truth's pays λ_prior_cover·d² ([`crate::losses::cover_per_sample`]), m². The prior terms
     /// above score each prior grasp alone, and a decoder meets them most cheaply by sending
-    /// every latent to one placement (docs/quality.md "The prior stage collapses the
+    /// every latent to one placement (docs/experiments/generator.md "The prior stage collapses the
     /// placement"); here each ground truth pulls its own nearest sample, so the ground truths
     /// of an object keep the prior's samples spread over their placements.
     pub lambda_prior_cover: f64,
@@ -235,7 +235,7 @@ pub enum PriorDraw<'a> {
     /// For each item, one of `codes`' [`crate::CODE_NEIGHBOURS`] codes nearest its object's
     /// feature ([`LatentCodes::draw_nearest`], the features of the network being trained),
     /// drawn with a generator seeded by `seed`: what `generate --latents codes` decodes, so
-    /// that the prior terms make those latents safe (docs/quality.md "The prior stage on the
+    /// that the prior terms make those latents safe (docs/experiments/generator.md "The prior stage on the
     /// codes").
     Codes {
         /// Posterior codes with their object features (`grasptta codes`).

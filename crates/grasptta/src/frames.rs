@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 /// In which frames the networks see an object, grasp by grasp. The canonical frame fixes the
 /// object's axes, but their signs only by third moments, which sampling decides on a nearly
 /// symmetric object; and the GraspCVAE puts every grasp of one frame in about one place
-/// (docs/quality.md "The prior stage collapses the placement"). The four sign choices
+/// (docs/experiments/generator.md "The prior stage collapses the placement"). The four sign choices
 /// ([`HalfTurn`]) are equally canonical, and the network grasps as well in each.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Frames {

@@ -141,7 +141,7 @@ pub enum Target {
     /// The current hands', recomputed at every iteration (the paper, the released script). The
     /// target moves with the hand, so L_TTA can rise while each step descends it: on 16 of 42
     /// validation objects the shipped networks' batch loss ended higher than it started
-    /// (docs/tta.md "The target held").
+    /// (docs/experiments/tta.md "The target held").
     #[default]
     Current,
     /// The starting hands', computed once per object and held for every iteration: the steps
@@ -287,12 +287,12 @@ impl TtaConfig {
 /// λ_O of the `measured` preset with the current target (every mode but TTA-offline): the
 /// stablest weight on 42 validation objects of a synthesised set (held out from training, not
 /// a judged set) that leaves TTA's penetration volume and depth there at or under the prior's
-/// (docs/tta.md "Re-scanned with per-grasp frames").
+/// (docs/experiments/tta.md "Re-scanned with per-grasp frames").
 pub const REFINE_WEIGHT: f64 = 1.5e-3;
 
 /// λ_O of the `measured` preset in TTA-offline, which holds the target ([`Target::Initial`]): of
 /// three weights on the same validation objects, the one at or under the current target's
-/// preset in penetration volume, depth and displacement (docs/tta.md "The target held").
+/// preset in penetration volume, depth and displacement (docs/experiments/tta.md "The target held").
 pub const HELD_REFINE_WEIGHT: f64 = 1e-3;
 
 /// λ_touch of the `measured` preset (chosen on the bundled set's training split, docs/tta.md).
