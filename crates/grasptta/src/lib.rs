@@ -9,7 +9,7 @@
 //!   they fit each other; [`Pipeline::adapter`] makes the test-time adaptation of a
 //!   [`Mode`] for a sequence of objects.
 //! - [`run_object`] generates, adapts, measures (every metric of the paper) and writes the
-//!   grasps of one mesh; [`run_objects`] does so for a sequence of meshes (the order of
+//!   grasps of one mesh ([`grasps_of`] without writing); [`run_objects`] does so for a sequence of meshes (the order of
 //!   TTA-online), skipping and reporting the ones that fail.
 //! - [`report`] is the JSON every command writes and reads back; [`Table4`] the paper's
 //!   Table 4 over the TTA modes.
@@ -47,7 +47,8 @@ pub use grasptta_tta::{KeepFilter, Latents, Mode, Selection, Target, TtaConfig, 
 pub use pipeline::Pipeline;
 pub use report::{GraspReport, Report, RunReport, TtaRecord};
 pub use run::{
-    clear_run_marks, output_names, read_object, run_object, run_objects, write_run, ObjectJob, RunEvent, RunSettings,
+    clear_run_marks, grasps_of, output_names, read_object, run_object, run_objects, write_run, ObjectGrasps, ObjectJob,
+    RunEvent, RunSettings,
 };
 pub use table4::{Table4, Table4Event};
 

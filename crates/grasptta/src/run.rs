@@ -138,29 +138,32 @@ fn measure(
         .collect()
 }
 
-/// Generates, adapts, measures and writes the grasps of one object into `dir`: `object.ply`
-/// (coloured by ContactNet's mean map of the adapted grasps), `grasp_NNN.ply` (each hand
-/// coloured by its contact with the object), `sheet.png` (three views of each grasp before and
-/// after adaptation) and, last, `grasps.json` (the returned [`Report`]), which marks the object
-/// finished. Everything is written in the mesh's own frame, metres.
-pub fn run_object(
+/// The grasps of one object, generated, adapted and measured ([`grasps_of`]), not yet
+/// written. Hands are in the mesh's own frame, metres.
+pub struct ObjectGrasps<'m> {
+    /// The report: every grasp's metrics and parameters, the adaptation's record.
+    pub report: Report,
+    /// The adapted hands, in the report's order.
+    pub hands: Vec<Mesh>,
+    /// The same grasps before adaptation (the GraspCVAE's prior).
+    pub before: Vec<Mesh>,
+    object: &'m Mesh,
+    /// Each object vertex coloured by ContactNet's mean map of the adapted grasps.
+    object_colours: Vec<[u8; 3]>,
+    /// The object points the networks saw, in the mesh's frame.
+    samples: Vec<[f32; 3]>,
+}
+
+/// Generates, adapts and measures the grasps of `mesh` (metres, its own frame), which the
+/// report names `name`. Writes nothing: [`ObjectGrasps::write`] does, and [`run_object`] both.
+pub fn grasps_of<'m>(
     pipeline: &Pipeline,
     adapter: &mut Adapter<'_>,
-    path: &Path,
-    mesh: &Mesh,
+    name: &str,
+    mesh: &'m Mesh,
     settings: &RunSettings,
-    dir: &Path,
-) -> Result<Report> {
+) -> Result<ObjectGrasps<'m>> {
     let (k, seed) = (settings.grasps, settings.seed);
-    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
-        action: "create",
-        path: dir.to_path_buf(),
-        source,
-    })?;
-    // grasps.json, written last, marks a finished object: an earlier run's goes first, so a
-    // run killed half-way leaves no report beside other meshes.
-    remove_finished_mark(&dir.join("grasps.json"))?;
-    grasptta_geometry::io::remove_stale_temporaries(dir);
     let start = Instant::now();
     let placed = pipeline
         .frame()
@@ -170,7 +173,7 @@ pub fn run_object(
     let (points, backs) = (&frames.points()?, frames.backs());
     let layer = pipeline.layer();
     let model = pipeline.model();
-    let on_object = || format!("object '{}'", path.display());
+    let on_object = || format!("object '{name}'");
     let prior = adapter.prior(points, k, seed).context_with(on_object)?;
     // L_depth's inside test and closest points, on the mesh where the networks see it.
     let surfaces: Option<Vec<MeshQuery>> = adapter
@@ -226,7 +229,7 @@ pub fn run_object(
         .map(|i| maps.iter().map(|m| m[i]).sum::<f32>() / maps.len() as f32)
         .collect();
     let back = placed.motion.inverse();
-    let sample: Vec<[f32; 3]> = placed
+    let samples: Vec<[f32; 3]> = placed
         .points
         .xyz()
         .squeeze(0)?
@@ -234,22 +237,12 @@ pub fn run_object(
         .into_iter()
         .map(|p| back.apply_f32([p[0], p[1], p[2]]))
         .collect();
-    let cloud = PointCloud::new(&sample);
+    let cloud = PointCloud::new(&samples);
     let object_colours: Vec<[u8; 3]> = mesh
         .vertices
         .iter()
         .map(|v| heat(mean_map[cloud.nearest(v).0]))
         .collect();
-    write_mesh(&dir.join("object.ply"), mesh, Some(&object_colours))?;
-    for (i, hand) in after.iter().enumerate() {
-        // Each vertex by the pseudo contact value Ω of its distance to the object's samples.
-        let colours: Vec<[u8; 3]> = point_contact_map(&hand.vertices, &sample)
-            .into_iter()
-            .map(heat)
-            .collect();
-        write_mesh(&dir.join(format!("grasp_{i:03}.ply")), hand, Some(&colours))?;
-    }
-    write_sheet(&dir.join("sheet.png"), mesh, &before, &after, settings.tile)?;
 
     // Grasps that TTA left as they were (mode none, or nothing adapted) were measured as the
     // prior's.
@@ -293,12 +286,64 @@ pub fn run_object(
         before: before_reports,
         summary_before,
     };
-    let report = Report::new(path.display().to_string(), ctx.config().clone(), grasps).with_tta(tta);
-    write_atomic(
-        &dir.join("grasps.json"),
-        serde_json::to_string_pretty(&report)?.as_bytes(),
-    )?;
-    Ok(report)
+    Ok(ObjectGrasps {
+        report: Report::new(name.to_string(), ctx.config().clone(), grasps).with_tta(tta),
+        hands: after,
+        before,
+        object: mesh,
+        object_colours,
+        samples,
+    })
+}
+
+impl ObjectGrasps<'_> {
+    /// Writes the object's outputs into `dir` (which must exist): `object.ply` (coloured by
+    /// ContactNet's mean map of the adapted grasps), `grasp_NNN.ply` (each hand coloured by
+    /// its contact with the object), `sheet.png` (three views of each grasp before and after
+    /// adaptation, `tile` pixels a panel) and, last, `grasps.json` (the report), which marks
+    /// the object finished.
+    pub fn write(&self, dir: &Path, tile: u32) -> Result<()> {
+        write_mesh(&dir.join("object.ply"), self.object, Some(&self.object_colours))?;
+        for (i, hand) in self.hands.iter().enumerate() {
+            // Each vertex by the pseudo contact value Ω of its distance to the object's samples.
+            let colours: Vec<[u8; 3]> = point_contact_map(&hand.vertices, &self.samples)
+                .into_iter()
+                .map(heat)
+                .collect();
+            write_mesh(&dir.join(format!("grasp_{i:03}.ply")), hand, Some(&colours))?;
+        }
+        write_sheet(&dir.join("sheet.png"), self.object, &self.before, &self.hands, tile)?;
+        write_atomic(
+            &dir.join("grasps.json"),
+            serde_json::to_string_pretty(&self.report)?.as_bytes(),
+        )
+        .map_err(Error::from)
+    }
+}
+
+/// Generates, adapts, measures and writes the grasps of one object into `dir` ([`grasps_of`]
+/// then [`ObjectGrasps::write`]); everything in the mesh's own frame, metres. `path` names
+/// the object in the report.
+pub fn run_object(
+    pipeline: &Pipeline,
+    adapter: &mut Adapter<'_>,
+    path: &Path,
+    mesh: &Mesh,
+    settings: &RunSettings,
+    dir: &Path,
+) -> Result<Report> {
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+        action: "create",
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    // grasps.json, written last, marks a finished object: an earlier run's goes first, so a
+    // run killed half-way leaves no report beside other meshes.
+    remove_finished_mark(&dir.join("grasps.json"))?;
+    grasptta_geometry::io::remove_stale_temporaries(dir);
+    let grasps = grasps_of(pipeline, adapter, &path.display().to_string(), mesh, settings)?;
+    grasps.write(dir, settings.tile)?;
+    Ok(grasps.report)
 }
 
 /// One object of a run: its mesh file and the name of its output folder ([`output_names`]).
