@@ -156,12 +156,17 @@ pub struct ObjectGrasps<'m> {
 
 /// Generates, adapts and measures the grasps of `mesh` (metres, its own frame), which the
 /// report names `name`. Writes nothing: [`ObjectGrasps::write`] does, and [`run_object`] both.
+/// `prepared` is the object's preparation for the metrics (its query structure, voxels, sample
+/// and convex decomposition, with the default metric settings): when `None` it is built beside
+/// the adaptation and left there, so that further runs on the same mesh (the modes of
+/// [`crate::Table4`]) reuse it.
 pub fn grasps_of<'m>(
     pipeline: &Pipeline,
     adapter: &mut Adapter<'_>,
     name: &str,
     mesh: &'m Mesh,
     settings: &RunSettings,
+    prepared: &mut Option<ObjectContext>,
 ) -> Result<ObjectGrasps<'m>> {
     let (k, seed) = (settings.grasps, settings.seed);
     let start = Instant::now();
@@ -189,9 +194,13 @@ pub fn grasps_of<'m>(
     let measure_before = settings.measure_before || adapter.config().mode == Mode::None;
     // The object's preparation (mostly its convex decomposition, one thread) and the prior
     // grasps' metrics run beside the adaptation and fill its serial stretches.
-    let (adapted, prepared) = std::thread::scope(|scope| {
+    let given = prepared.take();
+    let (adapted, measured) = std::thread::scope(|scope| {
         let side = scope.spawn(|| -> Result<(ObjectContext, Vec<GraspReport>)> {
-            let ctx = ObjectContext::new(mesh, MetricsConfig::default())?;
+            let ctx = match given {
+                Some(ctx) => ctx,
+                None => ObjectContext::new(mesh, MetricsConfig::default())?,
+            };
             let reports = if measure_before {
                 measure(&ctx, model, &before, &before_rows, &|i| format!("prior_{i:03}"))?
             } else {
@@ -204,12 +213,14 @@ pub fn grasps_of<'m>(
             .refine(points, surfaces.as_deref(), prior)
             .context_with(on_object)
             .map(|a| (a, refine_start.elapsed().as_secs_f64()));
-        let prepared = side
+        let measured = side
             .join()
             .unwrap_or_else(|_| Err(Error::Invalid("measuring the prior grasps panicked".into())));
-        (adapted, prepared)
+        (adapted, measured)
     });
-    let ((adapted, refine_seconds), (ctx, mut before_reports)) = (adapted?, prepared?);
+    let (adapted, refine_seconds) = adapted?;
+    let (ctx, mut before_reports) = measured?;
+    let ctx: &ObjectContext = prepared.insert(ctx);
     let seconds = prior_seconds + refine_seconds;
     let after = hand_meshes(layer, &adapted.after, &backs)?;
     let after_rows = parameter_rows(&adapted.after, model, &backs)?;
@@ -256,7 +267,7 @@ pub fn grasps_of<'m>(
             })
             .collect()
     } else {
-        measure(&ctx, model, &after, &after_rows, &|i| format!("grasp_{i:03}.ply"))?
+        measure(ctx, model, &after, &after_rows, &|i| format!("grasp_{i:03}.ply"))?
     };
     if !settings.measure_before {
         before_reports.clear();
@@ -332,6 +343,19 @@ pub fn run_object(
     settings: &RunSettings,
     dir: &Path,
 ) -> Result<Report> {
+    run_prepared(pipeline, adapter, path, mesh, settings, dir, &mut None)
+}
+
+/// [`run_object`] with the object's metric preparation carried between calls ([`grasps_of`]).
+pub(crate) fn run_prepared(
+    pipeline: &Pipeline,
+    adapter: &mut Adapter<'_>,
+    path: &Path,
+    mesh: &Mesh,
+    settings: &RunSettings,
+    dir: &Path,
+    prepared: &mut Option<ObjectContext>,
+) -> Result<Report> {
     std::fs::create_dir_all(dir).map_err(|source| Error::Io {
         action: "create",
         path: dir.to_path_buf(),
@@ -341,7 +365,7 @@ pub fn run_object(
     // run killed half-way leaves no report beside other meshes.
     remove_finished_mark(&dir.join("grasps.json"))?;
     grasptta_geometry::io::remove_stale_temporaries(dir);
-    let grasps = grasps_of(pipeline, adapter, &path.display().to_string(), mesh, settings)?;
+    let grasps = grasps_of(pipeline, adapter, &path.display().to_string(), mesh, settings, prepared)?;
     grasps.write(dir, settings.tile)?;
     Ok(grasps.report)
 }

@@ -6,12 +6,13 @@ use std::path::{Path, PathBuf};
 use grasptta_geometry::io::write_atomic;
 use grasptta_metrics::report::{self, SeedRow};
 use grasptta_metrics::summary::Summary;
+use grasptta_metrics::ObjectContext;
 use grasptta_tta::{Mode, TtaConfig};
 
 use crate::error::{Error, Result};
 use crate::frames::Frames;
 use crate::report::RunReport;
-use crate::run::{read_object, run_object, ObjectJob, RunSettings};
+use crate::run::{read_object, run_prepared, ObjectJob, RunSettings};
 use crate::Pipeline;
 
 /// A row of the table: its label ("w/o TTA", "TTA-offline", …) and its summary.
@@ -74,6 +75,13 @@ impl Table4 {
             measure_before: true,
             frames: self.frames,
         };
+        // Each object read and prepared for the metrics once, for every mode.
+        let meshes: Vec<_> = self
+            .objects
+            .iter()
+            .map(|job| read_object(&job.path, None))
+            .collect::<Result<_>>()?;
+        let mut prepared: Vec<Option<ObjectContext>> = self.objects.iter().map(|_| None).collect();
         for config in &self.configs {
             let mode = config.mode;
             let pipeline = Pipeline::load(None, self.cvae.as_deref(), self.contactnet.as_deref(), mode, None)?;
@@ -83,12 +91,19 @@ impl Table4 {
                 objects: self.objects.len(),
             });
             let mut reports = Vec::new();
-            for job in &self.objects {
+            for ((job, mesh), context) in self.objects.iter().zip(&meshes).zip(&mut prepared) {
                 on_event(Table4Event::Object { name: &job.name });
-                let mesh = read_object(&job.path, None)?;
                 let dir = out.join(mode.name()).join(&job.name);
                 settings.measure_before = rows.is_empty();
-                reports.push(run_object(&pipeline, &mut adapter, &job.path, &mesh, &settings, &dir)?);
+                reports.push(run_prepared(
+                    &pipeline,
+                    &mut adapter,
+                    &job.path,
+                    mesh,
+                    &settings,
+                    &dir,
+                    context,
+                )?);
                 on_event(Table4Event::ObjectDone);
             }
             let run = RunReport::new(reports, Vec::new());

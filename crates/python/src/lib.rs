@@ -351,7 +351,7 @@ fn generate<'py>(
             frames,
             ..RunSettings::default()
         };
-        let result = grasps_of(&pipeline, &mut adapter, &name, &mesh, &run)?;
+        let result = grasps_of(&pipeline, &mut adapter, &name, &mesh, &run, &mut None)?;
         if progress {
             eprintln!();
         }
