@@ -8,7 +8,7 @@ use candle_core::{DType, Device};
 use clap::Args;
 use grasptta::{GraspReport, Report, RunReport};
 use grasptta_geometry::io::{read_mesh, write_atomic};
-use grasptta_geometry::{units::check_metres, Mesh};
+use grasptta_geometry::Mesh;
 use grasptta_mano::params::ParamsFile;
 use grasptta_mano::{ManoLayer, ManoModel};
 use grasptta_metrics::report::{self, ScatterSet};
@@ -280,8 +280,7 @@ pub fn run(args: EvaluateArgs) -> Result<()> {
     args.outputs.check()?;
     let config = metrics_config(args.config.as_deref(), args.gravity.as_deref())?;
     let model = grasptta_mano::format::load_hand(args.hand.as_deref())?;
-    let mut object = read_mesh(&args.object)?;
-    check_metres(&mut object, &args.object, args.scale)?;
+    let object = grasptta::read_object(&args.object, args.scale)?;
     let files: Vec<PathBuf> = match (&args.hand_mesh, &args.params, &args.dir) {
         (Some(m), None, None) => vec![m.clone()],
         (None, Some(p), None) => vec![p.clone()],

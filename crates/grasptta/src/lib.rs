@@ -47,8 +47,8 @@ pub use grasptta_tta::{KeepFilter, Latents, Mode, Selection, Target, TtaConfig, 
 pub use pipeline::Pipeline;
 pub use report::{GraspReport, Report, RunReport, TtaRecord};
 pub use run::{
-    clear_run_marks, grasps_of, output_names, read_object, run_object, run_objects, write_run, ObjectGrasps, ObjectJob,
-    RunEvent, RunSettings,
+    check_object, clear_run_marks, grasps_of, output_names, read_object, run_object, run_objects, write_run,
+    ObjectGrasps, ObjectJob, RunEvent, RunSettings,
 };
 pub use table4::{Table4, Table4Event};
 

@@ -49,17 +49,34 @@ impl Default for RunSettings {
     }
 }
 
+/// The most triangles an object may have. Preparation grows with the triangle count (1.35 M
+/// triangles: 10.5 s and 0.8 GB on two cores, docs/performance.md), so a mesh ten times that is
+/// refused before any work rather than left to run for minutes.
+pub const MAX_TRIANGLES: usize = 5_000_000;
+
 /// Reads and checks one object mesh (metres; `scale` multiplies it first).
 pub fn read_object(path: &Path, scale: Option<f32>) -> Result<Mesh> {
     let mut mesh = read_mesh(path)?;
-    if mesh.triangles.is_empty() || mesh.vertices.is_empty() {
-        return Err(Error::Invalid(format!(
-            "'{}' has no triangles: give a surface mesh",
-            path.display()
-        )));
-    }
+    check_object(&mesh, &path.display().to_string())?;
     check_metres(&mut mesh, path, scale)?;
     Ok(mesh)
+}
+
+/// Refuses an object mesh (named `name` in the message) that has no triangles or more than
+/// [`MAX_TRIANGLES`].
+pub fn check_object(mesh: &Mesh, name: &str) -> Result<()> {
+    if mesh.triangles.is_empty() || mesh.vertices.is_empty() {
+        return Err(Error::Invalid(format!(
+            "'{name}' has no triangles: give a surface mesh"
+        )));
+    }
+    if mesh.triangles.len() > MAX_TRIANGLES {
+        return Err(Error::Invalid(format!(
+            "'{name}' has {} triangles, more than the {MAX_TRIANGLES} grasptta prepares: simplify it first (a hand-held object needs far fewer; e.g. quadric decimation in MeshLab or Blender)",
+            mesh.triangles.len()
+        )));
+    }
+    Ok(())
 }
 
 /// The names of the objects' output folders: each file's stem, and where a stem is taken
@@ -461,6 +478,29 @@ pub fn write_run(run: &RunReport, mode: Mode, out: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_object_over_the_triangle_bound_is_refused_naming_it() {
+        let small = grasptta_geometry::shapes::uv_sphere([0.0; 3], 0.04, 8, 16);
+        assert!(check_object(&small, "ball").is_ok());
+        let big = Mesh {
+            vertices: small.vertices.clone(),
+            triangles: vec![small.triangles[0]; MAX_TRIANGLES + 1],
+        };
+        let message = check_object(&big, "big.obj").unwrap_err().to_string();
+        assert!(
+            message.contains("'big.obj'") && message.contains(&MAX_TRIANGLES.to_string()),
+            "{message}"
+        );
+        let empty = Mesh {
+            vertices: Vec::new(),
+            triangles: Vec::new(),
+        };
+        assert!(check_object(&empty, "e")
+            .unwrap_err()
+            .to_string()
+            .contains("no triangles"));
+    }
 
     /// Same stems from two folders or two formats get distinct folders, in order; a file whose
     /// own stem an earlier suffixed name took is suffixed in turn.

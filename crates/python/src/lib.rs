@@ -94,6 +94,7 @@ fn object_mesh(
                 .collect::<Result<Vec<_>, _>>()?;
             let points = v.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect();
             let mut mesh = Mesh::new(points, triangles)?;
+            grasptta::check_object(&mesh, name)?;
             check_metres(&mut mesh, Path::new(name), scale)?;
             Ok(mesh)
         }
