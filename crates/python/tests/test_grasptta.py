@@ -99,6 +99,24 @@ def test_the_hand_matches_the_cli_hand_export(tmp_path):
     assert np.abs(v[0] - exported).max() < 1e-6
 
 
+def test_an_imported_mano_pickle_poses_as_the_cli_poses_it(tmp_path):
+    pickle = ROOT / "tests" / "fixtures" / "mano" / "fake_MANO_RIGHT.pkl"  # MANO's layout, random values
+    hand = grasptta.Hand.import_mano(pickle)
+    assert hand.num_vertices == 778 and "right" in repr(hand)
+    converted = tmp_path / "fake.safetensors"
+    subprocess.run([cli(), "hand", "import", str(pickle), "-o", str(converted)], check=True, capture_output=True)
+    params = {"betas": [0.3, 0.1], "global_orient": [0.2, -0.1, 0.4], "hand_pose": [0.05] * 45,
+              "transl": [0.0, 0.01, 0.0], "pose_space": "axis_angle", "flat_hand_mean": False}
+    (tmp_path / "p.json").write_text(json.dumps(params))
+    subprocess.run([cli(), "hand", "export", "--hand", str(converted), "--params", str(tmp_path / "p.json"),
+                    "--out", str(tmp_path / "h.obj")], check=True, capture_output=True)
+    exported, _ = read_obj(tmp_path / "h.obj")
+    for model in (hand, grasptta.Hand.load(converted)):
+        v, _ = model.forward(params["betas"], params["global_orient"], params["hand_pose"], params["transl"],
+                             flat_hand_mean=False)
+        assert np.abs(v[0] - exported).max() < 1e-6
+
+
 # ---------------------------------------------------------------- generation
 
 
