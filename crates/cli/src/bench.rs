@@ -23,6 +23,14 @@ pub enum BenchCommand {
     Nets(NetsArgs),
     /// Test-time adaptation: one offline iteration, a whole object, one released-script step.
     Tta(NetsArgs),
+    /// The benchmarks CI runs (the MANO layer, both networks, a TTA step, preparation, metrics,
+    /// `generate` on three hard meshes), as ratios over calibration kernels timed in the same run.
+    Suite(crate::suite::SuiteArgs),
+    /// Compares a `bench suite --out` run with the baseline; fails naming each figure that is
+    /// slower than the tolerance allows.
+    Check(crate::suite::CheckArgs),
+    /// Draws the history of runs (each figure relative to the baseline) as a PNG.
+    Plot(crate::suite::PlotArgs),
 }
 
 /// Options of `bench nets`.
@@ -50,6 +58,9 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Nets(args) => nets(args),
         BenchCommand::Tta(args) => tta(args),
+        BenchCommand::Suite(args) => crate::suite::suite(args),
+        BenchCommand::Check(args) => crate::suite::check(args),
+        BenchCommand::Plot(args) => crate::suite::plot(args),
     }
 }
 

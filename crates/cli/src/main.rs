@@ -20,6 +20,7 @@ mod forward;
 mod generate;
 mod hand;
 mod score;
+mod suite;
 mod synth;
 mod train;
 

@@ -1207,3 +1207,71 @@ fn table4_over_seeds_is_the_mean_of_its_seed_runs() {
     ]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("seed 0 is given twice"));
 }
+
+/// A suite run with figures (name, ms) on a GEMM of `kernel_ms`, as `bench suite --out` writes.
+fn bench_run(path: &Path, figures: &[(&str, f64)], kernel_ms: f64) {
+    let figures: Vec<serde_json::Value> = figures
+        .iter()
+        .map(|&(name, ms)| {
+            serde_json::json!({"name": name, "ms": ms, "kernel": "gemm", "kernel_ms": kernel_ms, "ratio": ms / kernel_ms})
+        })
+        .collect();
+    let run = serde_json::json!({"schema": 1, "label": "", "unix_time": 0, "profile": "release", "threads": 2,
+        "figures": figures, "seconds": 1.0});
+    std::fs::write(path, run.to_string()).unwrap();
+}
+
+#[test]
+fn bench_check_fails_naming_the_slower_figure_and_plot_draws_the_history() {
+    let (baseline, slow, fast_machine, other) = (
+        tmp("baseline.json"),
+        tmp("slow.json"),
+        tmp("fast.json"),
+        tmp("other.json"),
+    );
+    bench_run(&baseline, &[("mano", 2.0), ("generate", 100.0)], 1.0);
+    bench_run(&slow, &[("mano", 2.1), ("generate", 140.0)], 1.0);
+    // Half the times on a machine whose kernel is twice as fast: the same ratios.
+    bench_run(&fast_machine, &[("mano", 1.0), ("generate", 50.0)], 0.5);
+    let check = |runs: &[&Path]| {
+        let mut args = vec!["bench".to_string(), "check".into()];
+        args.extend(runs.iter().map(|p| p.display().to_string()));
+        args.extend(["--baseline".into(), baseline.display().to_string()]);
+        grasptta(&args)
+    };
+    let out = check(&[&slow]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("generate: 40 % slower"), "{err}");
+    assert!(!err.contains("mano:"), "{err}");
+    assert!(check(&[&fast_machine]).status.success());
+    // Over the tolerance in one run of two: not a regression.
+    assert!(check(&[&slow, &fast_machine]).status.success());
+    // A run of another build is refused, not compared.
+    let text = std::fs::read_to_string(&slow)
+        .unwrap()
+        .replace("\"release\"", "\"debug\"");
+    std::fs::write(&other, text).unwrap();
+    let out = check(&[&other]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("debug build"));
+
+    let history = tmp("history.jsonl");
+    let lines: Vec<String> = [&baseline, &slow, &fast_machine]
+        .iter()
+        .map(|p| std::fs::read_to_string(p).unwrap())
+        .collect();
+    std::fs::write(&history, lines.join("\n") + "\n").unwrap();
+    let png = tmp("history.png");
+    let out = grasptta(&[
+        "bench",
+        "plot",
+        "--history",
+        history.to_str().unwrap(),
+        "--baseline",
+        baseline.to_str().unwrap(),
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+}

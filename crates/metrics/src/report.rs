@@ -288,8 +288,8 @@ pub struct ScatterSet {
     pub points: Vec<(f64, f64)>,
 }
 
-/// Colours of the sets, in order (repeated after eight).
-pub const SET_COLOURS: [RGBColor; 8] = [
+/// Colours of the sets, in order (repeated after twelve).
+pub const SET_COLOURS: [RGBColor; 12] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),
@@ -298,6 +298,10 @@ pub const SET_COLOURS: [RGBColor; 8] = [
     RGBColor(140, 86, 75),
     RGBColor(227, 119, 194),
     RGBColor(23, 190, 207),
+    RGBColor(188, 189, 34),
+    RGBColor(127, 127, 127),
+    RGBColor(0, 0, 128),
+    RGBColor(128, 128, 0),
 ];
 
 /// Registers the bundled font with plotters once (Hack, MIT + Bitstream Vera licence, shipped
@@ -406,18 +410,29 @@ pub fn write_scatter_png(path: &Path, sets: &[ScatterSet]) -> Result<(), Geometr
     save_plot(path, scatter_image(sets, 900, 650))
 }
 
+/// The axes of [`curves_image`].
+#[derive(Debug, Clone)]
+pub struct CurveAxes<'a> {
+    /// The x axis's label.
+    pub x_label: &'a str,
+    /// The y axis's label.
+    pub y_label: &'a str,
+    /// The least ratio of the y axis's top to its lowest value (10: at least a decade).
+    pub min_span: f64,
+}
+
 /// One curve of [`curves_image`]: a label and (x, y) points.
 #[derive(Debug, Clone)]
 pub struct Curve {
     /// Legend label.
     pub label: String,
-    /// (epoch, value) points.
+    /// (x, y) points.
     pub points: Vec<(f64, f64)>,
 }
 
-/// Training curves (e.g. the training and validation loss per epoch) on a log-scale y axis,
-/// `width` × `height` pixels. Non-positive values are left out (a log axis cannot show them).
-pub fn curves_image(title: &str, y_label: &str, curves: &[Curve], width: u32, height: u32) -> Result<Image, String> {
+/// Curves (e.g. the training and validation loss per epoch) on a log-scale y axis, `width` ×
+/// `height` pixels. Non-positive values are left out (a log axis cannot show them).
+pub fn curves_image(title: &str, axes: &CurveAxes, curves: &[Curve], width: u32, height: u32) -> Result<Image, String> {
     plot_image(width, height, |root| {
         let all = || {
             curves
@@ -425,22 +440,30 @@ pub fn curves_image(title: &str, y_label: &str, curves: &[Curve], width: u32, he
                 .flat_map(|c| c.points.iter())
                 .filter(|p| p.1 > 0.0 && p.1.is_finite())
         };
-        let x_max = all().map(|p| p.0).fold(1.0, f64::max);
+        let x_min = Some(all().map(|p| p.0).fold(f64::INFINITY, f64::min))
+            .filter(|x| x.is_finite())
+            .unwrap_or(0.0);
+        let x_max = all().map(|p| p.0).fold(x_min + 1.0, f64::max);
         let y_min = Some(all().map(|p| p.1).fold(f64::INFINITY, f64::min))
             .filter(|v| v.is_finite())
             .unwrap_or(1.0);
-        let y_max = all().map(|p| p.1).fold(0.0, f64::max).max(y_min * 10.0);
+        let y_max = all().map(|p| p.1).fold(0.0, f64::max).max(y_min * axes.min_span);
         let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", (width / 40).clamp(10, 22)))
             .margin(16)
             .x_label_area_size(44)
             .y_label_area_size(70)
-            .build_cartesian_2d(0.0..x_max, (y_min * 0.8..y_max * 1.25).log_scale())
+            .build_cartesian_2d(
+                x_min..x_max,
+                (y_min * 0.8..y_max * 1.25)
+                    .log_scale()
+                    .with_key_points(log_ticks(y_min * 0.8, y_max * 1.25)),
+            )
             .map_err(draw_error)?;
         chart
             .configure_mesh()
-            .x_desc("Epoch")
-            .y_desc(y_label)
+            .x_desc(axes.x_label)
+            .y_desc(axes.y_label)
             .y_label_formatter(&|v| {
                 let a = v.abs();
                 if a >= 100.0 {
@@ -475,9 +498,32 @@ pub fn curves_image(title: &str, y_label: &str, curves: &[Curve], width: u32, he
     })
 }
 
+/// Tick values for a log axis from `lo` to `hi` (both positive): 1, 2 and 5 times the powers
+/// of ten over a decade or more, evenly spaced round values over less (plotters' own ticks
+/// leave a narrow log axis with one label or none).
+fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let (first, last) = (lo.log10().floor() as i32, hi.log10().floor() as i32);
+    if hi / lo >= 10.0 {
+        return (first..=last)
+            .flat_map(|e| [1.0, 2.0, 5.0].map(|m| m * 10f64.powi(e)))
+            .filter(|v| (lo..=hi).contains(v))
+            .collect();
+    }
+    // The smallest of 1, 2, 5 × 10^e that splits the range into at most eight steps.
+    let raw = (hi - lo) / 8.0;
+    let e = raw.log10().floor() as i32;
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .map(|m| m * 10f64.powi(e))
+        .into_iter()
+        .find(|&v| v >= raw)
+        .unwrap_or(10f64.powi(e + 1));
+    let (k0, k1) = ((lo / step).ceil() as i64, (hi / step + 1e-9).floor() as i64);
+    (k0..=k1).map(|k| k as f64 * step).collect()
+}
+
 /// [`curves_image`] at 900 × 600, written to `path` as PNG.
-pub fn write_curves_png(path: &Path, title: &str, y_label: &str, curves: &[Curve]) -> Result<(), GeometryError> {
-    save_plot(path, curves_image(title, y_label, curves, 900, 600))
+pub fn write_curves_png(path: &Path, title: &str, axes: &CurveAxes, curves: &[Curve]) -> Result<(), GeometryError> {
+    save_plot(path, curves_image(title, axes, curves, 900, 600))
 }
 
 #[cfg(test)]
@@ -588,6 +634,17 @@ mod tests {
             lines[1],
             "\"a,b.obj\",0.25,3.5,1.75,1.5,false,true,10,5,2,index;thumb,20"
         );
+    }
+
+    #[test]
+    fn log_ticks_are_round_values_inside_the_range() {
+        let near = |got: Vec<f64>, want: &[f64]| {
+            got.len() == want.len() && got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-9 * w)
+        };
+        let wide = log_ticks(0.03, 7.0);
+        assert!(near(wide.clone(), &[0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0]), "{wide:?}");
+        let narrow = log_ticks(0.8, 1.3);
+        assert!(near(narrow.clone(), &[0.8, 0.9, 1.0, 1.1, 1.2, 1.3]), "{narrow:?}");
     }
 
     #[test]

@@ -22,7 +22,7 @@ use grasptta_dataset::shards::{DataError, Grasp, GraspSet, HandRef};
 use grasptta_grasp_cvae::train::{CvaeObjective, CvaeTrainer, PriorDraw};
 use grasptta_grasp_cvae::{axis_angle_to_six_d, prior_latents, CvaeConfig, GraspCvae, LatentCodes, RotationOutput};
 use grasptta_mano::{LayerOptions, ManoLayer, ManoModel, ManoParams};
-use grasptta_metrics::report::{write_curves_png, Curve};
+use grasptta_metrics::report::{write_curves_png, Curve, CurveAxes};
 use grasptta_pointnet::checkpoint::{save_safetensors, save_tensors, write_atomic, CheckpointError};
 use grasptta_pointnet::training::{
     load_training_checkpoint, save_training_checkpoint, seeded_init, Adam, GraspBatch, Schedule,
@@ -842,7 +842,11 @@ fn write_outputs(out: &Path, state: &TrainingState, varmap: &VarMap) -> Result<(
     write_curves_png(
         &out.join("loss.png"),
         &format!("{} training", state.options.net),
-        "Loss",
+        &CurveAxes {
+            x_label: "Epoch",
+            y_label: "Loss",
+            min_span: 10.0,
+        },
         &[curve("train_loss", "training"), curve("val_loss", "validation")],
     )
     .map_err(|e| TrainError::Invalid(format!("{}: {e}", out.join("loss.png").display())))?;
