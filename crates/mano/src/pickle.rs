@@ -130,6 +130,51 @@ impl Value {
     }
 }
 
+/// Frees nesting of any depth in a loop: a pickle can nest containers millions deep in a few
+/// megabytes, and the compiler's recursive drop would overflow the stack on them.
+impl Drop for Value {
+    fn drop(&mut self) {
+        let mut work = Vec::new();
+        take_children(self, &mut work);
+        while let Some(mut v) = work.pop() {
+            take_children(&mut v, &mut work);
+        }
+    }
+}
+
+/// Moves the children of `v` onto `work` when this is the last reference to its container
+/// (only then would dropping it free them).
+fn take_children(v: &mut Value, work: &mut Vec<Value>) {
+    match v {
+        Value::Tuple(t) => {
+            if let Some(items) = Rc::get_mut(t) {
+                work.append(items);
+            }
+        }
+        Value::List(l) => {
+            if let Some(items) = Rc::get_mut(l) {
+                work.append(items.get_mut());
+            }
+        }
+        Value::Dict(d) => {
+            if let Some(pairs) = Rc::get_mut(d) {
+                for (k, v) in pairs.get_mut().drain(..) {
+                    work.push(k);
+                    work.push(v);
+                }
+            }
+        }
+        Value::Object(o) => {
+            if let Some(o) = Rc::get_mut(o) {
+                let o = o.get_mut();
+                work.append(&mut o.args);
+                work.extend(o.state.take());
+            }
+        }
+        _ => {}
+    }
+}
+
 fn err(msg: impl Into<String>) -> ManoError {
     ManoError::Pickle(msg.into())
 }
@@ -427,7 +472,7 @@ pub fn parse(data: &[u8]) -> Result<Value, ManoError> {
                 // REDUCE callable(*args) / NEWOBJ cls.__new__(cls, *args)
                 let args = pop(&mut stack)?;
                 let callable = pop(&mut stack)?;
-                let args = match args {
+                let args = match &args {
                     Value::Tuple(t) => t.to_vec(),
                     other => return Err(err(format!("REDUCE/NEWOBJ arguments are a {}, not a tuple", other.kind()))),
                 };
@@ -533,7 +578,7 @@ fn set_item(d: &mut Vec<(Value, Value)>, k: Value, v: Value) {
 /// Represents calling a global. `_codecs.encode(text, 'latin1')` (how Python 3 pickles bytes at
 /// protocol 2) is evaluated, since it is data, not code.
 fn call(callable: Value, args: Vec<Value>) -> Result<Value, ManoError> {
-    let Value::Global(g) = callable else {
+    let Value::Global(g) = &callable else {
         return Err(err(format!("call of a {}, not a global", callable.kind())));
     };
     if g.0 == "_codecs" && g.1 == "encode" {
@@ -568,7 +613,7 @@ mod tests {
         let v = parse(&p).unwrap();
         let items = v.items().unwrap();
         for it in items {
-            let Value::Object(o) = it else { panic!() };
+            let Value::Object(o) = &it else { panic!() };
             let state = o.borrow().state.clone().unwrap();
             assert_eq!(state.dict_get("x").unwrap().as_int(), Some(7));
         }
@@ -595,6 +640,40 @@ mod tests {
                 "opcode {op:#x}"
             );
         }
+    }
+
+    /// Containers nested a million deep (a few megabytes of pickle) are read and freed, on a
+    /// test thread's 2 MiB stack: the compiler's recursive drop overflowed it, aborting the
+    /// process. Tuples, lists, dicts and objects, finished or left on the stack by an error.
+    #[test]
+    fn nesting_a_million_deep_is_freed_without_overflowing_the_stack() {
+        let n = 1_000_000;
+        let deep = |open: &[u8], close: &[u8], closes: usize| {
+            let mut p = b"\x80\x02".to_vec();
+            p.extend(open.repeat(n));
+            p.extend(close.repeat(closes));
+            p.push(b'.');
+            p
+        };
+        // (((…))) as tuples: MARK … TUPLE.
+        let v = parse(&deep(b"(", b"t", n)).unwrap();
+        assert_eq!(v.kind(), "tuple");
+        drop(v);
+        // [[[…]]]: EMPTY_LIST, then each APPEND puts the list on top into the one below.
+        let v = parse(&deep(b"]", b"a", n - 1)).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(v.kind(), "list");
+        drop(v);
+        // Objects holding objects as their state: c__main__ C ) NEWOBJ, then BUILD.
+        let v = parse(&deep(b"c__main__\nC\n)\x81", b"b", n - 1)).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(v.kind(), "__main__.C object");
+        drop(v);
+        // Dicts as values of dicts, left on the stack by a truncated pickle (an error).
+        // EMPTY_DICT, then (1, {}) pairs; each SETITEM puts the dict on top under key 1 of the
+        // one below.
+        let mut p = b"\x80\x02}".to_vec();
+        p.extend(b"K\x01}".repeat(n));
+        p.extend(b"s".repeat(n - 1));
+        assert!(parse(&p).unwrap_err().to_string().contains("truncated"));
     }
 
     #[test]
