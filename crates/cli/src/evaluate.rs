@@ -117,7 +117,9 @@ pub fn run_merge(args: MergeArgs) -> Result<()> {
     let first_path = &args.results[0];
     let first = Report::read(first_path)?;
     let (object, config, mut grasps) = (first.object, first.config, first.grasps);
-    for path in &args.results[1..] {
+    // Which part each grasp came from, so that a grasp in two parts is refused by name.
+    let mut part_of = vec![0; grasps.len()];
+    for (i, path) in args.results.iter().enumerate().skip(1) {
         let r = Report::read(path)?;
         if r.object != object || r.config != config {
             bail!(
@@ -128,7 +130,18 @@ pub fn run_merge(args: MergeArgs) -> Result<()> {
                 object
             );
         }
+        part_of.extend(std::iter::repeat_n(i, r.grasps.len()));
         grasps.extend(r.grasps);
+    }
+    let mut order: Vec<usize> = (0..grasps.len()).collect();
+    order.sort_by(|&a, &b| grasps[a].file.cmp(&grasps[b].file));
+    if let Some(w) = order.windows(2).find(|w| grasps[w[0]].file == grasps[w[1]].file) {
+        bail!(
+            "'{}' and '{}' both hold grasp '{}': merge the parts of one `evaluate --shard` run, each once",
+            args.results[part_of[w[0]]].display(),
+            args.results[part_of[w[1]]].display(),
+            grasps[w[0]].file
+        );
     }
     grasps.sort_by(|a, b| a.file.cmp(&b.file));
     let merged = Report::new(object, config, grasps);
@@ -156,13 +169,19 @@ fn merge_generate_runs(parts: &[PathBuf]) -> Result<Option<RunReport>> {
         }
         let run: RunReport = serde_json::from_value(value)
             .with_context(|| format!("'{}' is not the all.json of `grasptta generate`", path.display()))?;
-        objects.extend(run.objects);
+        objects.extend(run.objects.into_iter().map(|o| (o, i)));
         failed.extend(run.failed);
     }
-    objects.sort_by(|a: &Report, b: &Report| a.object.cmp(&b.object));
-    if objects.windows(2).any(|w| w[0].object == w[1].object) {
-        bail!("the parts share an object: merge the parts of one `generate --shard` run, each once");
+    objects.sort_by(|a, b| a.0.object.cmp(&b.0.object));
+    if let Some(w) = objects.windows(2).find(|w| w[0].0.object == w[1].0.object) {
+        bail!(
+            "'{}' and '{}' both hold object '{}': merge the parts of one `generate --shard` run, each once",
+            parts[w[0].1].display(),
+            parts[w[1].1].display(),
+            w[0].0.object
+        );
     }
+    let objects = objects.into_iter().map(|(o, _)| o).collect();
     Ok(Some(RunReport::new(objects, failed)))
 }
 

@@ -495,6 +495,23 @@ fn shards_of_a_folder_merge_into_the_whole() {
         "x.json",
     ]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("other settings"));
+    // A part given twice, or two parts that hold the same grasp, would count grasps twice.
+    let copy = dir.join("copy.json");
+    std::fs::copy(&parts[1], &copy).unwrap();
+    for second in [&parts[1], &copy] {
+        let out = grasptta(&[
+            "merge",
+            parts[0].to_str().unwrap(),
+            parts[1].to_str().unwrap(),
+            second.to_str().unwrap(),
+            "-o",
+            dir.join("twice.json").to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains("both hold grasp"), "{err}");
+        assert!(err.contains(&format!("'{}'", second.display())), "{err}");
+    }
+    assert!(!dir.join("twice.json").exists());
 }
 
 #[test]
@@ -799,7 +816,8 @@ fn generate_skips_bad_objects_says_why_and_its_shards_merge() {
         "-o",
         tmp("x.json").to_str().unwrap(),
     ]);
-    assert!(!twice.status.success());
+    let err = String::from_utf8_lossy(&twice.stderr);
+    assert!(!twice.status.success() && err.contains("both hold object"), "{err}");
 
     // A broken mesh and one in millimetres: reported by name, skipped, the rest still run.
     std::fs::write(objects.join("broken.obj"), "v 0 0 0\nf 1 2 3\n").unwrap();
