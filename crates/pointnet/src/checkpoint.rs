@@ -10,6 +10,30 @@ use candle_nn::VarMap;
 /// Prefix of the optimiser tensors in a training checkpoint (not network weights).
 pub const OPTIMIZER_PREFIX: &str = "adam.";
 
+/// The largest pickle a PyTorch checkpoint may hold, bytes. A state dict's is kilobytes (the
+/// reference's are 7–16 kB: the tensors are separate entries of the zip); the bound keeps
+/// candle's reader, which recurses as deep as the pickle nests, within [`READER_STACK`].
+pub const MAX_PICKLE_BYTES: u64 = 1 << 20;
+
+/// The stack candle's pickle reader runs on: 512 bytes for every byte of the largest pickle
+/// allowed (each level of nesting takes at least two). Reserved, not touched, by a normal file.
+const READER_STACK: usize = 512 << 20;
+
+/// The size of the largest `.pkl` entry of the zip at `path`, bytes.
+fn largest_pickle(path: &Path) -> Result<u64, String> {
+    let file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+    let mut zip = zip::ZipArchive::new(file).map_err(|e| format!("not a PyTorch zip checkpoint ({e})"))?;
+    let mut largest = 0;
+    for i in 0..zip.len() {
+        let entry = zip.by_index_raw(i).map_err(|e| format!("damaged zip ({e})"))?;
+        let name = entry.name().map_err(|e| format!("damaged zip ({e})"))?;
+        if name.ends_with(".pkl") {
+            largest = largest.max(entry.size());
+        }
+    }
+    Ok(largest)
+}
+
 /// Errors reading or applying a checkpoint.
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
@@ -67,11 +91,27 @@ impl Checkpoint {
         let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
         let mut metadata = HashMap::new();
         let raw: Vec<(String, Tensor)> = if matches!(ext, "pth" | "pt" | "tar") {
+            let pickle = largest_pickle(path).map_err(read_err)?;
+            if pickle > MAX_PICKLE_BYTES {
+                return Err(read_err(format!(
+                    "its pickle is {pickle} bytes, more than the {MAX_PICKLE_BYTES} a state dict needs (they are kilobytes)"
+                )));
+            }
             // candle's pickle reader panics on some damaged files (found by tests/tests/fuzz.rs:
-            // an index past a list's end); such a file is refused like any other bad one.
+            // an index past a list's end), and recurses as deep as the pickle nests (a million
+            // levels overflowed the main thread's stack, which no catch_unwind catches): it runs
+            // on a thread with a stack sized for the largest pickle allowed, and a panic refuses
+            // the file like any other bad one.
             let guarded = |key: Option<&str>| {
-                std::panic::catch_unwind(|| candle_core::pickle::read_all_with_key(path, key))
-                    .unwrap_or_else(|_| Err(candle_core::Error::Msg("the pickle reader failed on it".into())))
+                std::thread::scope(|scope| {
+                    std::thread::Builder::new()
+                        .name("pth-reader".into())
+                        .stack_size(READER_STACK)
+                        .spawn_scoped(scope, || candle_core::pickle::read_all_with_key(path, key))
+                        .map_err(|e| candle_core::Error::Msg(format!("cannot start the reader: {e}")))?
+                        .join()
+                        .unwrap_or_else(|_| Err(candle_core::Error::Msg("the pickle reader failed on it".into())))
+                })
             };
             match guarded(Some("network")) {
                 Ok(t) if !t.is_empty() => t,
@@ -252,4 +292,48 @@ pub fn build<T>(
     let net = make(candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, device))?;
     checkpoint.load_into(&varmap)?;
     Ok((net, varmap))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write as _;
+
+    /// A zip holding `archive/data.pkl` = `pickle`, stored as PyTorch stores it.
+    fn pth(name: &str, pickle: &[u8]) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("grasptta-checkpoint-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(name);
+        let mut zip = zip::ZipWriter::new(std::fs::File::create(&path).unwrap());
+        let stored = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
+        zip.start_file("archive/data.pkl", stored).unwrap();
+        zip.write_all(pickle).unwrap();
+        zip.finish().unwrap();
+        path
+    }
+
+    /// `n` tuples nested in one another: MARK × n, TUPLE × n.
+    fn nested(n: usize) -> Vec<u8> {
+        let mut p = b"\x80\x02".to_vec();
+        p.extend(std::iter::repeat_n(b'(', n));
+        p.extend(std::iter::repeat_n(b't', n));
+        p.push(b'.');
+        p
+    }
+
+    /// Nesting as deep as the bound allows is read and refused as holding no tensors (it aborted the
+    /// process with a stack overflow on the caller's stack); a larger pickle is refused by
+    /// its size before candle reads it.
+    #[test]
+    fn a_deeply_nested_pickle_is_an_error_not_an_abort() {
+        let deepest = (MAX_PICKLE_BYTES as usize - 3) / 2;
+        let err = Checkpoint::read(&pth("deep.pth", &nested(deepest)))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("holds no tensors"), "{err}");
+        let err = Checkpoint::read(&pth("deeper.pth", &nested(deepest + 1)))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("more than the 1048576"), "{err}");
+    }
 }
