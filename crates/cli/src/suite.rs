@@ -68,6 +68,10 @@ pub struct CheckArgs {
     /// Largest rise of a figure's ratio, as a fraction (0.25: 25 % slower).
     #[arg(long, default_value_t = 0.25)]
     tolerance: f64,
+    /// The largest rise when the baseline was measured on another CPU: the ratios carry over
+    /// between machines only roughly, so only gross regressions fail there.
+    #[arg(long, default_value_t = 1.0)]
+    other_cpu_tolerance: f64,
 }
 
 /// Options of `bench plot`.
@@ -133,6 +137,9 @@ pub struct SuiteRun {
     pub profile: String,
     /// Worker threads (rayon's pool).
     pub threads: usize,
+    /// The processor ([`cpu_id`]): `bench check` holds runs on another one to a wider tolerance.
+    #[serde(default)]
+    pub cpu: String,
     /// The figures, in the order they ran.
     pub figures: Vec<Figure>,
     /// The whole suite's wall time, seconds.
@@ -159,6 +166,28 @@ impl SuiteRun {
         }
         Ok(())
     }
+}
+
+/// The processor as `/proc/cpuinfo` names it (model, family, model number, whether it has
+/// AVX-512), or the architecture where there is no such file.
+pub fn cpu_id() -> String {
+    let Ok(info) = std::fs::read_to_string("/proc/cpuinfo") else {
+        return std::env::consts::ARCH.to_string();
+    };
+    let field = |key: &str| {
+        info.lines()
+            .find(|l| l.split(':').next().is_some_and(|k| k.trim() == key))
+            .and_then(|l| l.split_once(':'))
+            .map_or("?", |(_, v)| v.trim())
+    };
+    let avx512 = field("flags").split_whitespace().any(|f| f == "avx512f");
+    format!(
+        "{} (family {}, model {}{})",
+        field("model name"),
+        field("cpu family"),
+        field("model"),
+        if avx512 { ", AVX-512" } else { "" }
+    )
 }
 
 /// The fastest of `repeats` runs of `f`, milliseconds. Noise only lengthens a run, and the
@@ -344,6 +373,7 @@ pub fn suite(args: SuiteArgs) -> Result<()> {
         unix_time: SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs()),
         profile: if cfg!(debug_assertions) { "debug" } else { "release" }.to_string(),
         threads: rayon::current_num_threads(),
+        cpu: cpu_id(),
         figures: figures.list,
         seconds: suite_start.elapsed().as_secs_f64(),
     };
@@ -363,7 +393,13 @@ pub fn suite(args: SuiteArgs) -> Result<()> {
     if args.json {
         say!("{}", serde_json::to_string(&run)?);
     } else {
-        say!("{} build, {} threads, {:.0} s", run.profile, run.threads, run.seconds);
+        say!(
+            "{} build, {} threads on {}, {:.0} s",
+            run.profile,
+            run.threads,
+            run.cpu,
+            run.seconds
+        );
         say!(
             "{:<38} {:>10} {:>8} {:>10} {:>10}",
             "figure",
@@ -556,8 +592,13 @@ pub fn fastest_of(runs: &[SuiteRun]) -> Result<SuiteRun, String> {
 
 /// Runs `bench check`.
 pub fn check(args: CheckArgs) -> Result<()> {
-    if !(args.tolerance.is_finite() && args.tolerance > 0.0) {
-        bail!("--tolerance must be a positive fraction, got {}", args.tolerance);
+    for (flag, t) in [
+        ("--tolerance", args.tolerance),
+        ("--other-cpu-tolerance", args.other_cpu_tolerance),
+    ] {
+        if !(t.is_finite() && t > 0.0) {
+            bail!("{flag} must be a positive fraction, got {t}");
+        }
     }
     let runs = args
         .runs
@@ -569,6 +610,19 @@ pub fn check(args: CheckArgs) -> Result<()> {
     if let Some(why) = incomparable(&baseline, &run) {
         bail!("cannot compare the run with '{}': {why}", args.baseline.display());
     }
+    let tolerance = if baseline.cpu == run.cpu {
+        args.tolerance
+    } else {
+        say!(
+            "the baseline was measured on {} and this run on {}: figures more than {:.0} % slower fail \
+             (record a baseline on this CPU for the {:.0} % check: README \"Benchmarks\")",
+            baseline.cpu,
+            run.cpu,
+            100.0 * args.other_cpu_tolerance,
+            100.0 * args.tolerance
+        );
+        args.other_cpu_tolerance
+    };
     let changes = changes(&baseline, &run);
     say!("{:<38} {:>10} {:>10} {:>8}", "figure", "baseline", "run", "change");
     for c in &changes {
@@ -582,7 +636,7 @@ pub fn check(args: CheckArgs) -> Result<()> {
             rise
         );
     }
-    let failed = regressions(&changes, args.tolerance);
+    let failed = regressions(&changes, tolerance);
     if !failed.is_empty() {
         bail!(
             "benchmark regression against '{}':\n  {}\n(if the change is meant, update the baseline: README \"Benchmarks\")",
@@ -592,7 +646,7 @@ pub fn check(args: CheckArgs) -> Result<()> {
     }
     say!(
         "no figure is more than {:.0} % slower than '{}'",
-        100.0 * args.tolerance,
+        100.0 * tolerance,
         args.baseline.display()
     );
     Ok(())
@@ -663,6 +717,7 @@ mod tests {
             unix_time: 0,
             profile: "release".into(),
             threads: 2,
+            cpu: "test CPU".into(),
             figures: figures
                 .iter()
                 .map(|&(name, ms)| Figure {

@@ -1265,6 +1265,23 @@ fn bench_check_fails_naming_the_slower_figure_and_plot_draws_the_history() {
     assert!(check(&[&fast_machine]).status.success());
     // Over the tolerance in one run of two: not a regression.
     assert!(check(&[&slow, &fast_machine]).status.success());
+    // On another CPU only gross regressions fail: 40 % passes, 2.5× does not.
+    let on = |path: &Path, cpu: &str| {
+        let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        v["cpu"] = cpu.into();
+        std::fs::write(path, v.to_string()).unwrap();
+    };
+    let much_slower = tmp("much_slower.json");
+    bench_run(&much_slower, &[("mano", 2.0), ("generate", 250.0)], 1.0);
+    on(&baseline, "CPU A");
+    on(&slow, "CPU B");
+    on(&much_slower, "CPU B");
+    let out = check(&[&slow]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stdout));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("measured on CPU A and this run on CPU B"));
+    let out = check(&[&much_slower]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("generate: 150 % slower"));
+    on(&slow, "CPU A");
     // A run of another build is refused, not compared.
     let text = std::fs::read_to_string(&slow)
         .unwrap()
