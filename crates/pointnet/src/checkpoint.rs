@@ -12,7 +12,7 @@ pub const OPTIMIZER_PREFIX: &str = "adam.";
 
 /// The largest pickle a PyTorch checkpoint may hold, bytes. A state dict's is kilobytes (the
 /// reference's are 7–16 kB: the tensors are separate entries of the zip); the bound keeps
-/// candle's reader, which recurses as deep as the pickle nests, within [`READER_STACK`].
+/// candle's reader, which recurses as deep as the pickle nests, within the stack it runs on.
 pub const MAX_PICKLE_BYTES: u64 = 1 << 20;
 
 /// The stack candle's pickle reader runs on: 512 bytes for every byte of the largest pickle
