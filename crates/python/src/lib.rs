@@ -12,7 +12,7 @@ use grasptta::{grasps_of, read_object, Mode, Pipeline, RunSettings, TtaConfig};
 use grasptta_geometry::{units::check_metres, GeometryError, Mesh};
 use grasptta_mano::{LayerOptions, ManoError, ManoLayer, ManoModel, ManoParams, PoseSpace, Side};
 use grasptta_metrics::{MetricsConfig, ObjectContext};
-use numpy::ndarray::{Array2, Array3, ArrayView2, ArrayView3};
+use numpy::ndarray::{Array2, Array3, ArrayView3};
 use numpy::{IntoPyArray, PyArray2, PyArray3, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
@@ -70,12 +70,12 @@ fn invalid(message: String) -> grasptta::Error {
 /// metres (`scale` applied first), and named for the report.
 fn object_mesh(
     path: Option<PathBuf>,
-    vertices: Option<ArrayView2<'_, f32>>,
-    faces: Option<ArrayView2<'_, i64>>,
+    vertices: Option<&PyReadonlyArray2<'_, f32>>,
+    faces: Option<&PyReadonlyArray2<'_, i64>>,
     scale: Option<f32>,
     name: &str,
 ) -> Result<Mesh, grasptta::Error> {
-    match (path, vertices, faces) {
+    match (path, vertices.map(|a| a.as_array()), faces.map(|a| a.as_array())) {
         (Some(p), None, None) => read_object(&p, scale),
         (None, Some(v), Some(f)) => {
             let vertex_count = v.nrows() as i64;
@@ -320,11 +320,7 @@ fn generate<'py>(
     out: Option<PathBuf>,
     progress: bool,
 ) -> PyResult<(String, Bound<'py, PyArray3<f32>>, Bound<'py, PyArray3<f32>>)> {
-    let (v, f) = (
-        vertices.as_ref().map(|a| a.as_array()),
-        faces.as_ref().map(|a| a.as_array()),
-    );
-    let mesh = lift(object_mesh(path, v, f, scale, &name))?;
+    let mesh = lift(object_mesh(path, vertices.as_ref(), faces.as_ref(), scale, &name))?;
     let (json, after, before) = lift(py.detach(|| -> Result<_, grasptta::Error> {
         let mode = Mode::parse(tta).ok_or_else(|| {
             invalid(format!(
@@ -390,11 +386,7 @@ fn evaluate<'py>(
     config: Option<String>,
     hand: Option<PathBuf>,
 ) -> PyResult<String> {
-    let (v, f) = (
-        vertices.as_ref().map(|a| a.as_array()),
-        faces.as_ref().map(|a| a.as_array()),
-    );
-    let mesh = lift(object_mesh(path, v, f, scale, &name))?;
+    let mesh = lift(object_mesh(path, vertices.as_ref(), faces.as_ref(), scale, &name))?;
     let hand_vertices = hands.as_array();
     let hand_points: Vec<Vec<[f32; 3]>> = hand_vertices
         .outer_iter()

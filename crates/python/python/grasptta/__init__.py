@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
+import numpy.typing as npt
 
 from . import _core
 
@@ -127,7 +128,7 @@ class Hand:
         return self._core.num_betas
 
     @property
-    def faces(self) -> np.ndarray:
+    def faces(self) -> npt.NDArray[np.int64]:
         """Triangles, (F, 3) int64 vertex indices."""
         return self._core.faces
 
@@ -139,7 +140,7 @@ class Hand:
         transl: Any = None,
         pose_space: str = "axis_angle",
         flat_hand_mean: bool = True,
-    ) -> Tuple[np.ndarray, np.ndarray]:
+    ) -> Tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
         """Posed hands of B parameter rows; returns `vertices` (B, V, 3) and `joints` (B, 21, 3),
         float32, metres.
 
@@ -189,9 +190,9 @@ class Grasp:
 
     #: The reference's 61 MANO parameters (β 0:10, global orientation 10:13, 45 PCA
     #: coefficients 13:58, translation 58:61 m), in the object's frame, float32.
-    mano_params: np.ndarray
+    mano_params: npt.NDArray[np.float32]
     #: The hand's vertices (V, 3), metres, in the object's frame, float32.
-    vertices: np.ndarray
+    vertices: npt.NDArray[np.float32]
     #: Its metrics, as `grasptta evaluate --json` names them (penetration_depth_cm, …).
     metrics: Dict[str, Any]
 
@@ -212,13 +213,13 @@ class Generated:
     #: Means, standard deviations and diversity of the (kept) grasps, as `grasptta generate`.
     summary: Optional[Dict[str, Any]]
     #: The same grasps before adaptation (the GraspCVAE's prior), (K, V, 3) float32.
-    before_vertices: np.ndarray
+    before_vertices: npt.NDArray[np.float32]
     #: The whole report, as `grasptta generate` writes `grasps.json` (the TTA settings, losses,
     #: each grasp's frame, time).
     report: Dict[str, Any] = field(repr=False)
 
     @property
-    def hand_vertices(self) -> np.ndarray:
+    def hand_vertices(self) -> npt.NDArray[np.float32]:
         """The adapted hands' vertices, (K, V, 3) float32, metres, the object's frame."""
         return np.stack([g.vertices for g in self.grasps]) if self.grasps else np.zeros((0, 0, 3), np.float32)
 
@@ -340,7 +341,9 @@ def evaluate(
     return Evaluated([_metrics(g) for g in report["grasps"]], report.get("summary"))
 
 
-def contact_map(obj_points: Any, hand_vertices: Any, *, contactnet: Optional[PathLike] = None) -> np.ndarray:
+def contact_map(
+    obj_points: Any, hand_vertices: Any, *, contactnet: Optional[PathLike] = None
+) -> npt.NDArray[np.float32]:
     """ContactNet's prediction of where each hand should touch the object: obj_points (N, 3) or
     (B, N, 3) and hand_vertices (V, 3) or (B, V, 3), metres, one frame per row → (B, N) float32
     in (0, 1). The bundled ContactNet unless `contactnet` names weights."""
