@@ -116,9 +116,9 @@ pub fn run_merge(args: MergeArgs) -> Result<()> {
     }
     let first_path = &args.results[0];
     let first = Report::read(first_path)?;
-    let (object, config, mut grasps) = (first.object, first.config, first.grasps);
-    // Which part each grasp came from, so that a grasp in two parts is refused by name.
-    let mut part_of = vec![0; grasps.len()];
+    let (object, config) = (first.object, first.config);
+    // Each grasp with the part it came from, so that a grasp in two parts is refused by name.
+    let mut grasps: Vec<(GraspReport, usize)> = first.grasps.into_iter().map(|g| (g, 0)).collect();
     for (i, path) in args.results.iter().enumerate().skip(1) {
         let r = Report::read(path)?;
         if r.object != object || r.config != config {
@@ -130,20 +130,18 @@ pub fn run_merge(args: MergeArgs) -> Result<()> {
                 object
             );
         }
-        part_of.extend(std::iter::repeat_n(i, r.grasps.len()));
-        grasps.extend(r.grasps);
+        grasps.extend(r.grasps.into_iter().map(|g| (g, i)));
     }
-    let mut order: Vec<usize> = (0..grasps.len()).collect();
-    order.sort_by(|&a, &b| grasps[a].file.cmp(&grasps[b].file));
-    if let Some(w) = order.windows(2).find(|w| grasps[w[0]].file == grasps[w[1]].file) {
+    grasps.sort_by(|a, b| a.0.file.cmp(&b.0.file));
+    if let Some(w) = grasps.windows(2).find(|w| w[0].0.file == w[1].0.file) {
         bail!(
             "'{}' and '{}' both hold grasp '{}': merge the parts of one `evaluate --shard` run, each once",
-            args.results[part_of[w[0]]].display(),
-            args.results[part_of[w[1]]].display(),
-            grasps[w[0]].file
+            args.results[w[0].1].display(),
+            args.results[w[1].1].display(),
+            w[0].0.file
         );
     }
-    grasps.sort_by(|a, b| a.file.cmp(&b.file));
+    let grasps = grasps.into_iter().map(|(g, _)| g).collect();
     let merged = Report::new(object, config, grasps);
     write_atomic(&args.out, serde_json::to_string_pretty(&merged)?.as_bytes())?;
     Ok(())

@@ -274,12 +274,17 @@ impl Figures {
             ms,
             kernel_ms,
         };
-        match self.list.iter_mut().find(|f| f.name == figure.name) {
-            Some(f) if figure.ratio < f.ratio => *f = figure,
-            Some(_) => {}
-            None => self.list.push(figure),
-        }
+        keep_fastest(&mut self.list, figure);
         Ok(())
+    }
+}
+
+/// Adds `figure` to `list`, or, when a figure of its name is there, keeps the one of lower ratio.
+fn keep_fastest(list: &mut Vec<Figure>, figure: Figure) {
+    match list.iter_mut().find(|f| f.name == figure.name) {
+        Some(f) if figure.ratio < f.ratio => *f = figure,
+        Some(_) => {}
+        None => list.push(figure),
     }
 }
 
@@ -580,11 +585,7 @@ pub fn fastest_of(runs: &[SuiteRun]) -> Result<SuiteRun, String> {
             return Err(why);
         }
         for f in &run.figures {
-            match best.figures.iter_mut().find(|b| b.name == f.name) {
-                Some(b) if f.ratio < b.ratio => *b = f.clone(),
-                Some(_) => {}
-                None => best.figures.push(f.clone()),
-            }
+            keep_fastest(&mut best.figures, f.clone());
         }
     }
     Ok(best)
